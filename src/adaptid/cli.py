@@ -1,0 +1,197 @@
+"""Command-line tool ``adaptid``: design, simulate, fit, reproduce.
+
+Errors in the user's input are printed as one line, ``adaptid: error: ...``,
+with exit status 2 and no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import AdaptidError
+
+
+def _fmt(M: np.ndarray, indent: str = "    ") -> str:
+    s = np.array2string(np.asarray(M), precision=6, suppress_small=True, max_line_width=100)
+    return "\n".join(indent + line for line in s.splitlines())
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    from .config import load
+    from .fit import make_design
+
+    cfg = load(args.config)
+    d = make_design(cfg)
+    mdl = cfg.model
+    sec = "Section II: all states measured" if mdl.full_state else "Section III: the first p states measured"
+    print(f"{args.config}: {sec} (n = {mdl.n}, m = {mdl.m}, p = {mdl.p})")
+    print(f"unknowns ({mdl.q}): {' '.join(mdl.parameter_names())}")
+    if not mdl.full_state:
+        print("A_bar (Remark 3.5" + (", coupling A2 kept" if d.coupling else ", A2 in phi") + "):")
+        print(_fmt(d.A_bar))
+        print("B_bar:")
+        print(_fmt(d.B_bar))
+        print("L = [L1; -A3] (Fact 3.12):")
+        print(_fmt(d.L))
+    print("A_H:" if mdl.full_state else "A_H = A_bar + L C:")
+    print(_fmt(d.A_H))
+    print(f"eig(A_H): {np.array2string(np.linalg.eigvals(d.A_H), precision=6)}")
+    print("Q:")
+    print(_fmt(d.Q))
+    print("P (Eq. 3):" if mdl.full_state else "P~ (Eq. 18):")
+    print(_fmt(d.P_tilde))
+    if not mdl.full_state:
+        print("P = C P~ C^T (Eq. 21):")
+        print(_fmt(d.P))
+    print(f"sigma_bar_P = {d.sigma_P:.6g}")
+    if mdl.full_state:
+        if d.sigma_star is not None:
+            print(f"sigma* = 2 sigma_bar_P (sigma_bar_A + 2) = {d.sigma_star:.6g}  (sigma_bar_A = {d.sigma_A:g})")
+        else:
+            print("sigma*: not computed (model.sigma_A not given)")
+    else:
+        print(f"sigma~* = sigma_bar_P~ (||A0 - L|| + 2) = {d.sigma_tilde_star:.6g} at the initial estimate")
+    print("conditions:")
+    for c in d.conditions:
+        mark = "holds" if c.holds else ("FAILS" if c.required else "does not hold")
+        print(f"  [{mark}] {c.name}: {c.detail}")
+    print("the observer can run" if d.ok else "the observer cannot run: a required condition fails")
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from .config import load
+    from .data import write_csv
+    from .errors import ConfigError
+    from .simulate import run_simulation
+
+    cfg = load(args.config)
+    if cfg.simulation is None:
+        raise ConfigError(f"{args.config}: no [simulation] table")
+    sim = run_simulation(cfg.simulation, cfg.truth_A, cfg.truth_B, cfg.model.p, seed=args.seed)
+    mdl = cfg.model
+    if cfg.data is not None:
+        tname, unames, ynames = cfg.data.time, list(cfg.data.inputs), list(cfg.data.outputs)
+    else:
+        tname, unames, ynames = "t", [f"u{i + 1}" for i in range(mdl.m)], [f"y{i + 1}" for i in range(mdl.p)]
+    header = [tname] + unames + ynames + [f"x{i + 1}_true" for i in range(mdl.n)]
+    out = Path(args.out)
+    if out.is_dir():
+        raise ConfigError(f"{out}: is a directory; --out needs a file name")
+    tmp = out.with_name(f".{out.name}.tmp")
+    try:
+        write_csv(tmp, header, np.hstack([sim.t[:, None], sim.u, sim.y, sim.x]))
+        tmp.replace(out)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise AdaptidError(f"{out}: cannot write ({e.strerror})") from None
+    print(f"wrote {out}: {len(sim.t)} samples over {sim.t[-1] - sim.t[0]:g} s (seed {cfg.simulation.seed if args.seed is None else args.seed})")
+    return 0
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    from .config import load
+    from .data import read_csv, write_csv
+    from .errors import ConfigError
+    from .fit import fit
+    from .output import OutputDir, estimates_dict, trajectory_table, write_json
+
+    cfg = load(args.config)
+    if cfg.data is None:
+        raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs column names)")
+    rec = read_csv(args.data, cfg.data)
+    fr = fit(cfg, rec)
+    with OutputDir(args.out) as tmp:
+        header, cols = trajectory_table(fr)
+        write_csv(tmp / "trajectories.csv", header, cols)
+        if not args.no_plots:
+            from .plots import plot_parameters, plot_states
+
+            res = fr.result
+            plot_states(tmp / "states.png", res.t, res.x_hat, rec.y, reference_label="measured", title="measured (solid) and estimated (dotted) states")
+            truth = cfg.model.theta_of(cfg.truth_A, cfg.truth_B) if cfg.has_truth else None
+            plot_parameters(tmp / "parameters.png", res.t, res.theta, cfg.model.parameter_names(), truth=truth, average_from=fr.average_from)
+        write_json(tmp / "estimates.json", estimates_dict(fr, {"data": str(args.data)}))
+    mdl = cfg.model
+    print(f"fit {args.data}: {fr.samples} samples over {fr.duration:g} s; estimates in {args.out}/estimates.json")
+    names = mdl.parameter_names()
+    fin = mdl.theta_of(fr.A_hat, fr.B_hat)
+    avg = mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg)
+    w = max(len(n) for n in names)
+    print(f"  {'':{w}}  {'final':>11} {'average':>11}")
+    for n, a, b in zip(names, fin, avg):
+        print(f"  {n:{w}}  {a:11.5g} {b:11.5g}")
+    err = fr.errors()
+    if err is not None:
+        print(f"  max abs error vs [truth]: final {err['final']:.3g}, average {err['average']:.3g}")
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import EXAMPLES, run_example, summary
+
+    names = list(EXAMPLES) if args.example == "all" else [args.example]
+    out = Path(args.out)
+    for name in names:
+        dest = out / name if len(names) > 1 else out
+        runs = run_example(name, dest, plots=not args.no_plots)
+        print(summary(name, runs))
+        print(f"  written to {dest}/ (estimates.json, trajectories.csv{', figures' if not args.no_plots else ''})")
+        print()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="adaptid",
+        description="Adaptive parameter identification and state estimation of x' = Ax + Bu + w "
+        "(Lyapunov-based adaptive observers, Mallikarjunan & Madyastha).",
+    )
+    ap.add_argument("--version", action="version", version=f"adaptid {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("design", help="print the observer design (P, sigma*, conditions) of a configuration")
+    p.add_argument("config", help="configuration file (TOML)")
+    p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser("simulate", help="simulate the [truth] system of a configuration into a CSV file")
+    p.add_argument("config", help="configuration file (TOML) with [truth] and [simulation]")
+    p.add_argument("--out", required=True, help="CSV file to write")
+    p.add_argument("--seed", type=int, default=None, help="noise seed (default: simulation.seed)")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("fit", help="run the adaptive observer on a CSV recording")
+    p.add_argument("config", help="configuration file (TOML) with [data] column names")
+    p.add_argument("--data", required=True, help="CSV file with a header row")
+    p.add_argument("--out", required=True, help="output folder (estimates.json, trajectories.csv, figures)")
+    p.add_argument("--no-plots", action="store_true", help="do not write figures")
+    p.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser("reproduce", help="reproduce the paper's Section IV examples")
+    p.add_argument("example", choices=["full-state", "partial-state", "all"])
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--no-plots", action="store_true", help="do not write figures")
+    p.set_defaults(func=cmd_reproduce)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except AdaptidError as e:
+        print(f"adaptid: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("adaptid: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

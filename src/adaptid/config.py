@@ -1,0 +1,430 @@
+"""Configuration files (TOML): parsing and validation.
+
+Every table and key is listed here; an unknown key is an error, never
+ignored. Errors name the file and the key. The README documents the keys;
+``examples/`` holds the paper's two examples.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import AdaptidError, ConfigError
+from .model import ModelStructure
+from .prefilter import PrefilterSpec
+
+_SCHEMA: dict[str, set[str]] = {
+    "": {"model", "observer", "prefilter", "averaging", "data", "truth", "simulation"},
+    "model": {"n", "m", "p", "A", "B", "unknown_A", "unknown_B", "sigma_A"},
+    "observer": {
+        "A_H", "L1", "Q", "gamma_A", "gamma_B", "robust", "noise_free", "integrator", "coupling",
+        "regressor_gain", "adaptation_signal", "x0_hat", "projection",
+    },
+    "observer.projection": {"enabled", "theta_max", "epsilon"},
+    "prefilter": {"method", "cutoff_hz", "order", "window"},
+    "averaging": {"fraction", "seconds"},
+    "data": {"time", "inputs", "outputs"},
+    "truth": {"A", "B"},
+    "simulation": {"duration", "rate_hz", "x0", "process_noise", "measurement_noise", "seed", "input"},
+}
+
+
+@dataclass(frozen=True, eq=False)
+class ObserverConfig:
+    """The [observer] table. Matrices stay as given (numbers or nested lists)
+    until :func:`adaptid.fit.build` checks them against the model."""
+
+    Q: Any
+    A_H: Any = None
+    L1: Any = None
+    gamma_A: Any = 1.0
+    gamma_B: Any = 1.0
+    robust: bool = True
+    noise_free: bool = False
+    integrator: str = "rk4"
+    coupling: bool = False
+    regressor_gain: Any = "none"
+    adaptation_signal: str | None = None
+    x0_hat: np.ndarray | None = None
+    projection: tuple[float, float] | None = None  # (theta_max, epsilon)
+
+
+@dataclass(frozen=True)
+class AveragingSpec:
+    """Trailing window of the time-averaged estimates: a fraction of the
+    record (default: the second half) or a number of seconds."""
+
+    fraction: float | None = 0.5
+    seconds: float | None = None
+
+    def mask(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        span = self.seconds if self.seconds is not None else float(self.fraction) * (t[-1] - t[0])
+        return t >= t[-1] - span - 1e-12 * max(1.0, abs(t[-1]))
+
+
+@dataclass(frozen=True)
+class DataSpec:
+    """Column names of a CSV recording: outputs are the p measured states in order."""
+
+    time: str
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationSpec:
+    duration: float
+    rate_hz: float
+    x0: np.ndarray
+    process_noise: Any = 0.0
+    measurement_noise: Any = 0.0
+    seed: int = 0
+    inputs: tuple[dict, ...] = ()
+
+    @property
+    def times(self) -> np.ndarray:
+        N = int(round(self.duration * self.rate_hz))
+        return np.arange(N + 1) / self.rate_hz
+
+
+@dataclass(frozen=True, eq=False)
+class Config:
+    """A parsed configuration file."""
+
+    model: ModelStructure
+    observer: ObserverConfig
+    sigma_A: float | None = None  # Assumption 2.2 bound
+    prefilter: PrefilterSpec = field(default_factory=PrefilterSpec)
+    averaging: AveragingSpec = field(default_factory=AveragingSpec)
+    data: DataSpec | None = None
+    truth_A: np.ndarray | None = None
+    truth_B: np.ndarray | None = None
+    simulation: SimulationSpec | None = None
+    source: str = "<config>"
+
+    @property
+    def has_truth(self) -> bool:
+        return self.truth_A is not None
+
+
+# ---------------------------------------------------------------------------
+
+
+class _Table:
+    """A TOML table with typed getters that name the key in their errors."""
+
+    def __init__(self, data: dict, path: str) -> None:
+        self.data = data
+        self.path = path
+        unknown = set(data) - _SCHEMA[path]
+        if unknown:
+            key = sorted(unknown)[0]
+            where = f"[{path}]" if path else "the top level"
+            allowed = ", ".join(sorted(_SCHEMA[path]))
+            raise ConfigError(f"unknown key {self._key(key)!r} in {where} (allowed: {allowed})")
+
+    def _key(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def raw(self, key: str, default: Any = None) -> Any:
+        return self.data.get(key, default)
+
+    def table(self, key: str, required: bool = False) -> "_Table | None":
+        if key not in self.data:
+            if required:
+                raise ConfigError(f"missing table [{self._key(key)}]")
+            return None
+        v = self.data[key]
+        if not isinstance(v, dict):
+            raise ConfigError(f"{self._key(key)} must be a table")
+        return _Table(v, self._key(key))
+
+    def integer(self, key: str, default: int | None = None, minimum: int | None = None) -> int:
+        if key not in self.data:
+            if default is None:
+                raise ConfigError(f"missing key {self._key(key)}")
+            return default
+        v = self.data[key]
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"{self._key(key)} must be an integer, got {v!r}")
+        if minimum is not None and v < minimum:
+            raise ConfigError(f"{self._key(key)} must be >= {minimum}, got {v}")
+        return v
+
+    def number(self, key: str, default: float | None = None, positive: bool = False, nonneg: bool = False) -> float | None:
+        if key not in self.data:
+            return default
+        v = self.data[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ConfigError(f"{self._key(key)} must be a number, got {v!r}")
+        v = float(v)
+        if not np.isfinite(v):
+            raise ConfigError(f"{self._key(key)} must be finite, got {v}")
+        if positive and v <= 0:
+            raise ConfigError(f"{self._key(key)} must be > 0, got {v:g}")
+        if nonneg and v < 0:
+            raise ConfigError(f"{self._key(key)} must be >= 0, got {v:g}")
+        return v
+
+    def boolean(self, key: str, default: bool) -> bool:
+        if key not in self.data:
+            return default
+        v = self.data[key]
+        if not isinstance(v, bool):
+            raise ConfigError(f"{self._key(key)} must be true or false, got {v!r}")
+        return v
+
+    def string(self, key: str, default: str | None, choices: tuple[str, ...] | None = None) -> str | None:
+        if key not in self.data:
+            return default
+        v = self.data[key]
+        if not isinstance(v, str):
+            raise ConfigError(f"{self._key(key)} must be a string, got {v!r}")
+        if choices is not None and v not in choices:
+            raise ConfigError(f"{self._key(key)} must be one of {', '.join(repr(c) for c in choices)}; got {v!r}")
+        return v
+
+    def numeric(self, key: str, default: Any = None) -> Any:
+        """A number, a list of numbers or a matrix (nested lists) of numbers."""
+        if key not in self.data:
+            return default
+        v = self.data[key]
+        if not _is_numeric(v):
+            raise ConfigError(f"{self._key(key)} must be a number or a (nested) list of numbers, got {v!r}")
+        return v
+
+    def names(self, key: str) -> tuple[str, ...]:
+        if key not in self.data:
+            raise ConfigError(f"missing key {self._key(key)}")
+        v = self.data[key]
+        if isinstance(v, str):
+            v = [v]
+        if not isinstance(v, list) or not v or not all(isinstance(s, str) and s for s in v):
+            raise ConfigError(f"{self._key(key)} must be a column name or a non-empty list of column names")
+        return tuple(v)
+
+
+def _is_numeric(v: Any) -> bool:
+    if isinstance(v, bool):
+        return False
+    if isinstance(v, (int, float)):
+        return True
+    if isinstance(v, list) and v:
+        return all(_is_numeric(x) for x in v)
+    return False
+
+
+def _prefix(path: str, err: AdaptidError) -> ConfigError:
+    return ConfigError(f"{path}: {err}")
+
+
+def load(path: str | Path) -> Config:
+    """Read and validate a configuration file."""
+    p = Path(path)
+    name = str(path)
+    if p.is_dir():
+        raise ConfigError(f"{name}: is a directory, not a configuration file")
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"{name}: no such file") from None
+    except OSError as e:
+        raise ConfigError(f"{name}: cannot read ({e.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{name}: not UTF-8 text (byte {e.start})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{name}: invalid TOML: {e}") from None
+    try:
+        return parse(data, source=name)
+    except AdaptidError as e:
+        raise _prefix(name, e) from None
+
+
+def parse(data: dict, source: str = "<config>") -> Config:
+    """Validate a configuration already read into a dict."""
+    top = _Table(data, "")
+    mt = top.table("model", required=True)
+    n = mt.integer("n", minimum=1)
+    m = mt.integer("m", minimum=1)
+    p = mt.integer("p", default=n, minimum=1)
+    for key in ("A", "B"):
+        if not mt.has(key):
+            raise ConfigError(f"missing key model.{key} (known values and initial values of the unknown entries)")
+    A = mt.numeric("A")
+    B = mt.numeric("B")
+    uA = mt.raw("unknown_A", "all")
+    uB = mt.raw("unknown_B", "all")
+    model = ModelStructure(n, m, p, A, B, uA, uB)
+    sigma_A = mt.number("sigma_A", nonneg=True)
+
+    ot = top.table("observer", required=True)
+    if not ot.has("Q"):
+        raise ConfigError("missing key observer.Q (Eq. 3 / Eq. 18)")
+    if model.full_state and not ot.has("A_H"):
+        raise ConfigError("missing key observer.A_H (required when p = n, Eq. 2)")
+    if not model.full_state and not ot.has("L1"):
+        raise ConfigError("missing key observer.L1 (required when p < n, Fact 3.12)")
+    for key in ("gamma_A", "gamma_B"):
+        g = ot.numeric(key, 1.0)
+        if np.ndim(g) == 0 and g <= 0:
+            raise ConfigError(f"observer.{key} must be > 0, got {g}")
+    rg = ot.raw("regressor_gain", "none")
+    if isinstance(rg, str):
+        if rg not in ("none", "whiten"):
+            raise ConfigError(f'observer.regressor_gain must be "none", "whiten" or a matrix; got {rg!r}')
+    else:
+        rg = ot.numeric("regressor_gain")
+    x0 = ot.numeric("x0_hat")
+    if x0 is not None:
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (n,):
+            raise ConfigError(f"observer.x0_hat must be a list of n = {n} numbers")
+    robust = ot.boolean("robust", True)
+    noise_free = ot.boolean("noise_free", False)
+    if noise_free and ot.has("robust") and robust:
+        raise ConfigError("observer.noise_free = true means u2 = 0 (Sec. II-G); it conflicts with observer.robust = true")
+    if noise_free:
+        robust = False
+    if robust and model.full_state and sigma_A is None:
+        raise ConfigError("observer.robust = true with p = n needs model.sigma_A, the bound ||A|| <= sigma_A (Assumption 2.2)")
+    proj = None
+    pt = ot.table("projection")
+    if pt is not None and pt.boolean("enabled", True):
+        th = pt.number("theta_max", positive=True)
+        ep = pt.number("epsilon", 1.0, positive=True)
+        if th is None:
+            raise ConfigError("missing key observer.projection.theta_max (Definition 3.9)")
+        proj = (th, ep)
+    elif pt is None and not model.full_state:
+        raise ConfigError(
+            "p < n needs [observer.projection] with theta_max (Definition 3.9, Eq. 21); set enabled = false to run without it"
+        )
+    observer = ObserverConfig(
+        Q=ot.numeric("Q"),
+        A_H=ot.numeric("A_H"),
+        L1=ot.numeric("L1"),
+        gamma_A=ot.numeric("gamma_A", 1.0),
+        gamma_B=ot.numeric("gamma_B", 1.0),
+        robust=robust,
+        noise_free=noise_free,
+        integrator=ot.string("integrator", "rk4", ("rk4", "euler")),
+        coupling=ot.boolean("coupling", False),
+        regressor_gain=rg,
+        adaptation_signal=ot.string("adaptation_signal", None, ("filtered", "measured")),
+        x0_hat=x0,
+        projection=proj,
+    )
+    if observer.coupling and model.full_state:
+        raise ConfigError("observer.coupling applies only when p < n (Section III)")
+
+    prefilter = PrefilterSpec()
+    ft = top.table("prefilter")
+    if ft is not None:
+        method = ft.string("method", "none")
+        prefilter = PrefilterSpec(
+            method=method,
+            cutoff_hz=ft.number("cutoff_hz"),
+            order=ft.integer("order", default=(4 if method != "savgol" else 3), minimum=0),
+            window=ft.integer("window", default=0) or None,
+        )
+    if noise_free and prefilter.method != "none":
+        raise ConfigError("observer.noise_free = true uses the measurement as x^_f (Sec. II-G); set prefilter.method = \"none\"")
+
+    averaging = AveragingSpec()
+    at = top.table("averaging")
+    if at is not None:
+        fr = at.number("fraction", positive=True)
+        sec = at.number("seconds", positive=True)
+        if fr is not None and sec is not None:
+            raise ConfigError("give only one of averaging.fraction and averaging.seconds")
+        if fr is not None and fr > 1:
+            raise ConfigError(f"averaging.fraction must be in (0, 1], got {fr:g}")
+        averaging = AveragingSpec(fraction=fr if sec is None else None, seconds=sec) if (fr or sec) else AveragingSpec()
+
+    data = None
+    dt_ = top.table("data")
+    if dt_ is not None:
+        data = DataSpec(
+            time=dt_.names("time")[0] if dt_.has("time") else "t",
+            inputs=dt_.names("inputs"),
+            outputs=dt_.names("outputs"),
+        )
+        if len(data.inputs) != m:
+            raise ConfigError(f"data.inputs names {len(data.inputs)} columns, but model.m = {m}")
+        if len(data.outputs) != p:
+            raise ConfigError(f"data.outputs names {len(data.outputs)} columns, but model.p = {p} (the measured states in order)")
+        cols = (data.time,) + data.inputs + data.outputs
+        dup = sorted({c for c in cols if cols.count(c) > 1})
+        if dup:
+            raise ConfigError(f"data: column {dup[0]!r} is named more than once")
+
+    truth_A = truth_B = None
+    tt = top.table("truth")
+    if tt is not None:
+        for key, shape in (("A", (n, n)), ("B", (n, m))):
+            if not tt.has(key):
+                raise ConfigError(f"missing key truth.{key}")
+            arr = np.asarray(tt.numeric(key), dtype=float)
+            if arr.shape != shape:
+                raise ConfigError(f"truth.{key} must be {shape[0]}x{shape[1]}, got shape {'x'.join(map(str, arr.shape))}")
+            if key == "A":
+                truth_A = arr
+            else:
+                truth_B = arr
+
+    simulation = None
+    st = top.table("simulation")
+    if st is not None:
+        dur = st.number("duration", positive=True)
+        rate = st.number("rate_hz", positive=True)
+        if dur is None or rate is None:
+            raise ConfigError("[simulation] needs duration (s) and rate_hz")
+        x0s = st.numeric("x0")
+        if x0s is None:
+            raise ConfigError("missing key simulation.x0")
+        x0s = np.asarray(x0s, dtype=float)
+        if x0s.shape != (n,):
+            raise ConfigError(f"simulation.x0 must be a list of n = {n} numbers")
+        inputs = st.raw("input", [])
+        if not isinstance(inputs, list) or not all(isinstance(c, dict) for c in inputs):
+            raise ConfigError("simulation.input must be an array of tables [[simulation.input]]")
+        if not inputs:
+            raise ConfigError("[simulation] needs at least one [[simulation.input]]")
+        if dur * rate > 5e7:
+            raise ConfigError(f"simulation.duration * rate_hz = {dur * rate:.3g} samples is too many (at most 5e7)")
+        simulation = SimulationSpec(
+            duration=dur,
+            rate_hz=rate,
+            x0=x0s,
+            process_noise=st.numeric("process_noise", 0.0),
+            measurement_noise=st.numeric("measurement_noise", 0.0),
+            seed=st.integer("seed", default=0, minimum=0) if st.has("seed") else 0,
+            inputs=tuple(inputs),
+        )
+        if truth_A is None:
+            raise ConfigError("[simulation] needs [truth] A and B (the system to simulate)")
+    return Config(
+        model=model,
+        observer=observer,
+        sigma_A=sigma_A,
+        prefilter=prefilter,
+        averaging=averaging,
+        data=data,
+        truth_A=truth_A,
+        truth_B=truth_B,
+        simulation=simulation,
+        source=source,
+    )

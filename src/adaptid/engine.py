@@ -1,0 +1,503 @@
+r"""The adaptive observer: one engine for Section II (p = n) and Section III (p < n).
+
+Observer, Eq. (17) (Eq. (2) is its case p = n, C = I, L = A_H - A_bar):
+
+    x^' = A_bar x^ + B_bar u + A^_0 y^_f + B^_0 u + L (C x^ - y^_f) - u2
+        = A_H x^ + (A^_0 - L) y^_f + (B_bar + B^_0) u - u2,     A_H = A_bar + L C.
+
+Adaptation, Eq. (4) / Eq. (21), as one law for the unknown entries theta
+(gains.py):
+
+    theta' = Proj_K(theta, g),   g_k = (P e)_{i_k} phi_{j_k},   phi = [s; u],
+
+Sign convention (NOTES §1): the error signal is *measurement minus estimate*,
+
+    e = s - C x^      (Section II: e^ = x^_f - x^; Section III: y~ = y - y^),
+
+the only sign for which "uncnty. term 1" cancels "adap. term 1" in Eq. (9)
+and Eq. (24). s is the filtered measurement y^_f for Section II (Eq. 4) and
+the measurement y for Section III (Eq. 21) as the paper writes them;
+``adaptation`` selects either, and adaptid uses y^_f for both by default
+(with noise, y in both e and phi biases the estimates, docs/theory.md).
+
+Pseudo-control (robust mode). With the observer's "- u2":
+
+    Section II:  u2 = -(sigma*/2) P^-1 e^          (below Eq. 12),
+    Section III: u2 = -sigma~* P~^-1 C^T y~        (below Eq. 27),
+                 sigma~* = sigma_bar_P~ (||A^_0 - L|| + 2), recomputed each
+                 evaluation with the Frobenius norm (an upper bound of the
+                 2-norm, so the bound of Eq. 27 still holds).
+
+Both pull x^ towards the measurement. Noise-free special case (Sec. II-G):
+u2 = 0 and x^_f = the measurement.
+
+Projection (Definition 3.9 with the correction of NOTES §6, in the metric of
+K so that Property 3.10 holds for any SPD gain): with theta the deviation of
+the unknown entries from their initial values,
+G(theta) = (theta^T theta - theta_max^2) / epsilon,
+
+    Proj_K(theta, g) = K g - K theta (theta^T K g) G / (theta^T K theta)
+                       if G >= 0 and theta^T K g > 0,   else K g,
+
+which keeps theta^T theta <= theta_max^2 + epsilon.
+
+Between samples the ODE is integrated with classical RK4, the measurements
+and u linear between samples (default), or with forward Euler holding them
+at the sample (for comparison, NOTES §2). Sample times may be non-uniform.
+
+The streaming :class:`Observer` is the primitive; :meth:`Observer.run` is a
+loop over the same step and returns an :class:`ObserverResult`.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .design import Design
+from .errors import DataError, DesignError
+from .model import ModelStructure
+from .prefilter import CausalButterworth
+
+U2_MODES = ("off", "constant", "adaptive")
+INTEGRATORS = ("rk4", "euler")
+ADAPTATION_SIGNALS = ("filtered", "measured")
+
+
+@dataclass(frozen=True, eq=False)
+class EngineSpec:
+    """Every constant the per-sample work needs (what a compiled core receives).
+
+    Shapes: A_H (n, n); L (n, p); B_bar (n, m); P (p, p); P_tilde (n, n);
+    G_u2 = P~^-1 C^T (n, p); K (q, q); row, reg (q,) index arrays; x0_hat (n,).
+    """
+
+    model: ModelStructure
+    A_H: np.ndarray
+    L: np.ndarray
+    B_bar: np.ndarray
+    P: np.ndarray
+    P_tilde: np.ndarray
+    G_u2: np.ndarray
+    K: np.ndarray
+    u2: str  # "off" | "constant" | "adaptive"
+    kappa: float  # constant: sigma*/2; adaptive: sigma_bar_P~ (factor of ||A^_0 - L|| + 2)
+    adaptation: str  # "filtered" | "measured"
+    integrator: str  # "rk4" | "euler"
+    projection: bool
+    theta_max: float
+    epsilon: float
+    x0_hat: np.ndarray
+    theta0: np.ndarray = field(init=False)
+    row: np.ndarray = field(init=False)
+    reg: np.ndarray = field(init=False)
+    flat_M: np.ndarray = field(init=False)  # index of A-entries of theta in vec(M), M = A^_0 - L (n x p)
+    flat_B: np.ndarray = field(init=False)  # index of B-entries of theta in vec(B^) (n x m)
+
+    def __post_init__(self) -> None:
+        mdl = self.model
+        if self.u2 not in U2_MODES:
+            raise DesignError(f"u2 mode must be one of {U2_MODES}, got {self.u2!r}")
+        if self.integrator not in INTEGRATORS:
+            raise DesignError(f'observer.integrator must be "rk4" or "euler", got {self.integrator!r}')
+        if self.adaptation not in ADAPTATION_SIGNALS:
+            raise DesignError(f'observer.adaptation_signal must be "filtered" or "measured", got {self.adaptation!r}')
+        if self.projection:
+            if not (np.isfinite(self.theta_max) and self.theta_max > 0):
+                raise DesignError(f"observer.projection.theta_max must be > 0, got {self.theta_max}")
+            if not (np.isfinite(self.epsilon) and self.epsilon > 0):
+                raise DesignError(f"observer.projection.epsilon must be > 0, got {self.epsilon}")
+        x0 = np.asarray(self.x0_hat, dtype=float)
+        if x0.shape != (mdl.n,) or not np.all(np.isfinite(x0)):
+            raise DesignError(f"observer.x0_hat must be {mdl.n} finite numbers")
+        object.__setattr__(self, "x0_hat", x0)
+        rows = [i for i, _ in mdl.index_A] + [i for i, _ in mdl.index_B]
+        regs = [j for _, j in mdl.index_A] + [mdl.p + j for _, j in mdl.index_B]
+        object.__setattr__(self, "row", np.array(rows, dtype=np.intp))
+        object.__setattr__(self, "reg", np.array(regs, dtype=np.intp))
+        object.__setattr__(self, "flat_M", np.array([i * mdl.p + j for i, j in mdl.index_A], dtype=np.intp))
+        object.__setattr__(self, "flat_B", np.array([i * mdl.m + j for i, j in mdl.index_B], dtype=np.intp))
+        object.__setattr__(self, "theta0", mdl.theta_of(mdl.A, mdl.B))
+
+    @classmethod
+    def from_design(
+        cls,
+        d: Design,
+        K: np.ndarray,
+        *,
+        robust: bool,
+        integrator: str = "rk4",
+        adaptation: str | None = None,
+        projection: tuple[float, float] | None = None,
+        x0_hat: np.ndarray | None = None,
+    ) -> "EngineSpec":
+        """Build the engine constants from a :class:`Design` and the gain K.
+
+        ``robust`` turns the pseudo-control u2 on; for p = n it needs
+        ``d.sigma_star`` (model.sigma_A given). ``adaptation`` is the signal s
+        of the adaptation law: "filtered" (y^_f, default) or "measured" (y).
+        ``projection`` is (theta_max, epsilon) or None.
+        """
+        mdl = d.model
+        if robust:
+            if mdl.full_state:
+                if d.sigma_star is None:
+                    raise DesignError("observer.robust = true with p = n needs model.sigma_A (Assumption 2.2)")
+                u2, kappa = "constant", 0.5 * d.sigma_star
+            else:
+                u2, kappa = "adaptive", d.sigma_P
+        else:
+            u2, kappa = "off", 0.0
+        C = mdl.C
+        G_u2 = np.linalg.solve(d.P_tilde, C.T)
+        if adaptation is None:
+            adaptation = "filtered"
+        th, ep = projection if projection is not None else (np.inf, np.inf)
+        return cls(
+            model=mdl,
+            A_H=np.array(d.A_H),
+            L=np.array(d.L),
+            B_bar=np.array(d.B_bar),
+            P=np.array(d.P),
+            P_tilde=np.array(d.P_tilde),
+            G_u2=G_u2,
+            K=np.array(K),
+            u2=u2,
+            kappa=float(kappa),
+            adaptation=adaptation,
+            integrator=integrator,
+            projection=projection is not None,
+            theta_max=float(th),
+            epsilon=float(ep),
+            x0_hat=np.zeros(mdl.n) if x0_hat is None else np.asarray(x0_hat, dtype=float),
+        )
+
+
+# ---------------------------------------------------------------------------
+# Per-sample work. The names mirror a compiled core: derivative, projection,
+# step_rk4, step_euler.
+# ---------------------------------------------------------------------------
+
+
+def estimate_matrices(spec: EngineSpec, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """M = A^_0 - L (n, p) and B^ = B_bar + B^_0 (n, m) for the deviation theta."""
+    mdl = spec.model
+    qa = mdl.q_A
+    M = -spec.L.ravel()
+    M[spec.flat_M] += theta[:qa]
+    Bh = spec.B_bar.ravel().copy()
+    Bh[spec.flat_B] += theta[qa:]
+    return M.reshape(mdl.n, mdl.p), Bh.reshape(mdl.n, mdl.m)
+
+
+def projection(spec: EngineSpec, theta: np.ndarray, Kg: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Proj_K(theta, g) of Definition 3.9 (NOTES §6), given Kg = K g."""
+    G = (theta @ theta - spec.theta_max**2) / spec.epsilon
+    if G >= 0.0:
+        c = theta @ Kg  # proportional to grad G^T K g (K symmetric)
+        if c > 0.0:
+            Kth = spec.K @ theta
+            return Kg - Kth * (c * G / (theta @ Kth)), True
+    return Kg, False
+
+
+def derivative(
+    spec: EngineSpec,
+    x_hat: np.ndarray,
+    theta: np.ndarray,
+    s_f: np.ndarray,
+    s_a: np.ndarray,
+    u: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Right-hand side of Eq. (17)/(2) and Eq. (21)/(4).
+
+    s_f: filtered measurement y^_f (p,) entering the observer; s_a: signal of
+    the adaptation law (p,), y^_f or y; u: input (m,). Returns
+    (x^', theta', projection active).
+    """
+    p = spec.model.p
+    M, Bh = estimate_matrices(spec, theta)
+    e = s_a - x_hat[:p]  # NOTES §1: measurement minus estimate
+    dx = spec.A_H @ x_hat + M @ s_f + Bh @ u
+    if spec.u2 == "constant":  # -u2 = +(sigma*/2) P^-1 e^  (below Eq. 12)
+        dx = dx + spec.kappa * (spec.G_u2 @ e)
+    elif spec.u2 == "adaptive":  # -u2 = +sigma~* P~^-1 C^T y~  (below Eq. 27)
+        sigma_tilde = spec.kappa * (np.sqrt(np.sum(M * M)) + 2.0)
+        dx = dx + sigma_tilde * (spec.G_u2 @ e)
+    Pe = spec.P @ e
+    phi = np.concatenate((s_a, u))
+    g = Pe[spec.row] * phi[spec.reg]  # Eq. (4) / (21): P e phi^T at the unknown entries
+    Kg = spec.K @ g
+    if spec.projection:
+        dtheta, active = projection(spec, theta, Kg)
+    else:
+        dtheta, active = Kg, False
+    return dx, dtheta, active
+
+
+def step_rk4(spec, x_hat, theta, h, sa, sb):
+    """Classical RK4 over one interval of length h; sa, sb = (s_f, s_a, u) at its ends,
+    linear in between (the midpoint value is their mean)."""
+    sm = tuple(0.5 * (a + b) for a, b in zip(sa, sb))
+    k1x, k1t, a1 = derivative(spec, x_hat, theta, *sa)
+    k2x, k2t, a2 = derivative(spec, x_hat + 0.5 * h * k1x, theta + 0.5 * h * k1t, *sm)
+    k3x, k3t, a3 = derivative(spec, x_hat + 0.5 * h * k2x, theta + 0.5 * h * k2t, *sm)
+    k4x, k4t, a4 = derivative(spec, x_hat + h * k3x, theta + h * k3t, *sb)
+    x_new = x_hat + (h / 6.0) * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+    t_new = theta + (h / 6.0) * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
+    return x_new, t_new, (a1 or a2 or a3 or a4)
+
+
+def step_euler(spec, x_hat, theta, h, sa, sb):
+    """Forward Euler over one interval, the signals held at the first sample."""
+    dx, dt, active = derivative(spec, x_hat, theta, *sa)
+    return x_hat + h * dx, theta + h * dt, active
+
+
+_STEPPERS = {"rk4": step_rk4, "euler": step_euler}
+
+
+# ---------------------------------------------------------------------------
+# Streaming API and batch run
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class StepOutput:
+    """Estimates at one sample time."""
+
+    t: float
+    x_hat: np.ndarray  # (n,)
+    A_hat: np.ndarray  # (n, n) known entries filled in
+    B_hat: np.ndarray  # (n, m)
+    error: np.ndarray  # (p,) e = s - C x^ (NOTES §1)
+    projection_active: bool  # during the interval that ended at t
+
+
+@dataclass(frozen=True, eq=False)
+class ObserverState:
+    """Everything an :class:`Observer` needs to resume exactly where it was."""
+
+    t: float | None
+    x_hat: np.ndarray
+    theta: np.ndarray  # deviation from the initial values
+    last: tuple[np.ndarray, np.ndarray, np.ndarray] | None  # (s_f, s_a, u) at t
+    prefilter: dict | None
+
+
+@dataclass(frozen=True, eq=False)
+class Truth:
+    """Known true parameters (and optionally states) to evaluate V(t) of Eq. (8)/(23)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    x: np.ndarray | None = None  # (N, n) true states at the sample times
+
+
+@dataclass(frozen=True, eq=False)
+class ObserverResult:
+    """Batch result of :meth:`Observer.run`; all arrays are indexed by sample.
+
+    theta holds the unknown entries (absolute values, in model.parameter_names()
+    order); A_hat and B_hat are the full matrices with the known entries filled in.
+    """
+
+    model: ModelStructure
+    t: np.ndarray  # (N,)
+    x_hat: np.ndarray  # (N, n)
+    theta: np.ndarray  # (N, q)
+    error: np.ndarray  # (N, p) e = s - C x^
+    projection_active: np.ndarray  # (N,) bool, during the interval ending at the sample
+    V: np.ndarray | None  # (N,) Lyapunov function Eq. (8) / (23), when the truth is known
+
+    @property
+    def A_hat(self) -> np.ndarray:
+        """(N, n, n) estimate of A over time."""
+        mdl = self.model
+        A = np.broadcast_to(mdl.A, (len(self.t), mdl.n, mdl.n)).copy()
+        for k, (i, j) in enumerate(mdl.index_A):
+            A[:, i, j] = self.theta[:, k]
+        return A
+
+    @property
+    def B_hat(self) -> np.ndarray:
+        """(N, n, m) estimate of B over time."""
+        mdl = self.model
+        B = np.broadcast_to(mdl.B, (len(self.t), mdl.n, mdl.m)).copy()
+        for k, (i, j) in enumerate(mdl.index_B):
+            B[:, i, j] = self.theta[:, mdl.q_A + k]
+        return B
+
+    @property
+    def samples(self) -> int:
+        return len(self.t)
+
+
+class Observer:
+    """Streaming adaptive observer.
+
+    >>> obs = Observer(spec)                      # doctest: +SKIP
+    >>> out = obs.step(t, y, u)                   # one sample -> StepOutput
+    >>> snapshot = obs.copy()                     # independent copy of the state
+
+    ``step(t, y, u, y_f=None)``: y is the measurement of the first p states,
+    u the input; y_f the recorded estimate y^_f of that sample. When y_f is
+    None the observer's own causal prefilter makes it (or y_f = y without one).
+    The first sample after :meth:`reset` only starts the observer at x^_0.
+    """
+
+    def __init__(self, spec: EngineSpec, prefilter: CausalButterworth | None = None) -> None:
+        self.spec = spec
+        self._prefilter = prefilter
+        self._step = _STEPPERS[spec.integrator]
+        self.reset()
+
+    # -- state -------------------------------------------------------------
+    def reset(self) -> None:
+        """Back to t = none, x^ = x^_0, estimates at their initial values."""
+        self._t: float | None = None
+        self._x = self.spec.x0_hat.copy()
+        self._theta = np.zeros(self.spec.model.q)
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        if self._prefilter is not None:
+            self._prefilter.reset()
+
+    def copy(self) -> "Observer":
+        """An independent observer in the same state."""
+        return copy.deepcopy(self)
+
+    def get_state(self) -> ObserverState:
+        return ObserverState(
+            t=self._t,
+            x_hat=self._x.copy(),
+            theta=self._theta.copy(),
+            last=None if self._last is None else tuple(a.copy() for a in self._last),
+            prefilter=None if self._prefilter is None else self._prefilter.get_state(),
+        )
+
+    def set_state(self, state: ObserverState) -> None:
+        self._t = state.t
+        self._x = np.array(state.x_hat, dtype=float)
+        self._theta = np.array(state.theta, dtype=float)
+        self._last = None if state.last is None else tuple(np.array(a, dtype=float) for a in state.last)
+        if self._prefilter is not None and state.prefilter is not None:
+            self._prefilter.set_state(state.prefilter)
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Current unknown entries (absolute values)."""
+        return self.spec.theta0 + self._theta
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        return self._x.copy()
+
+    # -- one sample ----------------------------------------------------------
+    def _advance(self, t: float, y: np.ndarray, u: np.ndarray, y_f: np.ndarray | None) -> bool:
+        if y_f is None:
+            y_f = self._prefilter.step(t, y) if self._prefilter is not None else y
+        s_a = y_f if self.spec.adaptation == "filtered" else y
+        sample = (y_f, s_a, u)
+        active = False
+        if self._t is not None:
+            h = t - self._t
+            if not h > 0.0:
+                raise DataError(f"sample times must increase: t = {t!r} after {self._t!r}")
+            self._x, self._theta, active = self._step(self.spec, self._x, self._theta, h, self._last, sample)
+        self._t = t
+        self._last = sample
+        return active
+
+    def step(self, t: float, y, u, y_f=None) -> StepOutput:
+        """Feed one sample; returns the estimates at time t."""
+        mdl = self.spec.model
+        y = _vector("y", y, mdl.p)
+        u = _vector("u", u, mdl.m)
+        if y_f is not None:
+            y_f = _vector("y_f", y_f, mdl.p)
+        t = float(t)
+        if not np.isfinite(t):
+            raise DataError(f"sample time is not finite: {t!r}")
+        active = self._advance(t, y, u, y_f)
+        A, B = mdl.matrices_of(self.theta)
+        s_a = self._last[1]
+        return StepOutput(t, self._x.copy(), A, B, s_a - self._x[: mdl.p], active)
+
+    # -- whole record ----------------------------------------------------------
+    def run(self, t, y, u, y_f=None, truth: Truth | None = None) -> ObserverResult:
+        """Reset, then feed a whole record sample by sample (the same step).
+
+        t (N,), y (N, p), u (N, m), optional y_f (N, p). With ``truth`` the
+        Lyapunov function V(t) is evaluated.
+        """
+        mdl = self.spec.model
+        t = np.asarray(t, dtype=float)
+        y = _record("y", y, len(t), mdl.p)
+        u = _record("u", u, len(t), mdl.m)
+        if y_f is not None:
+            y_f = _record("y_f", y_f, len(t), mdl.p)
+        if t.ndim != 1 or len(t) < 2:
+            raise DataError(f"a record needs at least 2 samples, got {t.size}")
+        if not np.all(np.isfinite(t)):
+            raise DataError("sample times contain a value that is not finite")
+        if not np.all(np.diff(t) > 0):
+            k = int(np.argmax(~(np.diff(t) > 0)))
+            raise DataError(f"sample times must increase: sample {k + 2} (t = {t[k + 1]!r}) follows t = {t[k]!r}")
+        self.reset()
+        N = len(t)
+        xs = np.empty((N, mdl.n))
+        ths = np.empty((N, mdl.q))
+        errs = np.empty((N, mdl.p))
+        act = np.zeros(N, dtype=bool)
+        for k in range(N):
+            act[k] = self._advance(float(t[k]), y[k], u[k], None if y_f is None else y_f[k])
+            xs[k] = self._x
+            ths[k] = self._theta
+            errs[k] = self._last[1] - self._x[: mdl.p]
+        V = None if truth is None else lyapunov(self.spec, t, xs, ths, errs, truth)
+        return ObserverResult(mdl, t, xs, self.spec.theta0 + ths, errs, act, V)
+
+
+def lyapunov(spec: EngineSpec, t, x_hat, theta_dev, error, truth: Truth) -> np.ndarray | None:
+    """V(t) of Eq. (8) (p = n) or Eq. (23) (p < n), with the parameter term in
+    the metric of K: V = e^T P e + theta~^T K^-1 theta~, theta~ = theta* - theta.
+
+    Eq. (23) needs the full state error x - x^, so for p < n it is returned only
+    when truth.x is given.
+    """
+    mdl = spec.model
+    theta_star = mdl.theta_of(truth.A, truth.B) - spec.theta0
+    dth = theta_star[None, :] - theta_dev
+    Kinv_dth = np.linalg.solve(spec.K, dth.T).T
+    par = np.einsum("ij,ij->i", dth, Kinv_dth)
+    if mdl.full_state:
+        st = np.einsum("ij,jk,ik->i", error, spec.P, error)
+    else:
+        if truth.x is None:
+            return None
+        e = np.asarray(truth.x, dtype=float) - x_hat
+        st = np.einsum("ij,jk,ik->i", e, spec.P_tilde, e)
+    return st + par
+
+
+def _vector(name: str, v, size: int) -> np.ndarray:
+    arr = np.asarray(v, dtype=float).reshape(-1)
+    if arr.shape != (size,):
+        raise DataError(f"{name} must have {size} entries, got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise DataError(f"{name} contains a value that is not finite")
+    return arr
+
+
+def _record(name: str, v, N: int, size: int) -> np.ndarray:
+    arr = np.asarray(v, dtype=float)
+    if arr.ndim == 1 and size == 1:
+        arr = arr[:, None]
+    if arr.shape != (N, size):
+        raise DataError(f"{name} must have shape ({N}, {size}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        k = int(np.argmax(~np.all(np.isfinite(arr), axis=1)))
+        raise DataError(f"{name} contains a value that is not finite at sample {k + 1}")
+    return arr

@@ -1,0 +1,25 @@
+"""Exception types.
+
+Every problem with user input (configuration, data, design) raises an
+:class:`AdaptidError` subclass whose message is one line that names the
+problem and where it is. The command-line tool prints that line and exits
+with status 2; it never shows a traceback for these.
+"""
+
+from __future__ import annotations
+
+
+class AdaptidError(ValueError):
+    """Base class of all errors caused by user input."""
+
+
+class ConfigError(AdaptidError):
+    """A configuration file or configuration value is invalid."""
+
+
+class DataError(AdaptidError):
+    """A recording (CSV file or arrays) is invalid."""
+
+
+class DesignError(AdaptidError):
+    """The observer design violates a condition of the paper that it needs."""

@@ -1,0 +1,163 @@
+"""The fit pipeline: configuration + recording -> design -> observer -> estimates.
+
+1. the recorded estimate x^_f = prefilter(y) (Assumption 2.3 / 3.6);
+2. the design (P, checks) of Section II or III;
+3. the gain K (gains.py), with the Gram matrix of the regressor when
+   regressor_gain = "whiten";
+4. the observer run over the record (engine.py);
+5. the final estimates and their time averages over the trailing window.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import prefilter as pf
+from .config import Config
+from .data import Recording
+from .design import Design, design
+from .engine import EngineSpec, Observer, ObserverResult, Truth
+from .errors import ConfigError
+from .gains import gain_matrix, gram_matrix, whitening_condition
+
+
+@dataclass(frozen=True, eq=False)
+class FitResult:
+    """Everything a fit produced."""
+
+    config: Config
+    recording: Recording
+    design: Design
+    spec: EngineSpec
+    result: ObserverResult
+    y_f: np.ndarray  # (N, p) recorded estimate used by the observer
+    gram: np.ndarray  # (p+m, p+m) Gram matrix of the regressor [s; u]
+    average_from: float  # start time of the averaging window
+    A_hat: np.ndarray  # (n, n) final
+    B_hat: np.ndarray  # (n, m) final
+    A_hat_avg: np.ndarray  # (n, n) time-averaged over the trailing window
+    B_hat_avg: np.ndarray  # (n, m)
+
+    @property
+    def samples(self) -> int:
+        return self.result.samples
+
+    @property
+    def duration(self) -> float:
+        return float(self.result.t[-1] - self.result.t[0])
+
+    @property
+    def regressor_condition(self) -> float:
+        """kappa = lambda_max / lambda_min of the regressor's Gram matrix (NOTES §5)."""
+        return whitening_condition(self.gram)
+
+    def errors(self) -> dict[str, float] | None:
+        """Max abs error of the final and averaged estimates of the unknown entries, when the truth is known."""
+        cfg = self.config
+        if not cfg.has_truth:
+            return None
+        mdl = cfg.model
+        th = mdl.theta_of(cfg.truth_A, cfg.truth_B)
+        fin = mdl.theta_of(self.A_hat, self.B_hat)
+        avg = mdl.theta_of(self.A_hat_avg, self.B_hat_avg)
+        return {"final": float(np.abs(fin - th).max()), "average": float(np.abs(avg - th).max())}
+
+
+def make_design(config: Config) -> Design:
+    """The design of the configured observer (no data needed)."""
+    ob = config.observer
+    return design(
+        config.model,
+        Q=ob.Q,
+        A_H=ob.A_H,
+        L1=ob.L1,
+        sigma_A=config.sigma_A,
+        coupling=ob.coupling,
+        A_true=config.truth_A,
+    )
+
+
+def adaptation_signal(config: Config) -> str:
+    """The signal s of the adaptation law: "filtered" (y^_f, Eq. 4) unless configured.
+
+    Eq. (21) writes the true output y for p < n; only the noisy measurement is
+    available, and using it in both the error and the regressor biases the
+    estimates by the noise variance (docs/theory.md). "measured" gives the
+    literal form.
+    """
+    return config.observer.adaptation_signal or "filtered"
+
+
+def make_spec(config: Config, d: Design, gram: np.ndarray | None = None) -> EngineSpec:
+    """Engine constants for the configuration; ``gram`` is needed for whitening."""
+    ob = config.observer
+    K = gain_matrix(config.model, ob.gamma_A, ob.gamma_B, ob.regressor_gain, gram)
+    return EngineSpec.from_design(
+        d,
+        K,
+        robust=ob.robust,
+        integrator=ob.integrator,
+        adaptation=adaptation_signal(config),
+        projection=ob.projection,
+        x0_hat=ob.x0_hat,
+    )
+
+
+def make_observer(config: Config, gram: np.ndarray | None = None) -> Observer:
+    """A streaming observer; the prefilter must be causal ("none" or "causal-butterworth")."""
+    spec = make_spec(config, make_design(config), gram)
+    pre = config.prefilter
+    if not pre.causal:
+        raise ConfigError(f"prefilter.method = {pre.method!r} needs the whole record; a stream needs \"none\" or \"causal-butterworth\"")
+    filt = None
+    if pre.method == "causal-butterworth":
+        filt = pf.CausalButterworth(pre.order, float(pre.cutoff_hz), config.model.p)
+    return Observer(spec, filt)
+
+
+def fit(config: Config, rec: Recording, x_true: np.ndarray | None = None) -> FitResult:
+    """Run the configured observer over a recording.
+
+    ``x_true`` (N, n), when known (simulation), lets V(t) of Eq. (23) be
+    evaluated for p < n.
+    """
+    mdl = config.model
+    if rec.u.shape[1] != mdl.m or rec.y.shape[1] != mdl.p:
+        raise ConfigError(
+            f"the recording has {rec.u.shape[1]} inputs and {rec.y.shape[1]} outputs; the model needs m = {mdl.m}, p = {mdl.p}"
+        )
+    d = make_design(config)
+    y_f = pf.apply(config.prefilter, rec.t, rec.y)
+    s = y_f if adaptation_signal(config) == "filtered" else rec.y
+    gram = gram_matrix(rec.t, np.hstack([s, rec.u]))
+    spec = make_spec(config, d, gram)
+    truth = Truth(config.truth_A, config.truth_B, x_true) if config.has_truth else None
+    res = Observer(spec).run(rec.t, rec.y, rec.u, y_f=y_f, truth=truth)
+    mask = config.averaging.mask(rec.t)
+    th_avg = _time_average(rec.t[mask], res.theta[mask])
+    A_avg, B_avg = mdl.matrices_of(th_avg)
+    A_fin, B_fin = mdl.matrices_of(res.theta[-1])
+    return FitResult(
+        config=config,
+        recording=rec,
+        design=d,
+        spec=spec,
+        result=res,
+        y_f=y_f,
+        gram=gram,
+        average_from=float(rec.t[mask][0]),
+        A_hat=A_fin,
+        B_hat=B_fin,
+        A_hat_avg=A_avg,
+        B_hat_avg=B_avg,
+    )
+
+
+def _time_average(t: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Trapezoidal time average of v (N, q) over t (N,)."""
+    if len(t) < 2:
+        return v[-1].copy()
+    dt = np.diff(t)
+    return 0.5 * ((v[1:] + v[:-1]) * dt[:, None]).sum(axis=0) / (t[-1] - t[0])

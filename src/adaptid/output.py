@@ -1,0 +1,168 @@
+"""Writing results: estimates.json, trajectories.csv, all or nothing.
+
+Files are written into a temporary folder beside the target and moved into
+place only when every file is complete, estimates.json last; a failure part
+way leaves no new file in the output folder.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .design import Design
+from .errors import AdaptidError
+from .fit import FitResult
+
+
+class OutputDir:
+    """Context manager: ``with OutputDir(path) as tmp: write files into tmp``."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.tmp: Path | None = None
+
+    def __enter__(self) -> Path:
+        p = self.path
+        if p.exists() and not p.is_dir():
+            raise AdaptidError(f"{p}: exists and is not a directory")
+        try:
+            p.mkdir(parents=True, exist_ok=True)
+            self.tmp = Path(tempfile.mkdtemp(prefix=".adaptid-tmp-", dir=p))
+        except OSError as e:
+            raise AdaptidError(f"{p}: cannot write the output folder ({e.strerror})") from None
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        assert self.tmp is not None
+        try:
+            if exc_type is None:
+                names = sorted(f.relative_to(self.tmp) for f in self.tmp.rglob("*") if f.is_file())
+                # estimates.json is the mark of a complete result: move it last
+                names.sort(key=lambda n: n.name == "estimates.json")
+                for name in names:
+                    dest = self.path / name
+                    dest.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(self.tmp / name, dest)
+        finally:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+        return False
+
+
+def to_jsonable(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return to_jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if np.isfinite(v) else str(v)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.bool_,)):
+        return bool(x)
+    if isinstance(x, dict):
+        return {str(k): to_jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [to_jsonable(v) for v in x]
+    return x
+
+
+def design_dict(d: Design) -> dict:
+    """The design as plain data (for estimates.json)."""
+    out = {
+        "section": "II (all states measured)" if d.model.full_state else "III (first p states measured)",
+        "A_H": d.A_H,
+        "L": d.L,
+        "Q": d.Q,
+        "P": d.P_tilde,
+        "P_reduced": d.P,
+        "sigma_P": d.sigma_P,
+        "sigma_A": d.sigma_A,
+        "sigma_star": d.sigma_star,
+        "sigma_tilde_star": d.sigma_tilde_star,
+        "coupling": d.coupling,
+        "conditions": [
+            {"name": c.name, "holds": c.holds, "required": c.required, "detail": c.detail} for c in d.conditions
+        ],
+    }
+    if not d.model.full_state:
+        out["A_bar"] = d.A_bar
+        out["B_bar"] = d.B_bar
+    return out
+
+
+def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
+    """Contents of estimates.json for a fit."""
+    mdl = fr.config.model
+    names = mdl.parameter_names()
+    th_fin = mdl.theta_of(fr.A_hat, fr.B_hat)
+    th_avg = mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg)
+    out: dict[str, Any] = {
+        "adaptid_version": __version__,
+        "complete": True,
+        "config": fr.config.source,
+        "samples": fr.samples,
+        "duration": fr.duration,
+        "model": {"n": mdl.n, "m": mdl.m, "p": mdl.p, "unknowns": names},
+        "A_hat": fr.A_hat,
+        "B_hat": fr.B_hat,
+        "A_hat_avg": fr.A_hat_avg,
+        "B_hat_avg": fr.B_hat_avg,
+        "average_from": fr.average_from,
+        "parameters": {n: {"final": f, "average": a} for n, f, a in zip(names, th_fin, th_avg)},
+        "design": design_dict(fr.design),
+        "regressor": {"gram_condition": fr.regressor_condition, "signal": fr.spec.adaptation},
+        "observer": {
+            "integrator": fr.spec.integrator,
+            "u2": fr.spec.u2,
+            "projection": None if not fr.spec.projection else {"theta_max": fr.spec.theta_max, "epsilon": fr.spec.epsilon},
+            "projection_active_fraction": float(np.mean(fr.result.projection_active)),
+            "prefilter": fr.config.prefilter.method,
+        },
+    }
+    err = fr.errors()
+    if err is not None:
+        out["truth"] = {"A": fr.config.truth_A, "B": fr.config.truth_B, "max_abs_error": err}
+    if extra:
+        out.update(extra)
+    return to_jsonable(out)
+
+
+def write_json(path: Path, data: dict) -> None:
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(data, f, indent=2)
+        f.write("\n")
+
+
+def trajectory_table(fr: FitResult, x_true: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
+    """Header and columns of trajectories.csv."""
+    mdl = fr.config.model
+    r = fr.result
+    cols = [r.t[:, None]]
+    header = ["t"]
+    if x_true is not None:
+        header += [f"x{i + 1}" for i in range(mdl.n)]
+        cols.append(x_true)
+    header += [f"y{i + 1}" for i in range(mdl.p)] + [f"y_f{i + 1}" for i in range(mdl.p)]
+    cols += [fr.recording.y, fr.y_f]
+    header += [f"x_hat{i + 1}" for i in range(mdl.n)]
+    cols.append(r.x_hat)
+    header += [f"{n}_hat".replace("[", "").replace("]", "").replace(",", "_") for n in mdl.parameter_names()]
+    cols.append(r.theta)
+    header += [f"error{i + 1}" for i in range(mdl.p)]
+    cols.append(r.error)
+    header.append("projection_active")
+    cols.append(r.projection_active[:, None].astype(float))
+    if r.V is not None:
+        header.append("V")
+        cols.append(r.V[:, None])
+    return header, np.hstack(cols)
+
+
+__all__ = ["OutputDir", "design_dict", "estimates_dict", "trajectory_table", "write_json", "to_jsonable"]

@@ -1,0 +1,99 @@
+"""Figures (matplotlib imported lazily, non-interactive backend).
+
+* :func:`plot_states`: in the manner of the paper's Fig. 1 and Fig. 2: one
+  subplot per state with the true (or measured) state solid and the estimate
+  dotted, and a last subplot with the estimation errors.
+* :func:`plot_parameters`: the estimated unknown entries over time, with the
+  true values drawn when known and the averaging window shaded.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_states(
+    path: Path,
+    t: np.ndarray,
+    x_hat: np.ndarray,
+    reference: np.ndarray,
+    *,
+    reference_label: str = "true",
+    title: str = "",
+) -> None:
+    """States (reference solid, estimate dotted) and their errors, like Fig. 1 / Fig. 2.
+
+    reference (N, k) are the true states (k = n) or the measured ones (k = p).
+    """
+    plt = _plt()
+    k = reference.shape[1]
+    fig, axes = plt.subplots(k + 1, 1, figsize=(8, 2.2 * (k + 1)), sharex=True)
+    for i in range(k):
+        ax = axes[i]
+        ax.plot(t, reference[:, i], "-", lw=1.0, label=f"{reference_label} $x_{i + 1}$")
+        ax.plot(t, x_hat[:, i], ":", lw=1.4, label=f"estimate $\\hat x_{i + 1}$")
+        ax.set_ylabel(f"$x_{i + 1}$")
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    ax = axes[-1]
+    for i in range(k):
+        ax.plot(t, reference[:, i] - x_hat[:, i], lw=0.8, label=f"$x_{i + 1} - \\hat x_{i + 1}$")
+    ax.set_ylabel("error")
+    ax.set_xlabel("t [s]")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    if title:
+        axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_parameters(
+    path: Path,
+    t: np.ndarray,
+    theta: np.ndarray,
+    names: list[str],
+    *,
+    truth: np.ndarray | None = None,
+    average_from: float | None = None,
+    title: str = "",
+) -> None:
+    """Estimated parameters over time; dashed lines at the true values."""
+    plt = _plt()
+    q = theta.shape[1]
+    cols = 2 if q > 1 else 1
+    rows = int(np.ceil(q / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(8, 2.0 * rows + 0.6), sharex=True, squeeze=False)
+    for k in range(rows * cols):
+        ax = axes[k // cols][k % cols]
+        if k >= q:
+            ax.axis("off")
+            continue
+        ax.plot(t, theta[:, k], lw=1.0, label="estimate")
+        if truth is not None:
+            ax.axhline(truth[k], color="k", ls="--", lw=1.0, label="true")
+        if average_from is not None:
+            ax.axvspan(average_from, t[-1], color="0.9", zorder=0)
+        ax.set_ylabel(names[k])
+        ax.grid(alpha=0.3)
+        if k == 0:
+            ax.legend(loc="upper right", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,160 @@
+"""The observer engine: truth recovery, integration, Lyapunov function, streaming."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import A_PAPER, B_PAPER, full_state_config, paper_simulation, partial_state_config
+
+from adaptid import DataError, Recording, Truth, fit, make_observer, parse_config
+from adaptid.design import design
+from adaptid.engine import EngineSpec, Observer
+from adaptid.gains import gain_matrix
+from adaptid.model import ModelStructure
+
+
+def paper_spec(integrator="rk4", robust=False):
+    mdl = ModelStructure(2, 1, 2, np.zeros((2, 2)), np.zeros((2, 1)), "all", "all")
+    d = design(mdl, Q=20.0, A_H=-10.0, sigma_A=4.5)
+    return EngineSpec.from_design(d, gain_matrix(mdl, 40.0, 1.0), robust=robust, integrator=integrator)
+
+
+def max_err(res, A=A_PAPER, B=B_PAPER):
+    return max(np.abs(res.A_hat[-1] - A).max(), np.abs(res.B_hat[-1] - B).max())
+
+
+def test_noise_free_truth_recovery_rk4(paper_noise_free):
+    """Sec. II-G on the paper's system, 50 Hz, 200 s: |error| <= 1e-3 with RK4."""
+    sim = paper_noise_free
+    res = Observer(paper_spec("rk4")).run(sim.t, sim.y, sim.u)
+    assert max_err(res) <= 1e-3
+    # the state estimate converges to the state (e -> 0)
+    assert np.abs(res.x_hat[-500:] - sim.x[-500:]).max() < 1e-3
+
+
+def test_euler_shows_its_bias(paper_noise_free):
+    """Forward Euler with the signals held at the sample is biased (NOTES §2)."""
+    sim = paper_noise_free
+    res = Observer(paper_spec("euler")).run(sim.t, sim.y, sim.u)
+    assert 0.05 < max_err(res) < 0.5
+    assert res.A_hat[-1, 0, 0] < -1.05  # A[1,1] drifts to about -1.11
+
+
+def test_lyapunov_non_increasing_noise_free(paper_noise_free):
+    """V(t) of Eq. (8) is non-increasing without noise, up to integration error."""
+    sim = paper_noise_free
+    res = Observer(paper_spec()).run(sim.t, sim.y, sim.u, truth=Truth(A_PAPER, B_PAPER))
+    V = res.V
+    assert V[0] == pytest.approx(26.0 + 22.0 / 40.0 + 5.0)  # e^T P e + tr(A~^T A~)/40 + tr(B~^T B~)/1
+    assert np.diff(V).max() <= 1e-6 * V[0]
+    assert V[-1] < 1e-5 * V[0]
+
+
+def test_lyapunov_partial_state_without_coupling_term():
+    """Eq. (23) is non-increasing when A_2 = 0 (then phi = 0 and the proof is exact)."""
+    A = np.array([[-1.0, 0.0], [-4.0, -2.0]])
+    from adaptid.signals import make_components
+    from adaptid.simulate import simulate
+
+    t = np.arange(0, 200.0 + 1e-9, 0.02)
+    comps = make_components([{"type": "sine", "omega": 1.0}, {"type": "sine", "omega": 5.0}], 1, 0, 200)
+    sim = simulate(A, B_PAPER, comps, t, [1.0, 5.0], p=1)
+    cfg = parse_config(partial_state_config(gamma_A=50.0, gamma_B=5.0) | {"truth": {"A": A.tolist(), "B": B_PAPER.tolist()}})
+    cfg = _with_model_A(cfg, [[0.0, 0.0], [-4.0, -2.0]])
+    fr = fit(cfg, Recording(sim.t, sim.u, sim.y), x_true=sim.x)
+    V = fr.result.V
+    assert V is not None
+    assert np.diff(V).max() <= 1e-6 * V[0]
+    assert abs(fr.A_hat[0, 0] + 1.0) < 1e-2 and abs(fr.B_hat[0, 0] - 1.0) < 1e-2
+
+
+def _with_model_A(cfg, A):
+    from dataclasses import replace
+
+    m = cfg.model
+    return replace(cfg, model=ModelStructure(m.n, m.m, m.p, np.array(A), m.B, m.unknown_A, m.unknown_B))
+
+
+def test_streaming_equals_batch_exactly():
+    sim = paper_simulation(duration=20.0, noise=0.1, seed=3)
+    spec = paper_spec(robust=True)
+    batch = Observer(spec).run(sim.t, sim.y, sim.u)
+    obs = Observer(spec)
+    xs, ths = [], []
+    for k in range(len(sim.t)):
+        out = obs.step(sim.t[k], sim.y[k], sim.u[k])
+        xs.append(out.x_hat)
+        ths.append(np.concatenate([out.A_hat.ravel(), out.B_hat.ravel()]))
+    np.testing.assert_array_equal(np.array(xs), batch.x_hat)
+    np.testing.assert_array_equal(np.array(ths), np.hstack([batch.A_hat.reshape(len(sim.t), -1), batch.B_hat.reshape(len(sim.t), -1)]))
+
+
+def test_copy_and_state_resume_identically():
+    sim = paper_simulation(duration=10.0, noise=0.1, seed=4)
+    cfg = parse_config(full_state_config() | {"prefilter": {"method": "causal-butterworth", "cutoff_hz": 2.0}})
+    obs = make_observer(cfg)
+    half = len(sim.t) // 2
+    for k in range(half):
+        obs.step(sim.t[k], sim.y[k], sim.u[k])
+    twin = obs.copy()
+    state = obs.get_state()
+    third = make_observer(cfg)
+    third.set_state(state)
+    outs = []
+    for o in (obs, twin, third):
+        for k in range(half, len(sim.t)):
+            last = o.step(sim.t[k], sim.y[k], sim.u[k])
+        outs.append(last)
+    for o in outs[1:]:
+        np.testing.assert_array_equal(o.x_hat, outs[0].x_hat)
+        np.testing.assert_array_equal(o.A_hat, outs[0].A_hat)
+
+
+def test_non_uniform_sample_times_recover_truth():
+    rng = np.random.default_rng(0)
+    dt = 0.02 * (0.5 + rng.random(10000))
+    t = np.concatenate([[0.0], np.cumsum(dt)])
+    t = t[t <= 200.0]
+    sim = paper_simulation(t=t)
+    res = Observer(paper_spec()).run(sim.t, sim.y, sim.u)
+    assert max_err(res) <= 2e-3
+
+
+def test_step_rejects_bad_samples():
+    obs = Observer(paper_spec())
+    obs.step(0.0, [1.0, 5.0], [0.0])
+    with pytest.raises(DataError, match="must increase"):
+        obs.step(0.0, [1.0, 5.0], [0.0])
+    with pytest.raises(DataError, match="y must have 2 entries"):
+        obs.step(0.1, [1.0], [0.0])
+    with pytest.raises(DataError, match="not finite"):
+        obs.step(0.1, [np.nan, 1.0], [0.0])
+
+
+def test_noisy_estimates_stay_bounded():
+    """With raw noisy measurements (sigma = 0.3, no prefilter) the errors stay
+    bounded (Sec. II-F): after the initial transient they do not grow."""
+    sim = paper_simulation(duration=400.0, noise=0.3, seed=11)
+    theta_star = np.array([-1.0, 1.0, -4.0, -2.0, 1.0, 2.0])
+    for robust in (True, False):
+        res = Observer(paper_spec(robust=robust)).run(sim.t, sim.y, sim.u)
+        assert np.all(np.isfinite(res.theta)) and np.all(np.isfinite(res.x_hat))
+        err = np.abs(res.theta - theta_star).max(axis=1)
+        windows = [err[(sim.t >= a) & (sim.t < a + 50.0)].max() for a in range(50, 400, 50)]
+        assert max(windows) < 12.0
+        assert windows[-1] <= 1.5 * windows[0]
+        xerr = np.abs(res.x_hat - sim.x).max(axis=1)
+        assert xerr[sim.t >= 50.0].max() < 2.0
+
+
+def test_partial_state_coupling_recovers_truth_noise_free():
+    """NOTES §4: with A_2 x^_2 kept in the observer the bias goes away."""
+    sim = paper_simulation(p=1)
+    cfg = parse_config(partial_state_config(gamma_A=100.0, gamma_B=10.0, coupling=True))
+    fr = fit(cfg, Recording(sim.t, sim.u, sim.y))
+    assert abs(fr.A_hat[0, 0] + 1.0) < 1e-4
+    assert abs(fr.B_hat[0, 0] - 1.0) < 1e-4
+    # and the paper's design leaves a bias (NOTES §4 table: -1.034, 1.048)
+    paper = fit(parse_config(partial_state_config(gamma_A=100.0, gamma_B=10.0)), Recording(sim.t, sim.u, sim.y))
+    assert paper.A_hat[0, 0] == pytest.approx(-1.034, abs=2e-3)
+    assert paper.B_hat[0, 0] == pytest.approx(1.048, abs=2e-3)
