@@ -188,6 +188,10 @@ def main(argv: list[str] | None = None) -> int:
     except AdaptidError as e:
         print(f"adaptid: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # a file-system problem not caught where the file was named
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"adaptid: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("adaptid: interrupted", file=sys.stderr)
         return 130

@@ -17,6 +17,7 @@ import numpy as np
 from .errors import AdaptidError, ConfigError
 from .model import ModelStructure
 from .prefilter import PrefilterSpec
+from .signals import make_components
 
 _SCHEMA: dict[str, set[str]] = {
     "": {"model", "observer", "prefilter", "averaging", "data", "truth", "simulation"},
@@ -194,12 +195,18 @@ class _Table:
         return v
 
     def numeric(self, key: str, default: Any = None) -> Any:
-        """A number, a list of numbers or a matrix (nested lists) of numbers."""
+        """A number, a list of numbers or a matrix (nested lists of equal length) of finite numbers."""
         if key not in self.data:
             return default
         v = self.data[key]
         if not _is_numeric(v):
             raise ConfigError(f"{self._key(key)} must be a number or a (nested) list of numbers, got {v!r}")
+        try:
+            arr = np.array(v, dtype=float)
+        except ValueError:
+            raise ConfigError(f"{self._key(key)} must be a number, a list or a matrix with rows of equal length") from None
+        if not np.all(np.isfinite(arr)):
+            raise ConfigError(f"{self._key(key)} contains a value that is not finite")
         return v
 
     def names(self, key: str) -> tuple[str, ...]:
@@ -403,6 +410,7 @@ def parse(data: dict, source: str = "<config>") -> Config:
             raise ConfigError("simulation.input must be an array of tables [[simulation.input]]")
         if not inputs:
             raise ConfigError("[simulation] needs at least one [[simulation.input]]")
+        make_components(inputs, m, 0.0, dur)  # checks every key of every input now
         if dur * rate > 5e7:
             raise ConfigError(f"simulation.duration * rate_hz = {dur * rate:.3g} samples is too many (at most 5e7)")
         simulation = SimulationSpec(

@@ -39,7 +39,10 @@ G(theta) = (theta^T theta - theta_max^2) / epsilon,
     Proj_K(theta, g) = K g - K theta (theta^T K g) G / (theta^T K theta)
                        if G >= 0 and theta^T K g > 0,   else K g,
 
-which keeps theta^T theta <= theta_max^2 + epsilon.
+which keeps theta^T theta <= theta_max^2 + epsilon in continuous time. A step
+of the sampled-data integration can still end outside when the adaptation is
+fast compared with the sample time; :func:`clip_to_set` then scales theta back
+onto the boundary (Euclidean projection onto the ball), and the result records it.
 
 Between samples the ODE is integrated with classical RK4, the measurements
 and u linear between samples (default), or with forward Euler holding them
@@ -256,6 +259,17 @@ def step_euler(spec, x_hat, theta, h, sa, sb):
     return x_hat + h * dx, theta + h * dt, active
 
 
+def clip_to_set(spec: EngineSpec, theta: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Sampled-data guard of the projection: if a step ended outside
+    theta^T theta <= theta_max^2 + epsilon (the set Proj keeps in continuous
+    time, G <= 1), scale theta back onto its boundary."""
+    lim = spec.theta_max**2 + spec.epsilon
+    r2 = theta @ theta
+    if r2 > lim:
+        return theta * np.sqrt(lim / r2), True
+    return theta, False
+
+
 _STEPPERS = {"rk4": step_rk4, "euler": step_euler}
 
 
@@ -274,6 +288,7 @@ class StepOutput:
     B_hat: np.ndarray  # (n, m)
     error: np.ndarray  # (p,) e = s - C x^ (NOTES §1)
     projection_active: bool  # during the interval that ended at t
+    projection_clipped: bool  # theta was scaled back onto the set at t (clip_to_set)
 
 
 @dataclass(frozen=True, eq=False)
@@ -310,6 +325,7 @@ class ObserverResult:
     theta: np.ndarray  # (N, q)
     error: np.ndarray  # (N, p) e = s - C x^
     projection_active: np.ndarray  # (N,) bool, during the interval ending at the sample
+    projection_clipped: np.ndarray  # (N,) bool, theta scaled back onto the set at the sample
     V: np.ndarray | None  # (N,) Lyapunov function Eq. (8) / (23), when the truth is known
 
     @property
@@ -395,20 +411,24 @@ class Observer:
         return self._x.copy()
 
     # -- one sample ----------------------------------------------------------
-    def _advance(self, t: float, y: np.ndarray, u: np.ndarray, y_f: np.ndarray | None) -> bool:
+    def _advance(self, t: float, y: np.ndarray, u: np.ndarray, y_f: np.ndarray | None) -> tuple[bool, bool]:
+        """Integrate from the previous sample to this one; returns
+        (projection active during the interval, theta clipped back onto the set)."""
         if y_f is None:
             y_f = self._prefilter.step(t, y) if self._prefilter is not None else y
         s_a = y_f if self.spec.adaptation == "filtered" else y
         sample = (y_f, s_a, u)
-        active = False
+        active = clipped = False
         if self._t is not None:
             h = t - self._t
             if not h > 0.0:
                 raise DataError(f"sample times must increase: t = {t!r} after {self._t!r}")
             self._x, self._theta, active = self._step(self.spec, self._x, self._theta, h, self._last, sample)
+            if self.spec.projection:
+                self._theta, clipped = clip_to_set(self.spec, self._theta)
         self._t = t
         self._last = sample
-        return active
+        return active, clipped
 
     def step(self, t: float, y, u, y_f=None) -> StepOutput:
         """Feed one sample; returns the estimates at time t."""
@@ -420,10 +440,10 @@ class Observer:
         t = float(t)
         if not np.isfinite(t):
             raise DataError(f"sample time is not finite: {t!r}")
-        active = self._advance(t, y, u, y_f)
+        active, clipped = self._advance(t, y, u, y_f)
         A, B = mdl.matrices_of(self.theta)
         s_a = self._last[1]
-        return StepOutput(t, self._x.copy(), A, B, s_a - self._x[: mdl.p], active)
+        return StepOutput(t, self._x.copy(), A, B, s_a - self._x[: mdl.p], active, clipped)
 
     # -- whole record ----------------------------------------------------------
     def run(self, t, y, u, y_f=None, truth: Truth | None = None) -> ObserverResult:
@@ -451,13 +471,14 @@ class Observer:
         ths = np.empty((N, mdl.q))
         errs = np.empty((N, mdl.p))
         act = np.zeros(N, dtype=bool)
+        clip = np.zeros(N, dtype=bool)
         for k in range(N):
-            act[k] = self._advance(float(t[k]), y[k], u[k], None if y_f is None else y_f[k])
+            act[k], clip[k] = self._advance(float(t[k]), y[k], u[k], None if y_f is None else y_f[k])
             xs[k] = self._x
             ths[k] = self._theta
             errs[k] = self._last[1] - self._x[: mdl.p]
         V = None if truth is None else lyapunov(self.spec, t, xs, ths, errs, truth)
-        return ObserverResult(mdl, t, xs, self.spec.theta0 + ths, errs, act, V)
+        return ObserverResult(mdl, t, xs, self.spec.theta0 + ths, errs, act, clip, V)
 
 
 def lyapunov(spec: EngineSpec, t, x_hat, theta_dev, error, truth: Truth) -> np.ndarray | None:

@@ -48,6 +48,9 @@ class OutputDir:
                 # estimates.json is the mark of a complete result: move it last
                 names.sort(key=lambda n: n.name == "estimates.json")
                 for name in names:
+                    if (self.path / name).is_dir():
+                        raise AdaptidError(f"{self.path / name}: is a directory; cannot write the result there")
+                for name in names:
                     dest = self.path / name
                     dest.parent.mkdir(parents=True, exist_ok=True)
                     os.replace(self.tmp / name, dest)
@@ -123,6 +126,7 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
             "u2": fr.spec.u2,
             "projection": None if not fr.spec.projection else {"theta_max": fr.spec.theta_max, "epsilon": fr.spec.epsilon},
             "projection_active_fraction": float(np.mean(fr.result.projection_active)),
+            "projection_clipped_samples": int(np.sum(fr.result.projection_clipped)),
             "prefilter": fr.config.prefilter.method,
         },
     }
@@ -157,8 +161,8 @@ def trajectory_table(fr: FitResult, x_true: np.ndarray | None = None) -> tuple[l
     cols.append(r.theta)
     header += [f"error{i + 1}" for i in range(mdl.p)]
     cols.append(r.error)
-    header.append("projection_active")
-    cols.append(r.projection_active[:, None].astype(float))
+    header += ["projection_active", "projection_clipped"]
+    cols.append(np.column_stack([r.projection_active, r.projection_clipped]).astype(float))
     if r.V is not None:
         header.append("V")
         cols.append(r.V[:, None])
