@@ -340,7 +340,7 @@ def test_noise_free_200s_recovers_truth(tmp_path, capsys):
     est = json.loads((out_dir / "estimates.json").read_text())
     assert est["samples"] == 10001
     assert est["observer"]["u2"] == "off"
-    assert est["observer"]["prefilter"] == "none"
+    assert est["observer"]["prefilter"]["method"] == "none"
     np.testing.assert_allclose(est["A_hat"], A_PAPER, atol=1e-3, rtol=0)
     np.testing.assert_allclose(est["B_hat"], B_PAPER, atol=1e-3, rtol=0)
     assert est["truth"]["max_abs_error"]["final"] <= 1e-3

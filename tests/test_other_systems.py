@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from adaptid import Recording, fit, parse_config, read_csv
 from adaptid.config import DataSpec
 from adaptid.data import write_csv
+from adaptid.prefilter import PrefilterSpec
 from adaptid.signals import make_components
 from adaptid.simulate import simulate
 
@@ -73,27 +76,25 @@ def test_exact_recovery_without_noise(tmp_path, seed, n, m, p, grey):
     np.testing.assert_array_equal(fr.A_hat[uA == 0], A[uA == 0])
 
 
-def test_noisy_estimates_bounded(tmp_path):
-    A, B = random_system(3, 6, 2)
+@pytest.mark.parametrize(("seed", "n", "noise", "bound"), [(4, 3, 0.05, 0.03), (7, 4, 0.05, 0.06), (3, 6, 0.01, 0.15)])
+def test_noisy_estimates_bounded(tmp_path, seed, n, noise, bound):
+    """Measurement noise of `noise` x the signal's standard deviation, the default
+    pipeline (zero-phase Butterworth on y and u, u2 on, averaged estimates):
+    errors stay bounded; the 6-state system has a Gram condition number of
+    about 2e5 and so the largest error."""
+    m = 2
+    A, B = random_system(seed, n, m)
     T = 300.0
     t = np.arange(0, T + 1e-9, 0.01)
-    sim = simulate(A, B, make_components(INPUTS, 2, 0, T), t, np.zeros(6), measurement_noise=0.02, seed=1)
-    rec, names = csv_round_trip(tmp_path, sim, 6, 2)
-    u = np.ones((6, 6), int)
-    cfg = config(np.zeros((6, 6)), np.zeros((6, 2)), u, np.ones((6, 2), int), A, B, names, 6, robust=True)
-    cfg = parse_config({**_as_dict(cfg, A, B, names), "prefilter": {"method": "butterworth", "cutoff_hz": 4.0}})
+    comps = make_components(INPUTS, m, 0, T)
+    sd = simulate(A, B, comps, t, np.zeros(n)).x.std(axis=0)
+    sim = simulate(A, B, comps, t, np.zeros(n), measurement_noise=noise * sd, seed=1)
+    rec, names = csv_round_trip(tmp_path, sim, n, m)
+    ones = np.ones((n, n), int)
+    cfg = config(np.zeros((n, n)), np.zeros((n, m)), ones, np.ones((n, m), int), A, B, names, n, robust=True)
+    cfg = replace(cfg, prefilter=PrefilterSpec("butterworth", cutoff_hz=3.0, order=4))
     fr = fit(cfg, rec)
     assert np.all(np.isfinite(fr.result.theta))
-    theta = fr.config.model.theta_of(A, B)
-    rel = np.abs(fr.config.model.theta_of(fr.A_hat_avg, fr.B_hat_avg) - theta).max() / np.abs(theta).max()
-    assert rel < 0.3
-
-
-def _as_dict(cfg, A, B, names):
-    n, m = cfg.model.n, cfg.model.m
-    return {
-        "model": {"n": n, "m": m, "p": n, "A": np.zeros((n, n)).tolist(), "B": np.zeros((n, m)).tolist(), "sigma_A": float(np.linalg.norm(A, 2)) + 0.1},
-        "observer": {"A_H": -10.0, "Q": 20.0, "gamma_A": 25.0, "gamma_B": 25.0, "robust": True, "regressor_gain": "whiten"},
-        "data": {"time": names.time, "inputs": list(names.inputs), "outputs": list(names.outputs)},
-        "truth": {"A": A.tolist(), "B": B.tolist()},
-    }
+    theta = cfg.model.theta_of(A, B)
+    rel = np.abs(cfg.model.theta_of(fr.A_hat_avg, fr.B_hat_avg) - theta).max() / np.abs(theta).max()
+    assert rel < bound

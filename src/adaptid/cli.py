@@ -113,7 +113,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
             from .plots import plot_parameters, plot_states
 
             res = fr.result
-            plot_states(tmp / "states.png", res.t, res.x_hat, rec.y, reference_label="measured", title="measured (solid) and estimated (dotted) states")
+            plot_states(tmp / "states.png", res.t, res.x_hat, fr.prefiltered.y, reference_label="measured", title="measured (solid) and estimated (dotted) states")
             truth = cfg.model.theta_of(cfg.truth_A, cfg.truth_B) if cfg.has_truth else None
             plot_parameters(tmp / "parameters.png", res.t, res.theta, cfg.model.parameter_names(), truth=truth, average_from=fr.average_from)
         write_json(tmp / "estimates.json", estimates_dict(fr, {"data": str(args.data)}))

@@ -27,7 +27,7 @@ _SCHEMA: dict[str, set[str]] = {
         "regressor_gain", "adaptation_signal", "x0_hat", "projection",
     },
     "observer.projection": {"enabled", "theta_max", "epsilon"},
-    "prefilter": {"method", "cutoff_hz", "order", "window"},
+    "prefilter": {"method", "cutoff_hz", "order", "window", "inputs", "trim"},
     "averaging": {"fraction", "seconds"},
     "data": {"time", "inputs", "outputs"},
     "truth": {"A", "B"},
@@ -346,6 +346,8 @@ def parse(data: dict, source: str = "<config>") -> Config:
             cutoff_hz=ft.number("cutoff_hz"),
             order=ft.integer("order", default=(4 if method != "savgol" else 3), minimum=0),
             window=ft.integer("window", default=0) or None,
+            inputs=ft.boolean("inputs", True),
+            trim=ft.number("trim", nonneg=True),
         )
     if noise_free and prefilter.method != "none":
         raise ConfigError("observer.noise_free = true uses the measurement as x^_f (Sec. II-G); set prefilter.method = \"none\"")

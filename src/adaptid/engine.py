@@ -62,7 +62,7 @@ import numpy as np
 from .design import Design
 from .errors import DataError, DesignError
 from .model import ModelStructure
-from .prefilter import CausalButterworth
+from .prefilter import StreamPrefilter
 
 U2_MODES = ("off", "constant", "adaptive")
 INTEGRATORS = ("rk4", "euler")
@@ -360,11 +360,12 @@ class Observer:
 
     ``step(t, y, u, y_f=None)``: y is the measurement of the first p states,
     u the input; y_f the recorded estimate y^_f of that sample. When y_f is
-    None the observer's own causal prefilter makes it (or y_f = y without one).
+    None the observer's own causal prefilter makes it, filtering u too when
+    so configured (without a prefilter y_f = y).
     The first sample after :meth:`reset` only starts the observer at x^_0.
     """
 
-    def __init__(self, spec: EngineSpec, prefilter: CausalButterworth | None = None) -> None:
+    def __init__(self, spec: EngineSpec, prefilter: StreamPrefilter | None = None) -> None:
         self.spec = spec
         self._prefilter = prefilter
         self._step = _STEPPERS[spec.integrator]
@@ -415,7 +416,10 @@ class Observer:
         """Integrate from the previous sample to this one; returns
         (projection active during the interval, theta clipped back onto the set)."""
         if y_f is None:
-            y_f = self._prefilter.step(t, y) if self._prefilter is not None else y
+            if self._prefilter is not None:
+                y_f, u = self._prefilter.step(t, y, u)
+            else:
+                y_f = y
         s_a = y_f if self.spec.adaptation == "filtered" else y
         sample = (y_f, s_a, u)
         active = clipped = False

@@ -1,6 +1,7 @@
 """The fit pipeline: configuration + recording -> design -> observer -> estimates.
 
-1. the recorded estimate x^_f = prefilter(y) (Assumption 2.3 / 3.6);
+1. the recorded estimate x^_f = prefilter(y) (Assumption 2.3 / 3.6), the
+   same filter on u by default, edges trimmed (prefilter.py);
 2. the design (P, checks) of Section II or III;
 3. the gain K (gains.py), with the Gram matrix of the regressor when
    regressor_gain = "whiten";
@@ -29,10 +30,10 @@ class FitResult:
 
     config: Config
     recording: Recording
+    prefiltered: pf.Prefiltered  # what the observer ran on (trimmed, filtered)
     design: Design
     spec: EngineSpec
     result: ObserverResult
-    y_f: np.ndarray  # (N, p) recorded estimate used by the observer
     gram: np.ndarray  # (p+m, p+m) Gram matrix of the regressor [s; u]
     average_from: float  # start time of the averaging window
     A_hat: np.ndarray  # (n, n) final
@@ -42,11 +43,18 @@ class FitResult:
 
     @property
     def samples(self) -> int:
-        return self.result.samples
+        """Samples in the recording."""
+        return self.recording.samples
 
     @property
     def duration(self) -> float:
-        return float(self.result.t[-1] - self.result.t[0])
+        """Duration of the recording (s)."""
+        return self.recording.duration
+
+    @property
+    def samples_used(self) -> int:
+        """Samples the observer ran on (after the prefilter's edge trim)."""
+        return self.result.samples
 
     @property
     def regressor_condition(self) -> float:
@@ -111,9 +119,7 @@ def make_observer(config: Config, gram: np.ndarray | None = None) -> Observer:
     pre = config.prefilter
     if not pre.causal:
         raise ConfigError(f"prefilter.method = {pre.method!r} needs the whole record; a stream needs \"none\" or \"causal-butterworth\"")
-    filt = None
-    if pre.method == "causal-butterworth":
-        filt = pf.CausalButterworth(pre.order, float(pre.cutoff_hz), config.model.p)
+    filt = pf.StreamPrefilter(pre, config.model.p, config.model.m) if pre.method != "none" else None
     return Observer(spec, filt)
 
 
@@ -129,25 +135,27 @@ def fit(config: Config, rec: Recording, x_true: np.ndarray | None = None) -> Fit
             f"the recording has {rec.u.shape[1]} inputs and {rec.y.shape[1]} outputs; the model needs m = {mdl.m}, p = {mdl.p}"
         )
     d = make_design(config)
-    y_f = pf.apply(config.prefilter, rec.t, rec.y)
-    s = y_f if adaptation_signal(config) == "filtered" else rec.y
-    gram = gram_matrix(rec.t, np.hstack([s, rec.u]))
+    pre = pf.prepare(config.prefilter, rec.t, rec.y, rec.u)
+    s = pre.y_f if adaptation_signal(config) == "filtered" else pre.y
+    gram = gram_matrix(pre.t, np.hstack([s, pre.u]))
     spec = make_spec(config, d, gram)
-    truth = Truth(config.truth_A, config.truth_B, x_true) if config.has_truth else None
-    res = Observer(spec).run(rec.t, rec.y, rec.u, y_f=y_f, truth=truth)
-    mask = config.averaging.mask(rec.t)
-    th_avg = _time_average(rec.t[mask], res.theta[mask])
+    truth = None
+    if config.has_truth:
+        truth = Truth(config.truth_A, config.truth_B, None if x_true is None else np.asarray(x_true)[pre.keep])
+    res = Observer(spec).run(pre.t, pre.y, pre.u, y_f=pre.y_f, truth=truth)
+    mask = config.averaging.mask(pre.t)
+    th_avg = _time_average(pre.t[mask], res.theta[mask])
     A_avg, B_avg = mdl.matrices_of(th_avg)
     A_fin, B_fin = mdl.matrices_of(res.theta[-1])
     return FitResult(
         config=config,
         recording=rec,
+        prefiltered=pre,
         design=d,
         spec=spec,
         result=res,
-        y_f=y_f,
         gram=gram,
-        average_from=float(rec.t[mask][0]),
+        average_from=float(pre.t[mask][0]),
         A_hat=A_fin,
         B_hat=B_fin,
         A_hat_avg=A_avg,

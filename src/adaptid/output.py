@@ -112,6 +112,7 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
         "config": fr.config.source,
         "samples": fr.samples,
         "duration": fr.duration,
+        "samples_used": fr.samples_used,
         "model": {"n": mdl.n, "m": mdl.m, "p": mdl.p, "unknowns": names},
         "A_hat": fr.A_hat,
         "B_hat": fr.B_hat,
@@ -127,7 +128,14 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
             "projection": None if not fr.spec.projection else {"theta_max": fr.spec.theta_max, "epsilon": fr.spec.epsilon},
             "projection_active_fraction": float(np.mean(fr.result.projection_active)),
             "projection_clipped_samples": int(np.sum(fr.result.projection_clipped)),
-            "prefilter": fr.config.prefilter.method,
+            "prefilter": {
+                "method": fr.config.prefilter.method,
+                "inputs_filtered": fr.config.prefilter.inputs and fr.config.prefilter.method != "none",
+                "trimmed_seconds": [
+                    float(fr.prefiltered.t[0] - fr.recording.t[0]),
+                    float(fr.recording.t[-1] - fr.prefiltered.t[-1]),
+                ],
+            },
         },
     }
     err = fr.errors()
@@ -150,11 +158,14 @@ def trajectory_table(fr: FitResult, x_true: np.ndarray | None = None) -> tuple[l
     r = fr.result
     cols = [r.t[:, None]]
     header = ["t"]
+    pre = fr.prefiltered
     if x_true is not None:
         header += [f"x{i + 1}" for i in range(mdl.n)]
-        cols.append(x_true)
+        cols.append(np.asarray(x_true)[pre.keep])
+    header += [f"u{i + 1}" for i in range(mdl.m)]
+    cols.append(pre.u)
     header += [f"y{i + 1}" for i in range(mdl.p)] + [f"y_f{i + 1}" for i in range(mdl.p)]
-    cols += [fr.recording.y, fr.y_f]
+    cols += [pre.y, pre.y_f]
     header += [f"x_hat{i + 1}" for i in range(mdl.n)]
     cols.append(r.x_hat)
     header += [f"{n}_hat".replace("[", "").replace("]", "").replace(",", "_") for n in mdl.parameter_names()]

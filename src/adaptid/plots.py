@@ -31,21 +31,26 @@ def plot_states(
     *,
     reference_label: str = "true",
     title: str = "",
+    zoom: float = 30.0,
 ) -> None:
     """States (reference solid, estimate dotted) and their errors, like Fig. 1 / Fig. 2.
 
     reference (N, k) are the true states (k = n) or the measured ones (k = p).
+    The state subplots show the first ``zoom`` seconds (where the transient is);
+    the error subplot the whole record.
     """
     plt = _plt()
     k = reference.shape[1]
-    fig, axes = plt.subplots(k + 1, 1, figsize=(8, 2.2 * (k + 1)), sharex=True)
+    fig, axes = plt.subplots(k + 1, 1, figsize=(8, 2.2 * (k + 1)))
+    first = t <= t[0] + zoom
     for i in range(k):
         ax = axes[i]
-        ax.plot(t, reference[:, i], "-", lw=1.0, label=f"{reference_label} $x_{i + 1}$")
-        ax.plot(t, x_hat[:, i], ":", lw=1.4, label=f"estimate $\\hat x_{i + 1}$")
+        ax.plot(t[first], reference[first, i], "-", lw=1.0, label=f"{reference_label} $x_{i + 1}$")
+        ax.plot(t[first], x_hat[first, i], ":", lw=1.4, label=f"estimate $\\hat x_{i + 1}$")
         ax.set_ylabel(f"$x_{i + 1}$")
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
+    axes[k - 1].set_xlabel(f"t [s] (first {zoom:g} s)")
     ax = axes[-1]
     for i in range(k):
         ax.plot(t, reference[:, i] - x_hat[:, i], lw=0.8, label=f"$x_{i + 1} - \\hat x_{i + 1}$")

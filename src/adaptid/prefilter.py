@@ -8,7 +8,20 @@ more. adaptid offers four ways to make it from the measurements:
   given order and cutoff, for recorded data (NOTES §3);
 * ``savgol``: Savitzky-Golay smoothing (window in samples, polynomial order);
 * ``causal-butterworth``: the same Butterworth run forward only, usable on a
-  stream; it lags the signal and so biases the estimates more.
+  stream.
+
+By default (``inputs = true``) the same filter F is applied to the input u
+as well. F is linear and time invariant, so it commutes with the plant:
+F x obeys (F x)' = A (F x) + B (F u) exactly, and the observer sees a pair
+(x^_f, u_f) with no attenuation or lag bias between them. With
+``inputs = false`` only the measurements are filtered, as the paper's
+Assumption 2.3 reads; a filter then biases the estimates wherever it
+attenuates or delays the signal (docs/theory.md).
+
+The zero-phase filters have transients at both ends of the record; ``trim``
+seconds (default: the time the filter's slowest mode takes to decay by
+1e-4, or half a Savitzky-Golay window) are cut from each end before the
+observer runs.
 
 The zero-phase filters need uniform sampling: non-uniform records are
 interpolated onto a uniform grid at the median sample time, filtered, and
@@ -38,8 +51,12 @@ class PrefilterSpec:
     cutoff_hz: float | None = None
     order: int = 4
     window: int | None = None
+    inputs: bool = True  # filter u with the same filter
+    trim: float | None = None  # seconds cut from each end; None = automatic
 
     def __post_init__(self) -> None:
+        if self.trim is not None and not (np.isfinite(self.trim) and self.trim >= 0):
+            raise ConfigError(f"prefilter.trim must be a number of seconds >= 0, got {self.trim}")
         if self.method not in METHODS:
             raise ConfigError(f"prefilter.method must be one of {', '.join(METHODS)}; got {self.method!r}")
         if self.method in ("butterworth", "causal-butterworth"):
@@ -61,6 +78,62 @@ class PrefilterSpec:
     def causal(self) -> bool:
         """True when the filter can run sample by sample (stream)."""
         return self.method in ("none", "causal-butterworth")
+
+    def edge_seconds(self, dt: float) -> float:
+        """Seconds cut from each end of a record (zero-phase filters only)."""
+        if self.causal:
+            return 0.0
+        if self.trim is not None:
+            return float(self.trim)
+        if self.method == "butterworth":
+            # slowest pole of an order-N Butterworth: Re = -w_c sin(pi / (2N)); decay by 1e-4
+            return float(np.log(1e4) / (2 * np.pi * self.cutoff_hz * np.sin(np.pi / (2 * self.order))))
+        return 0.5 * (int(self.window) - 1) * dt  # savgol
+
+
+@dataclass(frozen=True, eq=False)
+class Prefiltered:
+    """A record after the prefilter: what the observer runs on.
+
+    ``keep`` selects the samples of the original record that remain after
+    trimming; y is the raw measurement, y_f the recorded estimate, u the
+    input (filtered when the prefilter filters inputs).
+    """
+
+    t: np.ndarray
+    y: np.ndarray
+    y_f: np.ndarray
+    u: np.ndarray
+    keep: np.ndarray  # bool (N,) over the original samples
+
+
+def prepare(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray, u: np.ndarray) -> Prefiltered:
+    """Filter a whole record, filter u too when configured, and trim the edges."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    u = np.asarray(u, dtype=float)
+    if spec.method == "none":
+        return Prefiltered(t, y, y.copy(), u, np.ones(len(t), dtype=bool))
+    p = y.shape[1]
+    if spec.method == "causal-butterworth":  # the very code a stream runs
+        f = StreamPrefilter(spec, p, u.shape[1])
+        y_f = np.empty_like(y)
+        u_f = np.empty_like(u)
+        for k in range(len(t)):
+            y_f[k], u_f[k] = f.step(float(t[k]), y[k], u[k])
+        return Prefiltered(t, y, y_f, u_f, np.ones(len(t), dtype=bool))
+    sig = np.hstack([y, u]) if spec.inputs else y
+    out = apply(spec, t, sig)
+    y_f = out[:, :p]
+    u_f = out[:, p:] if spec.inputs else u
+    edge = spec.edge_seconds(float(np.median(np.diff(t))))
+    keep = (t >= t[0] + edge - 1e-12) & (t <= t[-1] - edge + 1e-12)
+    if keep.sum() < 2 or t[keep][-1] - t[keep][0] < 2 * edge:
+        raise DataError(
+            f"the record ({t[-1] - t[0]:g} s) is too short for the prefilter: it cuts {edge:.3g} s of edge "
+            "transients from each end (prefilter.trim)"
+        )
+    return Prefiltered(t[keep], y[keep], y_f[keep], u_f[keep], keep)
 
 
 def apply(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -160,3 +233,31 @@ class CausalButterworth:
         self.t = state["t"]
         self.v = None if state["v"] is None else np.array(state["v"], dtype=float)
         self.z = np.array(state["z"], dtype=float)
+
+
+class StreamPrefilter:
+    """The causal prefilter of a stream: y, and u when ``spec.inputs``, through
+    one :class:`CausalButterworth`."""
+
+    def __init__(self, spec: PrefilterSpec, p: int, m: int) -> None:
+        if spec.method != "causal-butterworth":
+            raise ConfigError(f"prefilter.method = {spec.method!r} cannot run on a stream; use \"causal-butterworth\"")
+        self.p = p
+        self.inputs = spec.inputs
+        self.filter = CausalButterworth(spec.order, float(spec.cutoff_hz), p + (m if spec.inputs else 0))
+
+    def reset(self) -> None:
+        self.filter.reset()
+
+    def step(self, t: float, y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One sample in, (y^_f, u_f) out."""
+        if self.inputs:
+            out = self.filter.step(t, np.concatenate((y, u)))
+            return out[: self.p], out[self.p :]
+        return self.filter.step(t, y), u
+
+    def get_state(self) -> dict:
+        return self.filter.get_state()
+
+    def set_state(self, state: dict) -> None:
+        self.filter.set_state(state)

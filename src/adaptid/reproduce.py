@@ -123,7 +123,7 @@ def _figures(name: str, runs: list[Variant], tmp: Path) -> None:
             tmp / f"{fig}_states{suffix}.png",
             res.t,
             res.x_hat,
-            r.simulation.x,
+            r.simulation.x[r.fit.prefiltered.keep],
             title=f"{name}, {r.name}: true (solid) and estimated (dotted) states",
         )
     mdl = runs[0].config.model
@@ -156,7 +156,12 @@ def summary(name: str, runs: list[Variant]) -> str:
         rows.append((f"adaptid {r.name}, averaged", mdl.theta_of(r.fit.A_hat_avg, r.fit.B_hat_avg)))
     w = max(len(label) for label, _ in rows)
     sim = runs[0].config.simulation
-    lines = [f"{name}: {runs[0].fit.duration:g} s at {sim.rate_hz:g} Hz, paper setting with noise sigma = {sim.measurement_noise}"]
+    f0 = runs[0].fit
+    trim = f0.prefiltered.t[0] - f0.recording.t[0]
+    lines = [
+        f"{name}: {f0.duration:g} s at {sim.rate_hz:g} Hz, u = sin t + sin 5t; noisy = the paper's setting, "
+        f"sigma = {sim.measurement_noise} (prefilter edges of {trim:.2g} s trimmed at each end)"
+    ]
     lines.append(f"  {'':{w}}" + "".join(f" {n:>9}" for n in names) + f" {'max|err|':>9}")
     for label, v in rows:
         err = "" if label == "true" else f" {np.abs(v - truth).max():9.2e}"
