@@ -17,7 +17,7 @@ from .errors import AdaptidError
 
 
 def _fmt(M: np.ndarray, indent: str = "    ") -> str:
-    s = np.array2string(np.asarray(M), precision=6, suppress_small=True, max_line_width=100)
+    s = np.array2string(np.asarray(M) + 0.0, precision=6, suppress_small=True, max_line_width=100)
     return "\n".join(indent + line for line in s.splitlines())
 
 

@@ -208,14 +208,6 @@ def design(
             if not np.isfinite(sigma_A) or sigma_A < 0:
                 raise DesignError(f"model.sigma_A must be a finite number >= 0, got {sigma_A}")
             sigma_star = 2.0 * sigma_P * (float(sigma_A) + 2.0)  # below Eq. (13)
-            conditions.append(
-                Condition(
-                    "sigma* from sigma_bar_A (Eq. 12-13)",
-                    True,
-                    f"sigma_bar_P = {sigma_P:.6g}, sigma_bar_A = {float(sigma_A):.6g}, sigma* = {sigma_star:.6g}",
-                    False,
-                )
-            )
             if A_true is not None:
                 normA = float(np.linalg.norm(A_true, 2))
                 conditions.append(
