@@ -189,7 +189,7 @@ def test_design_full_state_content(capsys):
     code, out, _ = run_main(["design", EXAMPLES / "full_state.toml"], capsys)
     assert code == 0
     assert "Section II: all states measured (n = 2, m = 1, p = 2)" in out
-    assert "unknowns (6): A[1,1] A[1,2] A[2,1] A[2,2] B[1,1] B[2,1]" in out
+    assert "unknowns (6): A[1,1] A[1,2] B[1,1] A[2,1] A[2,2] B[2,1]" in out
     assert "sigma* = 2 sigma_bar_P (sigma_bar_A + 2) = 13" in out  # P = I, sigma_A = 4.5
 
 

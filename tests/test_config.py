@@ -103,7 +103,7 @@ def test_mask_all():
     assert cfg.model.unknown_A.dtype == bool and cfg.model.unknown_A.all()
     assert cfg.model.unknown_B.all()
     assert cfg.model.q == 6
-    assert cfg.model.parameter_names() == ["A[1,1]", "A[1,2]", "A[2,1]", "A[2,2]", "B[1,1]", "B[2,1]"]
+    assert cfg.model.parameter_names() == ["A[1,1]", "A[1,2]", "B[1,1]", "A[2,1]", "A[2,2]", "B[2,1]"]  # row-major over [A B]
 
 
 def test_mask_default_is_all():

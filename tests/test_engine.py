@@ -135,7 +135,7 @@ def test_noisy_estimates_stay_bounded():
     """With raw noisy measurements (sigma = 0.3, no prefilter) the errors stay
     bounded (Sec. II-F): after the initial transient they do not grow."""
     sim = paper_simulation(duration=400.0, noise=0.3, seed=11)
-    theta_star = np.array([-1.0, 1.0, -4.0, -2.0, 1.0, 2.0])
+    theta_star = np.array([-1.0, 1.0, 1.0, -4.0, -2.0, 2.0])  # row-major over [A B]
     for robust in (True, False):
         res = Observer(paper_spec(robust=robust)).run(sim.t, sim.y, sim.u)
         assert np.all(np.isfinite(res.theta)) and np.all(np.isfinite(res.x_hat))

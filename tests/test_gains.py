@@ -8,27 +8,28 @@ import pytest
 from adaptid import DataError, DesignError, Truth
 from adaptid.design import design
 from adaptid.engine import EngineSpec, Observer
-from adaptid.gains import gain_matrix, gram_matrix, parameter_layout
+from adaptid.gains import gain_matrix, gram_matrix
 from adaptid.model import ModelStructure
 from adaptid.signals import make_components
 from adaptid.simulate import simulate
 
 
 def test_scalar_gains_are_eq_4():
+    """theta = A11 A12 B11 A21 A22 B21 (row-major over [A B]): K = diag(Gamma_A, Gamma_A, Gamma_B, ...)."""
     mdl = ModelStructure(2, 1, 2, np.zeros((2, 2)), np.zeros((2, 1)), "all", "all")
     K = gain_matrix(mdl, 40.0, 1.0)
-    np.testing.assert_allclose(K, np.diag([40.0] * 4 + [1.0] * 2))
+    np.testing.assert_allclose(K, np.diag([40.0, 40.0, 1.0, 40.0, 40.0, 1.0]))
 
 
 def test_left_matrix_gain_couples_rows_of_one_column():
     mdl = ModelStructure(2, 1, 2, np.zeros((2, 2)), np.zeros((2, 1)), "all", "all")
     GA = np.array([[2.0, 0.5], [0.5, 1.0]])
     K = gain_matrix(mdl, GA, 3.0)
-    row, reg, grp = parameter_layout(mdl)
-    # theta = A11 A12 A21 A22 B11 B21; A11 and A21 share column 1
-    assert K[0, 2] == pytest.approx(0.5) and K[0, 1] == 0.0
-    assert K[0, 0] == pytest.approx(2.0) and K[2, 2] == pytest.approx(1.0)
-    np.testing.assert_allclose(K[4:, 4:], 3.0 * np.eye(2))
+    # theta = A11 A12 B11 A21 A22 B21; A11 and A21 share column 1 of A
+    assert K[0, 3] == pytest.approx(0.5) and K[1, 4] == pytest.approx(0.5)
+    assert K[0, 1] == 0.0 and K[0, 4] == 0.0 and K[0, 2] == 0.0
+    assert K[0, 0] == pytest.approx(2.0) and K[3, 3] == pytest.approx(1.0)
+    np.testing.assert_allclose(K[np.ix_([2, 5], [2, 5])], 3.0 * np.eye(2))
 
 
 def test_whitening_is_inverse_gram_per_row():
@@ -38,11 +39,10 @@ def test_whitening_is_inverse_gram_per_row():
     phi = rng.standard_normal((500, 3)) @ np.array([[1.0, 0.3, 0.0], [0.0, 2.0, 0.5], [0.0, 0.0, 0.7]])
     R = gram_matrix(np.arange(500.0), phi)
     K = gain_matrix(mdl, 5.0, 5.0, "whiten", R)
-    # row 1 estimates A11, A12, B11 -> regressor entries 0, 1, 2
-    np.testing.assert_allclose(K[np.ix_([0, 1, 3], [0, 1, 3])], 5.0 * np.linalg.inv(R), rtol=1e-10)
-    # row 2 estimates A22, B21 -> entries 1, 2
-    np.testing.assert_allclose(K[np.ix_([2, 4], [2, 4])], 5.0 * np.linalg.inv(R[np.ix_([1, 2], [1, 2])]), rtol=1e-10)
-    assert K[0, 2] == 0.0  # rows do not couple
+    # theta = A11 A12 B11 | A22 B21: row 1 -> regressor entries 0, 1, 2; row 2 -> 1, 2
+    np.testing.assert_allclose(K[:3, :3], 5.0 * np.linalg.inv(R), rtol=1e-10)
+    np.testing.assert_allclose(K[3:, 3:], 5.0 * np.linalg.inv(R[np.ix_([1, 2], [1, 2])]), rtol=1e-10)
+    assert not K[:3, 3:].any()  # rows do not couple
 
 
 def test_whitening_rejects_unexciting_regressor():

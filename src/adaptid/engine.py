@@ -96,8 +96,10 @@ class EngineSpec:
     theta0: np.ndarray = field(init=False)
     row: np.ndarray = field(init=False)
     reg: np.ndarray = field(init=False)
-    flat_M: np.ndarray = field(init=False)  # index of A-entries of theta in vec(M), M = A^_0 - L (n x p)
-    flat_B: np.ndarray = field(init=False)  # index of B-entries of theta in vec(B^) (n x m)
+    idx_A: np.ndarray = field(init=False)  # entries of theta that belong to A
+    idx_B: np.ndarray = field(init=False)  # entries of theta that belong to B
+    flat_M: np.ndarray = field(init=False)  # where theta[idx_A] sits in vec(M), M = A^_0 - L (n x p)
+    flat_B: np.ndarray = field(init=False)  # where theta[idx_B] sits in vec(B^) (n x m)
 
     def __post_init__(self) -> None:
         mdl = self.model
@@ -116,12 +118,13 @@ class EngineSpec:
         if x0.shape != (mdl.n,) or not np.all(np.isfinite(x0)):
             raise DesignError(f"observer.x0_hat must be {mdl.n} finite numbers")
         object.__setattr__(self, "x0_hat", x0)
-        rows = [i for i, _ in mdl.index_A] + [i for i, _ in mdl.index_B]
-        regs = [j for _, j in mdl.index_A] + [mdl.p + j for _, j in mdl.index_B]
-        object.__setattr__(self, "row", np.array(rows, dtype=np.intp))
-        object.__setattr__(self, "reg", np.array(regs, dtype=np.intp))
-        object.__setattr__(self, "flat_M", np.array([i * mdl.p + j for i, j in mdl.index_A], dtype=np.intp))
-        object.__setattr__(self, "flat_B", np.array([i * mdl.m + j for i, j in mdl.index_B], dtype=np.intp))
+        isB = mdl.is_B
+        object.__setattr__(self, "row", mdl.rows)
+        object.__setattr__(self, "reg", mdl.regressor_index)
+        object.__setattr__(self, "idx_A", np.nonzero(~isB)[0])
+        object.__setattr__(self, "idx_B", np.nonzero(isB)[0])
+        object.__setattr__(self, "flat_M", mdl.rows[~isB] * mdl.p + mdl.cols[~isB])
+        object.__setattr__(self, "flat_B", mdl.rows[isB] * mdl.m + mdl.cols[isB] - mdl.n)
         object.__setattr__(self, "theta0", mdl.theta_of(mdl.A, mdl.B))
 
     @classmethod
@@ -187,11 +190,10 @@ class EngineSpec:
 def estimate_matrices(spec: EngineSpec, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """M = A^_0 - L (n, p) and B^ = B_bar + B^_0 (n, m) for the deviation theta."""
     mdl = spec.model
-    qa = mdl.q_A
     M = -spec.L.ravel()
-    M[spec.flat_M] += theta[:qa]
+    M[spec.flat_M] += theta[spec.idx_A]
     Bh = spec.B_bar.ravel().copy()
-    Bh[spec.flat_B] += theta[qa:]
+    Bh[spec.flat_B] += theta[spec.idx_B]
     return M.reshape(mdl.n, mdl.p), Bh.reshape(mdl.n, mdl.m)
 
 
@@ -331,20 +333,12 @@ class ObserverResult:
     @property
     def A_hat(self) -> np.ndarray:
         """(N, n, n) estimate of A over time."""
-        mdl = self.model
-        A = np.broadcast_to(mdl.A, (len(self.t), mdl.n, mdl.n)).copy()
-        for k, (i, j) in enumerate(mdl.index_A):
-            A[:, i, j] = self.theta[:, k]
-        return A
+        return self.model.matrices_of(self.theta)[0]
 
     @property
     def B_hat(self) -> np.ndarray:
         """(N, n, m) estimate of B over time."""
-        mdl = self.model
-        B = np.broadcast_to(mdl.B, (len(self.t), mdl.n, mdl.m)).copy()
-        for k, (i, j) in enumerate(mdl.index_B):
-            B[:, i, j] = self.theta[:, mdl.q_A + k]
-        return B
+        return self.model.matrices_of(self.theta)[1]
 
     @property
     def samples(self) -> int:

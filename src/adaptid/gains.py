@@ -62,10 +62,7 @@ def parameter_layout(model: ModelStructure) -> tuple[np.ndarray, np.ndarray, np.
     The regressor is phi = [s; u] with s the p measured (or filtered) states:
     an entry A[i, j] multiplies phi_j, an entry B[i, j] multiplies phi_{p+j}.
     """
-    rows = [i for i, _ in model.index_A] + [i for i, _ in model.index_B]
-    regs = [j for _, j in model.index_A] + [model.p + j for _, j in model.index_B]
-    groups = [0] * model.q_A + [1] * (model.q - model.q_A)
-    return np.array(rows, dtype=np.intp), np.array(regs, dtype=np.intp), np.array(groups, dtype=np.intp)
+    return model.rows, model.regressor_index, model.is_B.astype(np.intp)
 
 
 def gram_matrix(t: np.ndarray, phi: np.ndarray) -> np.ndarray:

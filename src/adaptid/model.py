@@ -13,10 +13,11 @@ may be unknown (Assumption 3.1), so there are at most p^2 + p m unknowns. For
 p = n any subset of entries may be unknown (grey box); the others stay at their
 known values.
 
-The unknown entries are stacked in a parameter vector ``theta``: first the
-unknown entries of A in row-major order, then those of B. The adaptive
-observer estimates the deviation theta - theta(0) of this vector from its
-initial value (the paper's A_0*, B_0* of Remark 3.5).
+The unknown entries are stacked in a parameter vector ``theta``: the unknown
+entries of Theta = [A B] (n x (n+m)) in row-major order, so that the entries
+of one row are contiguous (row 1 of A, row 1 of B, row 2 of A, ...). The
+adaptive observer estimates the deviation theta - theta(0) of this vector from
+its initial value (the paper's A_0*, B_0* of Remark 3.5).
 """
 
 from __future__ import annotations
@@ -53,9 +54,10 @@ class ModelStructure:
     B: np.ndarray
     unknown_A: np.ndarray
     unknown_B: np.ndarray
-    # derived, filled in __post_init__
-    index_A: tuple[tuple[int, int], ...] = field(init=False, repr=False)
-    index_B: tuple[tuple[int, int], ...] = field(init=False, repr=False)
+    # derived, filled in __post_init__: for each entry k of theta, its row i_k
+    # and its column c_k in Theta = [A B] (c_k < n: A[i, c]; else B[i, c - n])
+    rows: np.ndarray = field(init=False, repr=False)
+    cols: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n, m, p = self.n, self.m, self.p
@@ -96,19 +98,32 @@ class ModelStructure:
         object.__setattr__(self, "B", B)
         object.__setattr__(self, "unknown_A", uA)
         object.__setattr__(self, "unknown_B", uB)
-        object.__setattr__(self, "index_A", tuple((int(i), int(j)) for i, j in zip(*np.nonzero(uA))))
-        object.__setattr__(self, "index_B", tuple((int(i), int(j)) for i, j in zip(*np.nonzero(uB))))
+        rows, cols = np.nonzero(np.hstack([uA, uB]))  # row-major over [A B]
+        for arr in (rows, cols):
+            arr.setflags(write=False)
+        object.__setattr__(self, "rows", rows.astype(np.intp))
+        object.__setattr__(self, "cols", cols.astype(np.intp))
 
     # -- sizes -----------------------------------------------------------
     @property
     def q(self) -> int:
         """Number of unknown parameters (length of theta)."""
-        return len(self.index_A) + len(self.index_B)
+        return len(self.rows)
+
+    @property
+    def is_B(self) -> np.ndarray:
+        """(q,) bool: entry k of theta belongs to B."""
+        return self.cols >= self.n
 
     @property
     def q_A(self) -> int:
-        """Number of unknown entries of A (the first entries of theta)."""
-        return len(self.index_A)
+        """Number of unknown entries of A."""
+        return int(np.count_nonzero(~self.is_B))
+
+    @property
+    def regressor_index(self) -> np.ndarray:
+        """(q,) index j_k into phi = [s; u] (s: the p measured states) that entry k multiplies."""
+        return np.where(self.is_B, self.p + self.cols - self.n, self.cols)
 
     @property
     def identifiable_bound(self) -> int:
@@ -128,27 +143,32 @@ class ModelStructure:
         return self.p == self.n
 
     # -- theta <-> matrices ---------------------------------------------
+    @property
+    def _flat(self) -> np.ndarray:
+        return self.rows * (self.n + self.m) + self.cols
+
     def theta_of(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
         """Stack the entries of (A, B) at the unknown positions into theta."""
-        A = np.asarray(A, dtype=float)
-        B = np.asarray(B, dtype=float)
-        return np.array([A[i, j] for i, j in self.index_A] + [B[i, j] for i, j in self.index_B])
+        Theta = np.hstack([np.asarray(A, dtype=float), np.asarray(B, dtype=float)])
+        return Theta.ravel()[self._flat].copy()
 
     def matrices_of(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Full (A, B) with the known entries and theta at the unknown positions."""
-        A = np.array(self.A, dtype=float)
-        B = np.array(self.B, dtype=float)
+        """Full (A, B) with the known entries and theta at the unknown positions.
+
+        theta may be (q,) or (N, q); the result is then (n, n), (n, m) or
+        (N, n, n), (N, n, m).
+        """
         theta = np.asarray(theta, dtype=float)
-        qa = self.q_A
-        for k, (i, j) in enumerate(self.index_A):
-            A[i, j] = theta[k]
-        for k, (i, j) in enumerate(self.index_B):
-            B[i, j] = theta[qa + k]
-        return A, B
+        lead = theta.shape[:-1]
+        Theta = np.broadcast_to(np.hstack([self.A, self.B]).ravel(), lead + ((self.n + self.m) * self.n,)).copy()
+        Theta[..., self._flat] = theta
+        Theta = Theta.reshape(lead + (self.n, self.n + self.m))
+        return Theta[..., : self.n].copy(), Theta[..., self.n :].copy()
 
     def parameter_names(self) -> list[str]:
-        """Names of the entries of theta, 1-based: ``A[1,1]``, ..., ``B[2,1]``."""
-        return [f"A[{i + 1},{j + 1}]" for i, j in self.index_A] + [f"B[{i + 1},{j + 1}]" for i, j in self.index_B]
+        """Names of the entries of theta, 1-based: ``A[1,1]``, ``B[1,1]``, ``A[2,1]``, ..."""
+        n = self.n
+        return [f"A[{i + 1},{c + 1}]" if c < n else f"B[{i + 1},{c - n + 1}]" for i, c in zip(self.rows, self.cols)]
 
 
 def _matrix(name: str, value: object, shape: tuple[int, int]) -> np.ndarray:
