@@ -36,10 +36,13 @@ K so that Property 3.10 holds for any SPD gain): with theta the deviation of
 the unknown entries from their initial values,
 G(theta) = (theta^T theta - theta_max^2) / epsilon,
 
-    Proj_K(theta, g) = K g - K theta (theta^T K g) G / (theta^T K theta)
+    Proj_K(theta, g) = K g - K theta (theta^T K g) min(G, 1) / (theta^T K theta)
                        if G >= 0 and theta^T K g > 0,   else K g,
 
-which keeps theta^T theta <= theta_max^2 + epsilon in continuous time. A step
+which keeps theta^T theta <= theta_max^2 + epsilon (G <= 1) in continuous
+time. The cap min(G, 1) changes nothing there; it matters only where an RK4
+stage is evaluated outside the set, where G > 1 would turn the removed outward
+velocity into a large inward one (a stiff, unstable step). A step
 of the sampled-data integration can still end outside when the adaptation is
 fast compared with the sample time; :func:`clip_to_set` then scales theta back
 onto the boundary (Euclidean projection onto the ball), and the result records it.
@@ -60,7 +63,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .design import Design
-from .errors import DataError, DesignError
+from .errors import DataError, DesignError, DivergenceError
 from .model import ModelStructure
 from .prefilter import StreamPrefilter
 
@@ -204,7 +207,9 @@ def projection(spec: EngineSpec, theta: np.ndarray, Kg: np.ndarray) -> tuple[np.
         c = theta @ Kg  # proportional to grad G^T K g (K symmetric)
         if c > 0.0:
             Kth = spec.K @ theta
-            return Kg - Kth * (c * G / (theta @ Kth)), True
+            # G <= 1 on the set; an RK4 stage can evaluate outside it, where G > 1
+            # would reverse the outward velocity instead of removing it
+            return Kg - Kth * (c * min(G, 1.0) / (theta @ Kth)), True
     return Kg, False
 
 
@@ -345,6 +350,99 @@ class ObserverResult:
         return len(self.t)
 
 
+class NumpyCore:
+    """The per-sample work in NumPy: the readable reference of the C core.
+
+    Holds x^, the deviation theta and the last sample; ``advance`` integrates
+    from the last sample to a new one.
+    """
+
+    def __init__(self, spec: EngineSpec) -> None:
+        self.spec = spec
+        self._step = _STEPPERS[spec.integrator]
+        self.reset()
+
+    def reset(self) -> None:
+        self.t: float | None = None
+        self.x = self.spec.x0_hat.copy()
+        self.theta = np.zeros(self.spec.model.q)
+        self.last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def error(self) -> np.ndarray:
+        return self.last[1] - self.x[: self.spec.model.p]
+
+    def advance(self, t: float, y: np.ndarray, y_f: np.ndarray, u: np.ndarray) -> tuple[bool, bool]:
+        """Integrate to the sample at t; returns (projection active, theta clipped).
+        On an error the state is unchanged."""
+        spec = self.spec
+        sample = (y_f, y_f if spec.adaptation == "filtered" else y, u)
+        active = clipped = False
+        if self.t is not None:
+            h = t - self.t
+            if not h > 0.0:
+                raise DataError(f"sample times must increase: t = {t!r} after {self.t!r}")
+            x, theta, active = self._step(spec, self.x, self.theta, h, self.last, sample)
+            if spec.projection:
+                theta, clipped = clip_to_set(spec, theta)
+            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(theta))):
+                raise DivergenceError(
+                    f"the estimates became non-finite at t = {t!r}: the gains are too high for the sample time, "
+                    "or the data do not excite the parameters",
+                    -1,
+                    float(t),
+                )
+            self.x, self.theta = x, theta
+        self.t = t
+        self.last = sample
+        return active, clipped
+
+    def run(self, t, y, y_f, u):
+        mdl = self.spec.model
+        N = len(t)
+        xs = np.empty((N, mdl.n))
+        ths = np.empty((N, mdl.q))
+        errs = np.empty((N, mdl.p))
+        act = np.zeros(N, dtype=bool)
+        clip = np.zeros(N, dtype=bool)
+        for k in range(N):
+            try:
+                act[k], clip[k] = self.advance(float(t[k]), y[k], y_f[k], u[k])
+            except DivergenceError as e:
+                raise DivergenceError(f"{e} (sample {k + 1})", k, e.t) from None
+            xs[k] = self.x
+            ths[k] = self.theta
+            errs[k] = self.error()
+        return xs, ths, errs, act, clip
+
+    def get_state(self) -> np.ndarray:
+        """[started, t, x^ (n), theta (q), y^_f (p), s (p), u (m)], as the C core."""
+        mdl = self.spec.model
+        if self.last is None:
+            return np.concatenate([[0.0, 0.0], self.x, self.theta, np.zeros(2 * mdl.p + mdl.m)])
+        return np.concatenate([[1.0, self.t], self.x, self.theta, *self.last])
+
+    def set_state(self, s: np.ndarray) -> None:
+        mdl = self.spec.model
+        n, q, p = mdl.n, mdl.q, mdl.p
+        s = np.asarray(s, dtype=float)
+        if not np.all(np.isfinite(s)):
+            raise DataError("observer state contains a value that is not finite")
+        self.x = s[2 : 2 + n].copy()
+        self.theta = s[2 + n : 2 + n + q].copy()
+        if s[0]:
+            o = 2 + n + q
+            self.t = float(s[1])
+            self.last = (s[o : o + p].copy(), s[o + p : o + 2 * p].copy(), s[o + 2 * p :].copy())
+        else:
+            self.t, self.last = None, None
+
+    def copy(self) -> "NumpyCore":
+        return copy.deepcopy(self)
+
+
+BACKENDS = ("c", "numpy")
+
+
 class Observer:
     """Streaming adaptive observer.
 
@@ -357,91 +455,90 @@ class Observer:
     None the observer's own causal prefilter makes it, filtering u too when
     so configured (without a prefilter y_f = y).
     The first sample after :meth:`reset` only starts the observer at x^_0.
+
+    ``backend``: "c" (default) runs the per-sample work in the compiled core;
+    "numpy" in the NumPy reference. Both give the same results to rounding.
     """
 
-    def __init__(self, spec: EngineSpec, prefilter: StreamPrefilter | None = None) -> None:
+    def __init__(self, spec: EngineSpec, prefilter: StreamPrefilter | None = None, backend: str = "c") -> None:
+        if backend not in BACKENDS:
+            raise DesignError(f'backend must be "c" or "numpy", got {backend!r}')
         self.spec = spec
+        self.backend = backend
         self._prefilter = prefilter
-        self._step = _STEPPERS[spec.integrator]
+        if backend == "c":
+            from .cbackend import CCore
+
+            self._core = CCore(spec)
+        else:
+            self._core = NumpyCore(spec)
         self.reset()
 
     # -- state -------------------------------------------------------------
     def reset(self) -> None:
-        """Back to t = none, x^ = x^_0, estimates at their initial values."""
-        self._t: float | None = None
-        self._x = self.spec.x0_hat.copy()
-        self._theta = np.zeros(self.spec.model.q)
-        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        """Back to no sample seen, x^ = x^_0, estimates at their initial values."""
+        self._core.reset()
         if self._prefilter is not None:
             self._prefilter.reset()
 
     def copy(self) -> "Observer":
         """An independent observer in the same state."""
-        return copy.deepcopy(self)
+        other = copy.copy(self)
+        other._core = self._core.copy()
+        other._prefilter = copy.deepcopy(self._prefilter)
+        return other
 
     def get_state(self) -> ObserverState:
+        mdl = self.spec.model
+        s = self._core.get_state()
+        n, q, p = mdl.n, mdl.q, mdl.p
+        o = 2 + n + q
+        last = None if not s[0] else (s[o : o + p].copy(), s[o + p : o + 2 * p].copy(), s[o + 2 * p :].copy())
         return ObserverState(
-            t=self._t,
-            x_hat=self._x.copy(),
-            theta=self._theta.copy(),
-            last=None if self._last is None else tuple(a.copy() for a in self._last),
+            t=float(s[1]) if s[0] else None,
+            x_hat=s[2 : 2 + n].copy(),
+            theta=s[2 + n : o].copy(),
+            last=last,
             prefilter=None if self._prefilter is None else self._prefilter.get_state(),
         )
 
     def set_state(self, state: ObserverState) -> None:
-        self._t = state.t
-        self._x = np.array(state.x_hat, dtype=float)
-        self._theta = np.array(state.theta, dtype=float)
-        self._last = None if state.last is None else tuple(np.array(a, dtype=float) for a in state.last)
+        mdl = self.spec.model
+        if state.last is None:
+            flat = np.concatenate([[0.0, 0.0], state.x_hat, state.theta, np.zeros(2 * mdl.p + mdl.m)])
+        else:
+            flat = np.concatenate([[1.0, state.t], state.x_hat, state.theta, *state.last])
+        self._core.set_state(flat)
         if self._prefilter is not None and state.prefilter is not None:
             self._prefilter.set_state(state.prefilter)
 
     @property
     def theta(self) -> np.ndarray:
         """Current unknown entries (absolute values)."""
-        return self.spec.theta0 + self._theta
+        return self.spec.theta0 + self._core.theta
 
     @property
     def x_hat(self) -> np.ndarray:
-        return self._x.copy()
+        return self._core.x.copy()
 
     # -- one sample ----------------------------------------------------------
-    def _advance(self, t: float, y: np.ndarray, u: np.ndarray, y_f: np.ndarray | None) -> tuple[bool, bool]:
-        """Integrate from the previous sample to this one; returns
-        (projection active during the interval, theta clipped back onto the set)."""
-        if y_f is None:
-            if self._prefilter is not None:
-                y_f, u = self._prefilter.step(t, y, u)
-            else:
-                y_f = y
-        s_a = y_f if self.spec.adaptation == "filtered" else y
-        sample = (y_f, s_a, u)
-        active = clipped = False
-        if self._t is not None:
-            h = t - self._t
-            if not h > 0.0:
-                raise DataError(f"sample times must increase: t = {t!r} after {self._t!r}")
-            self._x, self._theta, active = self._step(self.spec, self._x, self._theta, h, self._last, sample)
-            if self.spec.projection:
-                self._theta, clipped = clip_to_set(self.spec, self._theta)
-        self._t = t
-        self._last = sample
-        return active, clipped
-
     def step(self, t: float, y, u, y_f=None) -> StepOutput:
         """Feed one sample; returns the estimates at time t."""
         mdl = self.spec.model
         y = _vector("y", y, mdl.p)
         u = _vector("u", u, mdl.m)
-        if y_f is not None:
-            y_f = _vector("y_f", y_f, mdl.p)
         t = float(t)
         if not np.isfinite(t):
             raise DataError(f"sample time is not finite: {t!r}")
-        active, clipped = self._advance(t, y, u, y_f)
+        if y_f is not None:
+            y_f = _vector("y_f", y_f, mdl.p)
+        elif self._prefilter is not None:
+            y_f, u = self._prefilter.step(t, y, u)
+        else:
+            y_f = y
+        active, clipped = self._core.advance(t, y, y_f, u)
         A, B = mdl.matrices_of(self.theta)
-        s_a = self._last[1]
-        return StepOutput(t, self._x.copy(), A, B, s_a - self._x[: mdl.p], active, clipped)
+        return StepOutput(t, self._core.x.copy(), A, B, self._core.error(), active, clipped)
 
     # -- whole record ----------------------------------------------------------
     def run(self, t, y, u, y_f=None, truth: Truth | None = None) -> ObserverResult:
@@ -452,29 +549,27 @@ class Observer:
         """
         mdl = self.spec.model
         t = np.asarray(t, dtype=float)
+        if t.ndim != 1 or len(t) < 2:
+            raise DataError(f"a record needs at least 2 samples, got {t.size}")
         y = _record("y", y, len(t), mdl.p)
         u = _record("u", u, len(t), mdl.m)
         if y_f is not None:
             y_f = _record("y_f", y_f, len(t), mdl.p)
-        if t.ndim != 1 or len(t) < 2:
-            raise DataError(f"a record needs at least 2 samples, got {t.size}")
         if not np.all(np.isfinite(t)):
             raise DataError("sample times contain a value that is not finite")
         if not np.all(np.diff(t) > 0):
             k = int(np.argmax(~(np.diff(t) > 0)))
             raise DataError(f"sample times must increase: sample {k + 2} (t = {t[k + 1]!r}) follows t = {t[k]!r}")
         self.reset()
-        N = len(t)
-        xs = np.empty((N, mdl.n))
-        ths = np.empty((N, mdl.q))
-        errs = np.empty((N, mdl.p))
-        act = np.zeros(N, dtype=bool)
-        clip = np.zeros(N, dtype=bool)
-        for k in range(N):
-            act[k], clip[k] = self._advance(float(t[k]), y[k], u[k], None if y_f is None else y_f[k])
-            xs[k] = self._x
-            ths[k] = self._theta
-            errs[k] = self._last[1] - self._x[: mdl.p]
+        if y_f is None:
+            if self._prefilter is not None:
+                y_f = np.empty_like(y)
+                u = u.copy()
+                for k in range(len(t)):
+                    y_f[k], u[k] = self._prefilter.step(float(t[k]), y[k], u[k])
+            else:
+                y_f = y
+        xs, ths, errs, act, clip = self._core.run(t, y, y_f, u)
         V = None if truth is None else lyapunov(self.spec, t, xs, ths, errs, truth)
         return ObserverResult(mdl, t, xs, self.spec.theta0 + ths, errs, act, clip, V)
 

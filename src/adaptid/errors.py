@@ -23,3 +23,13 @@ class DataError(AdaptidError):
 
 class DesignError(AdaptidError):
     """The observer design violates a condition of the paper that it needs."""
+
+
+class DivergenceError(AdaptidError):
+    """The estimates became non-finite at a sample (gains too high for the
+    sample time, or data that do not excite the parameters)."""
+
+    def __init__(self, message: str, index: int, t: float) -> None:
+        super().__init__(message)
+        self.index = index  # the sample at which the step failed (0-based)
+        self.t = t

@@ -113,21 +113,21 @@ def make_spec(config: Config, d: Design, gram: np.ndarray | None = None) -> Engi
     )
 
 
-def make_observer(config: Config, gram: np.ndarray | None = None) -> Observer:
+def make_observer(config: Config, gram: np.ndarray | None = None, backend: str = "c") -> Observer:
     """A streaming observer; the prefilter must be causal ("none" or "causal-butterworth")."""
     spec = make_spec(config, make_design(config), gram)
     pre = config.prefilter
     if not pre.causal:
         raise ConfigError(f"prefilter.method = {pre.method!r} needs the whole record; a stream needs \"none\" or \"causal-butterworth\"")
     filt = pf.StreamPrefilter(pre, config.model.p, config.model.m) if pre.method != "none" else None
-    return Observer(spec, filt)
+    return Observer(spec, filt, backend=backend)
 
 
-def fit(config: Config, rec: Recording, x_true: np.ndarray | None = None) -> FitResult:
+def fit(config: Config, rec: Recording, x_true: np.ndarray | None = None, backend: str = "c") -> FitResult:
     """Run the configured observer over a recording.
 
     ``x_true`` (N, n), when known (simulation), lets V(t) of Eq. (23) be
-    evaluated for p < n.
+    evaluated for p < n. ``backend``: "c" (compiled core) or "numpy".
     """
     mdl = config.model
     if rec.u.shape[1] != mdl.m or rec.y.shape[1] != mdl.p:
@@ -142,7 +142,7 @@ def fit(config: Config, rec: Recording, x_true: np.ndarray | None = None) -> Fit
     truth = None
     if config.has_truth:
         truth = Truth(config.truth_A, config.truth_B, None if x_true is None else np.asarray(x_true)[pre.keep])
-    res = Observer(spec).run(pre.t, pre.y, pre.u, y_f=pre.y_f, truth=truth)
+    res = Observer(spec, backend=backend).run(pre.t, pre.y, pre.u, y_f=pre.y_f, truth=truth)
     mask = config.averaging.mask(pre.t)
     th_avg = _time_average(pre.t[mask], res.theta[mask])
     A_avg, B_avg = mdl.matrices_of(th_avg)

@@ -1,0 +1,679 @@
+/*
+ * adaptid core: see include/adaptid/adaptid.h for the equations and the API.
+ *
+ * Internally the estimates are kept as the dense n x r matrix (r = p + m)
+ *
+ *     T = [A^_0 - L | B_bar + B^_0],      so that  x^' = A_H x^ + T [y^_f; u] - u2,
+ *
+ * whose rows >= p never change (no unknowns there, Assumption 3.1) and whose
+ * known entries in the first p rows stay at their initial values because the
+ * gain is zero there. theta (the deviation of the unknown entries) is read
+ * from T at the unknown positions. Every loop is then a short dense loop over
+ * contiguous memory. The NumPy reference (src/adaptid/engine.py) computes the
+ * same right-hand side (derivative), projection (projection), steps
+ * (step_rk4, step_euler) and guard (clip_to_set).
+ */
+#include "adaptid/adaptid.h"
+
+#include <math.h>
+#include <string.h>
+
+typedef adaptid_real real;
+
+#ifdef ADAPTID_FLOAT
+#define R(x) x##f
+#define SQRT sqrtf
+#define FABS fabsf
+#else
+#define R(x) x
+#define SQRT sqrt
+#define FABS fabs
+#endif
+
+#if defined(__GNUC__) || defined(__clang__)
+#define RESTRICT __restrict__
+#define KERNEL_INLINE static inline __attribute__((always_inline))
+#else
+#define RESTRICT
+#define KERNEL_INLINE static inline
+#endif
+
+/* Private header at the start of the workspace: pointers into the rest. */
+typedef struct {
+    /* constants */
+    real *A_H;  /* n x n */
+    real *G;    /* n x p: P~^-1 C^T */
+    real *P;    /* p x p */
+    real *T0;   /* n x r: T at theta = 0 */
+    real *Kd;   /* p x r: diagonal gain per entry (0 at known entries), GAIN_DIAGONAL */
+    real *Kb;   /* p x r x r: per-row gain blocks (GAIN_ROW_BLOCKS), or q x q (GAIN_DENSE) */
+    real *x0;   /* n */
+    int *row, *reg; /* q: row of T and column of T of each unknown */
+    /* state */
+    real *x, *T; /* n; n x r */
+    real *sig;   /* 2r: [y^_f; u; s; u] of the last sample */
+    real *tprev, *started;
+    /* scratch */
+    real *kx, *kT;        /* 4 n; 4 p r: RK4 stages */
+    real *xt, *Tt;        /* n; n x r */
+    real *mid, *pack;     /* 2r; 2 x 2r */
+    real *e, *Pe, *v, *gq, *dq; /* p; p; r; q; q */
+    real *dev, *Kdev;     /* p x r */
+    real *xsave, *Tsave;  /* n; p x r */
+    real *chk;            /* n x n (init only) */
+} ws_t;
+
+#define ALIGN_UP(s) (((s) + 15u) & ~(size_t)15u)
+
+static int config_valid(const adaptid_config *c) {
+    int k;
+    if (!c || c->n < 1 || c->m < 1 || c->p < 1 || c->p > c->n || c->q < 1) return 0;
+    if (c->q > c->p * (c->p + c->m)) return 0;
+    if (c->integrator != ADAPTID_RK4 && c->integrator != ADAPTID_EULER) return 0;
+    if (c->u2 < ADAPTID_U2_OFF || c->u2 > ADAPTID_U2_ADAPTIVE) return 0;
+    if (c->gain_kind < ADAPTID_GAIN_DIAGONAL || c->gain_kind > ADAPTID_GAIN_DENSE) return 0;
+    if (!c->A_H || !c->L || !c->B_bar || !c->P || !c->G_u2 || !c->K || !c->row || !c->col || !c->x0_hat) return 0;
+    if ((c->P_tilde == NULL) != (c->Q == NULL)) return 0;
+    if (c->projection && !(c->theta_max > 0 && c->epsilon > 0)) return 0;
+    for (k = 0; k < c->q; ++k) {
+        int col = c->col[k];
+        if (c->row[k] < 0 || c->row[k] >= c->p) return 0;
+        if (k > 0 && (c->row[k] < c->row[k - 1] || (c->row[k] == c->row[k - 1] && col <= c->col[k - 1]))) return 0;
+        if (!((col >= 0 && col < c->p) || (col >= c->n && col < c->n + c->m))) return 0;
+    }
+    return 1;
+}
+
+static size_t block_length(const adaptid_config *c) {
+    size_t r = (size_t)(c->p + c->m);
+    if (c->gain_kind == ADAPTID_GAIN_ROW_BLOCKS) return (size_t)c->p * r * r;
+    if (c->gain_kind == ADAPTID_GAIN_DENSE) return (size_t)c->q * (size_t)c->q;
+    return 0;
+}
+
+/* Length of cfg->K as given by the caller. */
+static size_t given_gain_length(const adaptid_config *c) {
+    size_t total = 0, run = 0;
+    int k;
+    if (c->gain_kind == ADAPTID_GAIN_DIAGONAL) return (size_t)c->q;
+    if (c->gain_kind == ADAPTID_GAIN_DENSE) return (size_t)c->q * (size_t)c->q;
+    for (k = 0; k < c->q; ++k) { /* row blocks: sum of q_i^2 */
+        run++;
+        if (k == c->q - 1 || c->row[k + 1] != c->row[k]) {
+            total += run * run;
+            run = 0;
+        }
+    }
+    return total;
+}
+
+/* Byte layout of the workspace; fills w with pointers when base != NULL. */
+static size_t layout(int n, int m, int p, int q, size_t kb, unsigned char *base, ws_t *w) {
+    size_t off = ALIGN_UP(sizeof(ws_t));
+    const size_t N = (size_t)n, Pn = (size_t)p, Qn = (size_t)q, r = (size_t)(p + m);
+#define TAKE(type, field, count)                                       \
+    do {                                                               \
+        if (base) w->field = (type *)(void *)(base + off);             \
+        off = ALIGN_UP(off + (size_t)(count) * sizeof(type));          \
+    } while (0)
+    TAKE(real, A_H, N * N);
+    TAKE(real, G, N * Pn);
+    TAKE(real, P, Pn * Pn);
+    TAKE(real, T0, N * r);
+    TAKE(real, Kd, Pn * r);
+    TAKE(real, Kb, kb);
+    TAKE(real, x0, N);
+    TAKE(int, row, Qn);
+    TAKE(int, reg, Qn);
+    TAKE(real, x, N);
+    TAKE(real, T, N * r);
+    TAKE(real, sig, 2 * r);
+    TAKE(real, tprev, 1);
+    TAKE(real, started, 1);
+    TAKE(real, kx, 4 * N);
+    TAKE(real, kT, 4 * Pn * r);
+    TAKE(real, xt, N);
+    TAKE(real, Tt, N * r);
+    TAKE(real, mid, 2 * r);
+    TAKE(real, pack, 4 * r);
+    TAKE(real, e, Pn);
+    TAKE(real, Pe, Pn);
+    TAKE(real, v, r);
+    TAKE(real, gq, Qn);
+    TAKE(real, dq, Qn);
+    TAKE(real, dev, Pn * r);
+    TAKE(real, Kdev, Pn * r);
+    TAKE(real, xsave, N);
+    TAKE(real, Tsave, Pn * r);
+    TAKE(real, chk, N * N);
+#undef TAKE
+    return off;
+}
+
+size_t adaptid_workspace_size(const adaptid_config *cfg) {
+    if (!config_valid(cfg)) return 0;
+    return layout(cfg->n, cfg->m, cfg->p, cfg->q, block_length(cfg), NULL, NULL);
+}
+
+static ws_t *W(const adaptid_observer *obs) { return (ws_t *)(void *)obs->work; }
+static int kernel_for(int n, int p, int m);
+
+/* Cholesky of the symmetric part of S (n x n) in place; 0 if not positive definite. */
+static int cholesky_pd(real *S, int n) {
+    int i, j, k;
+    for (j = 0; j < n; ++j) {
+        real d = S[j * n + j];
+        for (k = 0; k < j; ++k) d -= S[j * n + k] * S[j * n + k];
+        if (!(d > 0)) return 0;
+        d = SQRT(d);
+        S[j * n + j] = d;
+        for (i = j + 1; i < n; ++i) {
+            real s = R(0.5) * (S[i * n + j] + S[j * n + i]);
+            for (k = 0; k < j; ++k) s -= S[i * n + k] * S[j * n + k];
+            S[i * n + j] = s / d;
+        }
+    }
+    return 1;
+}
+
+/* Theorem 2.6: A_H is Hurwitz iff some P = P^T > 0 solves P A_H + A_H^T P = -Q for a Q = Q^T > 0.
+ * Checks symmetry, definiteness (Cholesky) and the residual of the Lyapunov equation. */
+static int certifies_hurwitz(const real *A, const real *Pt, const real *Q, int n, real *scratch) {
+    int i, j, k;
+    real scale = 0, normA = 0, normQ = 0, resid = 0;
+#ifdef ADAPTID_FLOAT
+    const real tol = R(1e-4);
+#else
+    const real tol = R(1e-8);
+#endif
+    for (i = 0; i < n * n; ++i) {
+        if (!isfinite(A[i]) || !isfinite(Pt[i]) || !isfinite(Q[i])) return 0;
+        scale = FABS(Pt[i]) > scale ? FABS(Pt[i]) : scale;
+        normA = FABS(A[i]) > normA ? FABS(A[i]) : normA;
+        normQ = FABS(Q[i]) > normQ ? FABS(Q[i]) : normQ;
+    }
+    for (i = 0; i < n; ++i)
+        for (j = 0; j < n; ++j)
+            if (FABS(Pt[i * n + j] - Pt[j * n + i]) > tol * scale || FABS(Q[i * n + j] - Q[j * n + i]) > tol * normQ)
+                return 0;
+    memcpy(scratch, Pt, (size_t)n * (size_t)n * sizeof(real));
+    if (!cholesky_pd(scratch, n)) return 0;
+    memcpy(scratch, Q, (size_t)n * (size_t)n * sizeof(real));
+    if (!cholesky_pd(scratch, n)) return 0;
+    for (i = 0; i < n; ++i)
+        for (j = 0; j < n; ++j) {
+            real s = Q[i * n + j];
+            for (k = 0; k < n; ++k) s += Pt[i * n + k] * A[k * n + j] + A[k * n + i] * Pt[k * n + j];
+            resid = FABS(s) > resid ? FABS(s) : resid;
+        }
+    return resid <= tol * ((real)n * scale * normA + normQ);
+}
+
+int adaptid_init(adaptid_observer *obs, const adaptid_config *cfg, void *work, size_t work_size) {
+    ws_t w;
+    size_t need, kb;
+    int n, m, p, q, r, i, j, k;
+    if (!obs || !work || !config_valid(cfg)) return ADAPTID_ERR_ARGUMENT;
+    if (((size_t)work) % sizeof(double) != 0) return ADAPTID_ERR_WORKSPACE;
+    n = cfg->n;
+    m = cfg->m;
+    p = cfg->p;
+    q = cfg->q;
+    r = p + m;
+    kb = block_length(cfg);
+    need = layout(n, m, p, q, kb, NULL, NULL);
+    if (work_size < need) return ADAPTID_ERR_WORKSPACE;
+    {
+        size_t kl = given_gain_length(cfg), s;
+        for (s = 0; s < kl; ++s)
+            if (!isfinite(cfg->K[s])) return ADAPTID_ERR_ARGUMENT;
+        for (s = 0; s < (size_t)n * (size_t)n; ++s)
+            if (!isfinite(cfg->A_H[s])) return ADAPTID_ERR_ARGUMENT;
+    }
+    memset(work, 0, need);
+    layout(n, m, p, q, kb, (unsigned char *)work, &w);
+    memcpy(work, &w, sizeof(ws_t));
+    memcpy(w.A_H, cfg->A_H, (size_t)n * n * sizeof(real));
+    memcpy(w.G, cfg->G_u2, (size_t)n * p * sizeof(real));
+    memcpy(w.P, cfg->P, (size_t)p * p * sizeof(real));
+    memcpy(w.x0, cfg->x0_hat, (size_t)n * sizeof(real));
+    for (i = 0; i < n; ++i) { /* T0 = [-L | B_bar] */
+        for (j = 0; j < p; ++j) w.T0[i * r + j] = -cfg->L[i * p + j];
+        for (j = 0; j < m; ++j) w.T0[i * r + p + j] = cfg->B_bar[i * m + j];
+    }
+    /* rows >= p of T never change; the RK4 stage copy Tt keeps them from here on */
+    memcpy(w.Tt, w.T0, (size_t)n * r * sizeof(real));
+    for (k = 0; k < q; ++k) {
+        int c = cfg->col[k];
+        w.row[k] = cfg->row[k];
+        w.reg[k] = c < n ? c : p + (c - n);
+    }
+    if (cfg->gain_kind == ADAPTID_GAIN_DIAGONAL) {
+        for (k = 0; k < q; ++k) w.Kd[w.row[k] * r + w.reg[k]] = cfg->K[k];
+    } else if (cfg->gain_kind == ADAPTID_GAIN_ROW_BLOCKS) {
+        /* compact q_i x q_i blocks -> dense r x r blocks with zeros at known entries */
+        int a = 0, off = 0;
+        while (a < q) {
+            int b = a, rw = w.row[a], qi, ii, jj;
+            while (b < q && w.row[b] == rw) ++b;
+            qi = b - a;
+            for (ii = 0; ii < qi; ++ii)
+                for (jj = 0; jj < qi; ++jj)
+                    w.Kb[((size_t)rw * r + w.reg[a + ii]) * r + w.reg[a + jj]] = cfg->K[off + ii * qi + jj];
+            off += qi * qi;
+            a = b;
+        }
+    } else {
+        memcpy(w.Kb, cfg->K, (size_t)q * q * sizeof(real));
+    }
+    if (cfg->P_tilde && !certifies_hurwitz(cfg->A_H, cfg->P_tilde, cfg->Q, n, w.chk)) return ADAPTID_ERR_NOT_HURWITZ;
+    obs->normL2 = 0; /* ||rows >= p of -L||^2: the constant part of ||A^_0 - L||_F^2 */
+    for (i = p; i < n; ++i)
+        for (j = 0; j < p; ++j) obs->normL2 += w.T0[i * r + j] * w.T0[i * r + j];
+    obs->n = n;
+    obs->m = m;
+    obs->p = p;
+    obs->q = q;
+    obs->integrator = cfg->integrator;
+    obs->u2 = cfg->u2;
+    obs->measured = cfg->adaptation_measured ? 1 : 0;
+    obs->projection = cfg->projection ? 1 : 0;
+    obs->gain_kind = cfg->gain_kind;
+    obs->kappa = cfg->kappa;
+    obs->theta_max2 = cfg->theta_max * cfg->theta_max;
+    obs->epsilon = cfg->epsilon;
+    obs->gain_len = kb;
+    obs->kernel = kernel_for(n, p, m);
+    obs->work = (unsigned char *)work;
+    obs->work_size = need;
+    adaptid_reset(obs);
+    return ADAPTID_OK;
+}
+
+void adaptid_reset(adaptid_observer *obs) {
+    ws_t *w = W(obs);
+    const size_t r = (size_t)(obs->p + obs->m);
+    memcpy(w->x, w->x0, (size_t)obs->n * sizeof(real));
+    memcpy(w->T, w->T0, (size_t)obs->n * r * sizeof(real));
+    w->tprev[0] = 0;
+    w->started[0] = 0;
+}
+
+/* out (p x r) = K applied to the gradient-shaped matrix in (p x r), zero at known entries. */
+static void apply_gain(const adaptid_observer *o, ws_t *w, const real *RESTRICT in, real *RESTRICT out) {
+    const int p = o->p, r = o->p + o->m, q = o->q;
+    int i, j, k;
+    if (o->gain_kind == ADAPTID_GAIN_DIAGONAL) {
+        const real *RESTRICT Kd = w->Kd;
+        for (i = 0; i < p * r; ++i) out[i] = Kd[i] * in[i];
+    } else if (o->gain_kind == ADAPTID_GAIN_ROW_BLOCKS) {
+        for (i = 0; i < p; ++i) {
+            const real *RESTRICT Kb = w->Kb + (size_t)i * r * r;
+            const real *RESTRICT g = in + i * r;
+            real *RESTRICT d = out + i * r;
+            for (j = 0; j < r; ++j) {
+                real acc = 0;
+                for (k = 0; k < r; ++k) acc += Kb[j * r + k] * g[k];
+                d[j] = acc;
+            }
+        }
+    } else {
+        real *RESTRICT gq = w->gq, *RESTRICT dq = w->dq;
+        for (k = 0; k < q; ++k) gq[k] = in[w->row[k] * r + w->reg[k]];
+        for (i = 0; i < q; ++i) {
+            real acc = 0;
+            const real *RESTRICT Ki = w->Kb + (size_t)i * q;
+            for (j = 0; j < q; ++j) acc += Ki[j] * gq[j];
+            dq[i] = acc;
+        }
+        memset(out, 0, (size_t)p * r * sizeof(real));
+        for (k = 0; k < q; ++k) out[w->row[k] * r + w->reg[k]] = dq[k];
+    }
+}
+
+/* Right-hand side of Eq. (17)/(2) and Eq. (21)/(4); returns 1 when the projection is active.
+ * T: n x r estimates; sig = [y^_f; u; s; u] (2r); dT: p x r (the rows that move). */
+KERNEL_INLINE int derivative(const adaptid_observer *o, ws_t *w, const int n, const int p, const int m,
+                             const real *RESTRICT x, const real *RESTRICT T, const real *RESTRICT sig, real *RESTRICT dx,
+                             real *RESTRICT dT) {
+    const int r = p + m;
+    const real *RESTRICT phif = sig, *RESTRICT phia = sig + r;
+    const real *RESTRICT A = w->A_H;
+    real *RESTRICT e = w->e, *RESTRICT Pe = w->Pe;
+    int i, j, active = 0;
+
+    for (i = 0; i < p; ++i) e[i] = phia[i] - x[i]; /* NOTES §1: measurement minus estimate */
+    /* x^' = A_H x^ + [A^_0 - L | B^] [y^_f; u] */
+    for (i = 0; i < n; ++i) {
+        const real *RESTRICT Ai = A + i * n, *RESTRICT Ti = T + i * r;
+        real acc = 0;
+        for (j = 0; j < n; ++j) acc += Ai[j] * x[j];
+        for (j = 0; j < r; ++j) acc += Ti[j] * phif[j];
+        dx[i] = acc;
+    }
+    if (o->u2 != ADAPTID_U2_OFF) { /* -u2 = +kappa_eff P~^-1 C^T e */
+        real kap = o->kappa;
+        if (o->u2 == ADAPTID_U2_ADAPTIVE) { /* sigma~* = sigma_bar_P~ (||A^_0 - L||_F + 2) */
+            real nrm = o->normL2;
+            for (i = 0; i < p; ++i)
+                for (j = 0; j < p; ++j) nrm += T[i * r + j] * T[i * r + j];
+            kap = o->kappa * (SQRT(nrm) + R(2.0));
+        }
+        for (i = 0; i < n; ++i) {
+            const real *RESTRICT Gi = w->G + i * p;
+            real acc = 0;
+            for (j = 0; j < p; ++j) acc += Gi[j] * e[j];
+            dx[i] += kap * acc;
+        }
+    }
+    /* Eq. (4)/(21): dT = K (P e phi^T) at the unknown entries */
+    for (i = 0; i < p; ++i) {
+        const real *RESTRICT Pi = w->P + i * p;
+        real acc = 0;
+        for (j = 0; j < p; ++j) acc += Pi[j] * e[j];
+        Pe[i] = acc;
+    }
+    if (o->gain_kind == ADAPTID_GAIN_DIAGONAL) {
+        const real *RESTRICT Kd = w->Kd;
+        for (i = 0; i < p; ++i) {
+            const real pe = Pe[i];
+            for (j = 0; j < r; ++j) dT[i * r + j] = Kd[i * r + j] * (pe * phia[j]);
+        }
+    } else {
+        real *RESTRICT g = w->Kdev; /* scratch: the gradient, p x r */
+        for (i = 0; i < p; ++i)
+            for (j = 0; j < r; ++j) g[i * r + j] = Pe[i] * phia[j];
+        apply_gain(o, w, g, dT);
+    }
+    if (o->projection) { /* Definition 3.9 in the metric of K, on theta = T - T0 */
+        real *RESTRICT dev = w->dev;
+        real tt = 0, G, c = 0;
+        const int pr = p * r;
+        for (i = 0; i < pr; ++i) {
+            dev[i] = T[i] - w->T0[i];
+            tt += dev[i] * dev[i];
+        }
+        G = (tt - o->theta_max2) / o->epsilon;
+        if (G >= 0) {
+            for (i = 0; i < pr; ++i) c += dev[i] * dT[i];
+            if (c > 0) {
+                real tKt = 0, f;
+                apply_gain(o, w, dev, w->Kdev);
+                for (i = 0; i < pr; ++i) tKt += dev[i] * w->Kdev[i];
+                f = c * (G < 1 ? G : R(1.0)) / tKt; /* the cap: see engine.projection */
+                for (i = 0; i < pr; ++i) dT[i] -= w->Kdev[i] * f;
+                active = 1;
+            }
+        }
+    }
+    return active;
+}
+
+/* Classical RK4 over one interval of length h; a, b = signals [y^_f; u; s; u] at its ends. */
+KERNEL_INLINE int step_rk4(const adaptid_observer *o, ws_t *w, const int n, const int p, const int m, real h,
+                           const real *a, const real *b) {
+    const int pr = p * (p + m), s2 = 2 * (p + m);
+    real *RESTRICT x = w->x, *RESTRICT T = w->T, *RESTRICT xt = w->xt, *RESTRICT Tt = w->Tt, *RESTRICT mid = w->mid;
+    real *k1x = w->kx, *k2x = w->kx + n, *k3x = w->kx + 2 * n, *k4x = w->kx + 3 * n;
+    real *k1T = w->kT, *k2T = w->kT + pr, *k3T = w->kT + 2 * pr, *k4T = w->kT + 3 * pr;
+    const real hh = R(0.5) * h, h6 = h / R(6.0);
+    int i, act;
+    for (i = 0; i < s2; ++i) mid[i] = R(0.5) * (a[i] + b[i]);
+    act = derivative(o, w, n, p, m, x, T, a, k1x, k1T);
+    for (i = 0; i < n; ++i) xt[i] = x[i] + hh * k1x[i];
+    for (i = 0; i < pr; ++i) Tt[i] = T[i] + hh * k1T[i];
+    act |= derivative(o, w, n, p, m, xt, Tt, mid, k2x, k2T);
+    for (i = 0; i < n; ++i) xt[i] = x[i] + hh * k2x[i];
+    for (i = 0; i < pr; ++i) Tt[i] = T[i] + hh * k2T[i];
+    act |= derivative(o, w, n, p, m, xt, Tt, mid, k3x, k3T);
+    for (i = 0; i < n; ++i) xt[i] = x[i] + h * k3x[i];
+    for (i = 0; i < pr; ++i) Tt[i] = T[i] + h * k3T[i];
+    act |= derivative(o, w, n, p, m, xt, Tt, b, k4x, k4T);
+    for (i = 0; i < n; ++i) x[i] = x[i] + h6 * (k1x[i] + R(2.0) * k2x[i] + R(2.0) * k3x[i] + k4x[i]);
+    for (i = 0; i < pr; ++i) T[i] = T[i] + h6 * (k1T[i] + R(2.0) * k2T[i] + R(2.0) * k3T[i] + k4T[i]);
+    return act;
+}
+
+/* Forward Euler, the signals held at the first sample. */
+KERNEL_INLINE int step_euler(const adaptid_observer *o, ws_t *w, const int n, const int p, const int m, real h,
+                             const real *a) {
+    const int pr = p * (p + m);
+    int i, act = derivative(o, w, n, p, m, w->x, w->T, a, w->kx, w->kT);
+    for (i = 0; i < n; ++i) w->x[i] = w->x[i] + h * w->kx[i];
+    for (i = 0; i < pr; ++i) w->T[i] = w->T[i] + h * w->kT[i];
+    return act;
+}
+
+/* The sampled-data guard of the projection; returns 1 when theta was scaled back onto the set. */
+KERNEL_INLINE int clip_to_set(const adaptid_observer *o, ws_t *w, const int pr) {
+    real lim = o->theta_max2 + o->epsilon, r2 = 0;
+    int i;
+    for (i = 0; i < pr; ++i) {
+        real d = w->T[i] - w->T0[i];
+        r2 += d * d;
+    }
+    if (r2 > lim) {
+        real f = SQRT(lim / r2);
+        for (i = 0; i < pr; ++i) w->T[i] = w->T0[i] + (w->T[i] - w->T0[i]) * f;
+        return 1;
+    }
+    return 0;
+}
+
+KERNEL_INLINE int all_finite(const real *v, const int count) {
+    int i, ok = 1;
+    for (i = 0; i < count; ++i) ok &= isfinite(v[i]) != 0;
+    return ok;
+}
+
+/* sig = [y^_f; u; s; u] of one sample */
+KERNEL_INLINE void pack_sample(const int measured, const int p, const int m, real *sig, const real *y, const real *y_f,
+                               const real *u) {
+    const int r = p + m;
+    int i;
+    for (i = 0; i < p; ++i) {
+        sig[i] = y_f[i];
+        sig[r + i] = measured ? y[i] : y_f[i];
+    }
+    for (i = 0; i < m; ++i) {
+        sig[p + i] = u[i];
+        sig[r + p + i] = u[i];
+    }
+}
+
+/* One sample: everything adaptid_step does, for sizes that may be compile-time constants. */
+KERNEL_INLINE int step_body(adaptid_observer *obs, ws_t *w, const int n, const int p, const int m, real t,
+                            const real *y, const real *y_f, const real *u, unsigned *flags) {
+    const int r = p + m, pr = p * r;
+    unsigned fl = 0;
+    if (!isfinite(t) || !all_finite(y, p) || !all_finite(y_f, p) || !all_finite(u, m)) return ADAPTID_ERR_NONFINITE_INPUT;
+    if (w->started[0] != 0) {
+        const real h = t - w->tprev[0];
+        real *b = w->pack + 2 * r;
+        int act;
+        if (!(h > 0)) return ADAPTID_ERR_TIME;
+        pack_sample(obs->measured, p, m, b, y, y_f, u);
+        memcpy(w->xsave, w->x, (size_t)n * sizeof(real));
+        memcpy(w->Tsave, w->T, (size_t)pr * sizeof(real));
+        act = obs->integrator == ADAPTID_RK4 ? step_rk4(obs, w, n, p, m, h, w->sig, b)
+                                              : step_euler(obs, w, n, p, m, h, w->sig);
+        if (act) fl |= ADAPTID_FLAG_PROJECTION;
+        if (obs->projection && clip_to_set(obs, w, pr)) fl |= ADAPTID_FLAG_CLIPPED;
+        if (!all_finite(w->x, n) || !all_finite(w->T, pr)) {
+            memcpy(w->x, w->xsave, (size_t)n * sizeof(real));
+            memcpy(w->T, w->Tsave, (size_t)pr * sizeof(real));
+            return ADAPTID_ERR_NONFINITE_STATE;
+        }
+        memcpy(w->sig, b, (size_t)(2 * r) * sizeof(real));
+    } else {
+        pack_sample(obs->measured, p, m, w->sig, y, y_f, u);
+    }
+    w->tprev[0] = t;
+    w->started[0] = 1;
+    *flags = fl;
+    return ADAPTID_OK;
+}
+
+/* N samples, writing the outputs of adaptid_run. */
+KERNEL_INLINE int run_body(adaptid_observer *obs, ws_t *w, const int n, const int p, const int m, size_t N,
+                           const real *t, const real *y, const real *y_f, const real *u, real *x_hat, real *theta,
+                           real *error, unsigned char *flags, size_t *done) {
+    const int r = p + m, q = obs->q;
+    size_t k;
+    int rc = ADAPTID_OK;
+    for (k = 0; k < N; ++k) {
+        unsigned fl = 0;
+        const real *yk = y + k * (size_t)p;
+        rc = step_body(obs, w, n, p, m, t[k], yk, y_f ? y_f + k * (size_t)p : yk, u + k * (size_t)m, &fl);
+        if (rc != ADAPTID_OK) break;
+        if (x_hat) memcpy(x_hat + k * (size_t)n, w->x, (size_t)n * sizeof(real));
+        if (theta) {
+            real *th = theta + k * (size_t)q;
+            int j;
+            for (j = 0; j < q; ++j) {
+                const int at = w->row[j] * r + w->reg[j];
+                th[j] = w->T[at] - w->T0[at];
+            }
+        }
+        if (error) {
+            int i;
+            for (i = 0; i < p; ++i) error[k * (size_t)p + i] = w->sig[r + i] - w->x[i];
+        }
+        if (flags) flags[k] = (unsigned char)fl;
+    }
+    *done = k;
+    return rc;
+}
+
+/* Kernels: the same step with the sizes of common small systems fixed at compile time, so that
+ * the compiler unrolls the short loops; any other size runs the generic kernel. Same arithmetic. */
+typedef int (*step_fn)(adaptid_observer *, ws_t *, real, const real *, const real *, const real *, unsigned *);
+typedef int (*run_fn)(adaptid_observer *, ws_t *, size_t, const real *, const real *, const real *, const real *,
+                      real *, real *, real *, unsigned char *, size_t *);
+
+#define DEFINE_KERNEL(NAME, N_, P_, M_)                                                                        \
+    static int step_##NAME(adaptid_observer *o, ws_t *w, real t, const real *y, const real *yf, const real *u,  \
+                           unsigned *fl) {                                                                     \
+        return step_body(o, w, N_, P_, M_, t, y, yf, u, fl);                                                   \
+    }                                                                                                          \
+    static int run_##NAME(adaptid_observer *o, ws_t *w, size_t N, const real *t, const real *y, const real *yf, \
+                          const real *u, real *x, real *th, real *e, unsigned char *f, size_t *d) {            \
+        return run_body(o, w, N_, P_, M_, N, t, y, yf, u, x, th, e, f, d);                                     \
+    }
+
+DEFINE_KERNEL(generic, o->n, o->p, o->m)
+DEFINE_KERNEL(1_1_1, 1, 1, 1)
+DEFINE_KERNEL(2_1_1, 2, 1, 1)
+DEFINE_KERNEL(2_2_1, 2, 2, 1)
+DEFINE_KERNEL(2_2_2, 2, 2, 2)
+DEFINE_KERNEL(3_3_1, 3, 3, 1)
+DEFINE_KERNEL(3_3_2, 3, 3, 2)
+DEFINE_KERNEL(4_4_1, 4, 4, 1)
+DEFINE_KERNEL(4_4_2, 4, 4, 2)
+DEFINE_KERNEL(4_2_2, 4, 2, 2)
+
+static const struct {
+    int n, p, m;
+    step_fn step;
+    run_fn run;
+} KERNELS[] = {
+    {0, 0, 0, step_generic, run_generic}, {1, 1, 1, step_1_1_1, run_1_1_1}, {2, 1, 1, step_2_1_1, run_2_1_1},
+    {2, 2, 1, step_2_2_1, run_2_2_1},     {2, 2, 2, step_2_2_2, run_2_2_2}, {3, 3, 1, step_3_3_1, run_3_3_1},
+    {3, 3, 2, step_3_3_2, run_3_3_2},     {4, 4, 1, step_4_4_1, run_4_4_1}, {4, 4, 2, step_4_4_2, run_4_4_2},
+    {4, 2, 2, step_4_2_2, run_4_2_2},
+};
+
+static int kernel_for(int n, int p, int m) {
+    int k;
+    for (k = 1; k < (int)(sizeof KERNELS / sizeof KERNELS[0]); ++k)
+        if (KERNELS[k].n == n && KERNELS[k].p == p && KERNELS[k].m == m) return k;
+    return 0;
+}
+
+int adaptid_step(adaptid_observer *obs, adaptid_real t, const adaptid_real *y, const adaptid_real *y_f,
+                 const adaptid_real *u, unsigned *flags) {
+    unsigned fl = 0;
+    int rc;
+    if (!obs || !obs->work || !y || !u) return ADAPTID_ERR_ARGUMENT;
+    rc = KERNELS[obs->kernel].step(obs, W(obs), t, y, y_f ? y_f : y, u, &fl);
+    if (flags) *flags = fl;
+    return rc;
+}
+
+static void read_theta(const adaptid_observer *o, const ws_t *w, real *theta) {
+    const int r = o->p + o->m;
+    int k;
+    for (k = 0; k < o->q; ++k) {
+        const int at = w->row[k] * r + w->reg[k];
+        theta[k] = w->T[at] - w->T0[at];
+    }
+}
+
+int adaptid_run(adaptid_observer *obs, size_t N, const adaptid_real *t, const adaptid_real *y, const adaptid_real *y_f,
+                const adaptid_real *u, adaptid_real *x_hat, adaptid_real *theta, adaptid_real *error,
+                unsigned char *flags, size_t *done) {
+    size_t d = 0;
+    int rc;
+    if (!obs || !obs->work || (N > 0 && (!t || !y || !u))) return ADAPTID_ERR_ARGUMENT;
+    rc = KERNELS[obs->kernel].run(obs, W(obs), N, t, y, y_f, u, x_hat, theta, error, flags, &d);
+    if (done) *done = d;
+    return rc;
+}
+
+const adaptid_real *adaptid_x_hat(const adaptid_observer *obs) { return W(obs)->x; }
+
+void adaptid_theta(const adaptid_observer *obs, adaptid_real *theta) { read_theta(obs, W(obs), theta); }
+
+size_t adaptid_state_size(const adaptid_observer *obs) {
+    return (size_t)(2 + obs->n + obs->q + 2 * obs->p + obs->m);
+}
+
+void adaptid_get_state(const adaptid_observer *obs, adaptid_real *s) {
+    const ws_t *w = W(obs);
+    const int n = obs->n, q = obs->q, p = obs->p, m = obs->m, r = p + m;
+    s[0] = w->started[0];
+    s[1] = w->tprev[0];
+    memcpy(s + 2, w->x, (size_t)n * sizeof(real));
+    read_theta(obs, w, s + 2 + n);
+    memcpy(s + 2 + n + q, w->sig, (size_t)p * sizeof(real));         /* y^_f */
+    memcpy(s + 2 + n + q + p, w->sig + r, (size_t)p * sizeof(real));  /* s */
+    memcpy(s + 2 + n + q + 2 * p, w->sig + p, (size_t)m * sizeof(real)); /* u */
+}
+
+int adaptid_set_state(adaptid_observer *obs, const adaptid_real *s) {
+    ws_t *w;
+    int n, q, p, m, r, k;
+    if (!obs || !obs->work || !s) return ADAPTID_ERR_ARGUMENT;
+    w = W(obs);
+    n = obs->n;
+    q = obs->q;
+    p = obs->p;
+    m = obs->m;
+    r = p + m;
+    if (!all_finite(s, (int)adaptid_state_size(obs))) return ADAPTID_ERR_NONFINITE_INPUT;
+    w->started[0] = s[0] != 0 ? 1 : 0;
+    w->tprev[0] = s[1];
+    memcpy(w->x, s + 2, (size_t)n * sizeof(real));
+    memcpy(w->T, w->T0, (size_t)n * r * sizeof(real));
+    for (k = 0; k < q; ++k) {
+        const int at = w->row[k] * r + w->reg[k];
+        w->T[at] = w->T0[at] + s[2 + n + k];
+    }
+    memcpy(w->sig, s + 2 + n + q, (size_t)p * sizeof(real));
+    memcpy(w->sig + r, s + 2 + n + q + p, (size_t)p * sizeof(real));
+    memcpy(w->sig + p, s + 2 + n + q + 2 * p, (size_t)m * sizeof(real));
+    memcpy(w->sig + r + p, s + 2 + n + q + 2 * p, (size_t)m * sizeof(real));
+    return ADAPTID_OK;
+}
+
+int adaptid_copy(adaptid_observer *dst, void *dst_work, size_t dst_work_size, const adaptid_observer *src) {
+    ws_t w;
+    if (!dst || !dst_work || !src || !src->work) return ADAPTID_ERR_ARGUMENT;
+    if (((size_t)dst_work) % sizeof(double) != 0 || dst_work_size < src->work_size) return ADAPTID_ERR_WORKSPACE;
+    memcpy(dst_work, src->work, src->work_size);
+    *dst = *src;
+    dst->work = (unsigned char *)dst_work;
+    layout(src->n, src->m, src->p, src->q, src->gain_len, dst->work, &w); /* pointers for the new base */
+    memcpy(dst_work, &w, sizeof(ws_t));
+    return ADAPTID_OK;
+}

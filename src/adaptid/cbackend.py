@@ -1,0 +1,178 @@
+"""The C core (core/, bound as adaptid._core) behind ``Observer(backend="c")``.
+
+This layer turns an :class:`~adaptid.engine.EngineSpec` into the core's
+configuration (row-major float64 matrices, int32 index arrays, the gain K in
+the most compact of three storages), and the core's return codes into
+adaptid's exceptions. The arithmetic is the same as the NumPy reference in
+engine.py, function for function; tests/test_parity.py checks them against
+each other on shared test vectors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import DataError, DesignError, DivergenceError
+
+try:
+    from . import _core
+except ImportError as exc:  # pragma: no cover - only when the extension was not built
+    _core = None
+    _IMPORT_ERROR = exc
+
+# mirror core/include/adaptid/adaptid.h
+OK, ERR_ARGUMENT, ERR_WORKSPACE, ERR_NOT_HURWITZ, ERR_NONFINITE_INPUT, ERR_NONFINITE_STATE, ERR_TIME = 0, -1, -2, -3, -4, -5, -6
+RK4, EULER = 0, 1
+U2 = {"off": 0, "constant": 1, "adaptive": 2}
+GAIN_DIAGONAL, GAIN_ROW_BLOCKS, GAIN_DENSE = 0, 1, 2
+FLAG_PROJECTION, FLAG_CLIPPED = 1, 2
+
+
+def available() -> bool:
+    """True when the compiled core can be imported."""
+    return _core is not None
+
+
+def gain_storage(K: np.ndarray, rows: np.ndarray) -> tuple[int, np.ndarray]:
+    """The most compact storage of K: diagonal, one block per row of Theta, or dense."""
+    K = np.asarray(K, dtype=float)
+    if not (K - np.diag(np.diag(K))).any():
+        return GAIN_DIAGONAL, np.ascontiguousarray(np.diag(K))
+    same_row = rows[:, None] == rows[None, :]
+    if not K[~same_row].any():
+        blocks = [K[np.ix_(idx, idx)].ravel() for idx in (np.nonzero(rows == r)[0] for r in np.unique(rows))]
+        return GAIN_ROW_BLOCKS, np.ascontiguousarray(np.concatenate(blocks))
+    return GAIN_DENSE, np.ascontiguousarray(K.ravel())
+
+
+def config_arrays(spec) -> tuple[tuple, tuple]:
+    """(scalars, arrays) of the core's configuration for an EngineSpec."""
+    mdl = spec.model
+    kind, Kvals = gain_storage(spec.K, mdl.rows)
+
+    def f64(a):
+        return np.ascontiguousarray(np.asarray(a, dtype=np.float64).ravel())
+
+    scalars = (
+        mdl.n, mdl.m, mdl.p, mdl.q,
+        RK4 if spec.integrator == "rk4" else EULER,
+        U2[spec.u2],
+        1 if spec.adaptation == "measured" else 0,
+        1 if spec.projection else 0,
+        kind,
+        float(spec.kappa),
+        float(spec.theta_max) if spec.projection else 1.0,
+        float(spec.epsilon) if spec.projection else 1.0,
+        len(Kvals),
+    )
+    Q = -(spec.P_tilde @ spec.A_H + spec.A_H.T @ spec.P_tilde)  # the Q of Eq. (3)/(18) that P~ solves
+    arrays = (
+        f64(spec.A_H), f64(spec.L), f64(spec.B_bar), f64(spec.P), f64(spec.G_u2), Kvals,
+        np.ascontiguousarray(mdl.rows, dtype=np.int32), np.ascontiguousarray(mdl.cols, dtype=np.int32),
+        f64(spec.x0_hat), f64(spec.P_tilde), f64(0.5 * (Q + Q.T)),
+    )
+    return scalars, arrays
+
+
+class CCore:
+    """Per-sample work in C; the same interface as engine.NumpyCore."""
+
+    def __init__(self, spec, _core_obj=None) -> None:
+        if _core is None:  # pragma: no cover
+            raise DesignError(f'backend="c" needs the compiled core, which failed to import ({_IMPORT_ERROR}); use backend="numpy"')
+        self.spec = spec
+        mdl = spec.model
+        if _core_obj is None:
+            scalars, arrays = config_arrays(spec)
+            try:
+                _core_obj = _core.Core(*scalars, *arrays)
+            except ValueError as e:
+                raise DesignError(f"the C core refused the design: {e}") from None
+        self._c = _core_obj
+        self._x = np.zeros(mdl.n)
+        self._th = np.zeros(mdl.q)
+        self._state = np.zeros(self._c.state_size())
+        self._sync()  # a new core is reset; a copied one keeps its state
+
+    def reset(self) -> None:
+        self._c.reset()
+        self.t = None
+        self._x[:] = self.spec.x0_hat
+        self._th[:] = 0.0
+        self._sa = None
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._x
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self._th
+
+    def error(self) -> np.ndarray:
+        return self._sa - self._x[: self.spec.model.p]
+
+    def advance(self, t: float, y: np.ndarray, y_f: np.ndarray, u: np.ndarray) -> tuple[bool, bool]:
+        y = np.ascontiguousarray(y, dtype=np.float64)
+        y_f = np.ascontiguousarray(y_f, dtype=np.float64)
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        rc = self._c.step(float(t), y, y_f, u, self._x, self._th)
+        if rc < 0:
+            _raise(rc, t, self.t, 0)
+        self.t = float(t)
+        self._sa = (y if self.spec.adaptation == "measured" else y_f).copy()
+        return bool(rc & FLAG_PROJECTION), bool(rc & FLAG_CLIPPED)
+
+    def run(self, t, y, y_f, u):
+        mdl = self.spec.model
+        N = len(t)
+        xs = np.empty((N, mdl.n))
+        ths = np.empty((N, mdl.q))
+        errs = np.empty((N, mdl.p))
+        flags = np.zeros(N, dtype=np.uint8)
+        c = np.ascontiguousarray
+        rc, done = self._c.run(N, c(t, dtype=np.float64), c(y, dtype=np.float64), c(y_f, dtype=np.float64), c(u, dtype=np.float64), xs, ths, errs, flags)
+        if rc != OK:
+            _raise(rc, t[done], t[done - 1] if done else None, done)
+        self._sync()
+        return xs, ths, errs, (flags & FLAG_PROJECTION).astype(bool), (flags & FLAG_CLIPPED).astype(bool)
+
+    def _sync(self) -> None:
+        self._c.get_state(self._state)
+        self._set_from_flat(self._state)
+
+    def _set_from_flat(self, s: np.ndarray) -> None:
+        mdl = self.spec.model
+        n, q, p = mdl.n, mdl.q, mdl.p
+        self.t = float(s[1]) if s[0] else None
+        self._x[:] = s[2 : 2 + n]
+        self._th[:] = s[2 + n : 2 + n + q]
+        self._sa = s[2 + n + q + p : 2 + n + q + 2 * p].copy() if s[0] else None
+
+    def get_state(self) -> np.ndarray:
+        self._c.get_state(self._state)
+        return self._state.copy()
+
+    def set_state(self, s: np.ndarray) -> None:
+        s = np.ascontiguousarray(s, dtype=np.float64)
+        if self._c.set_state(s) != OK:
+            raise DataError("observer state contains a value that is not finite")
+        self._set_from_flat(s)
+
+    def copy(self) -> "CCore":
+        return CCore(self.spec, _core_obj=self._c.copy())
+
+
+def _raise(rc: int, t, t_prev, index: int) -> None:
+    if rc == ERR_TIME:
+        raise DataError(f"sample times must increase: t = {t!r} after {t_prev!r}")
+    if rc == ERR_NONFINITE_INPUT:
+        raise DataError(f"sample {index + 1} (t = {t!r}) contains a value that is not finite")
+    if rc == ERR_NONFINITE_STATE:
+        raise DivergenceError(
+            f"the estimates became non-finite at t = {t!r} (sample {index + 1}): the gains are too high for the "
+            "sample time, or the data do not excite the parameters",
+            index,
+            float(t),
+        )
+    raise DesignError(f"the C core failed with code {rc}")
