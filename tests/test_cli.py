@@ -590,7 +590,9 @@ def test_argparse_errors_exit_2(argv, capsys):
         main(argv)
     assert ei.value.code == 2
     _, err = capsys.readouterr()
-    assert "usage: adaptid" in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("adaptid: error: ")
+    assert "--help" in lines[0]
     assert "Traceback" not in err
 
 
@@ -616,3 +618,55 @@ def test_version(capsys):
         main(["--version"])
     assert ei.value.code == 0
     assert capsys.readouterr().out.strip() == f"adaptid {adaptid.__version__}"
+
+
+# ---------------------------------------------------------------------------
+# cases found in review: malformed CSV, bad --seed, divergence, overflow, unstable truth
+
+
+def test_fit_csv_unterminated_quote(tmp_path, cfg_path, capsys):
+    data = tmp_path / "d.csv"
+    data.write_text(HEADER + csv_rows(5) + '0.10,"1,2,3\n', encoding="utf-8")
+    fit_error(tmp_path, capsys, cfg_path, data, str(data), "line 7", "malformed CSV")
+
+
+def test_simulate_negative_seed(tmp_path, cfg_path, capsys):
+    code, _, err = run_main(["simulate", cfg_path, "--out", tmp_path / "s.csv", "--seed", "-1"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "--seed must be an integer >= 0")
+    assert not (tmp_path / "s.csv").exists()
+
+
+def test_fit_diverging_gains_are_diagnosed(tmp_path, good_csv, capsys):
+    """A_H = -300 at 50 Hz is beyond RK4's stability: the fit stops with the time and the cause."""
+    cfg = write_config(tmp_path / "fast.toml", full_state_config(A_H=-300.0, Q=600.0))
+    fit_error(tmp_path, capsys, cfg, good_csv, "became non-finite at t = ", "RK4 needs < 2.78")
+
+
+def test_fit_csv_with_huge_values(tmp_path, cfg_path, capsys):
+    data = tmp_path / "d.csv"
+    data.write_text(HEADER + "".join(f"{k * 0.02:.2f},0.5,1e200,5.0\n" for k in range(200)), encoding="utf-8")
+    code, out, err = run_main(["fit", cfg_path, "--data", data, "--out", tmp_path / "out"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "non-finite")
+    assert_no_output(tmp_path / "out")
+
+
+def test_simulate_unstable_truth_is_refused(tmp_path, capsys):
+    d = small_config(duration=400.0)
+    d["truth"]["A"] = [[2.0, 0.0], [0.0, 2.0]]  # e^(2 * 400) overflows
+    cfg = write_config(tmp_path / "unstable.toml", d)
+    code, _, err = run_main(["simulate", cfg, "--out", tmp_path / "s.csv"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "overflow", "truth.A stable")
+    assert not (tmp_path / "s.csv").exists()
+
+
+def test_fit_sampling_condition_reported(tmp_path, good_csv, cfg_path, capsys):
+    out_dir = tmp_path / "out"
+    code, _, err = run_main(["fit", cfg_path, "--data", good_csv, "--out", out_dir, "--no-plots"], capsys)
+    assert code == 0, err
+    est = json.loads((out_dir / "estimates.json").read_text())
+    cond = {c["name"]: c for c in est["design"]["conditions"]}["sample time short enough (sampled data)"]
+    assert cond["holds"] and "h = 0.02 s" in cond["detail"]
+    assert np.array(est["design"]["P"]).shape == (2, 2) and np.array(est["design"]["P_tilde"]).shape == (2, 2)

@@ -881,8 +881,11 @@ def test_load_prefixes_file_name_model_errors(tmp_path):
 def test_load_prefixes_file_name_prefilter_errors(tmp_path):
     p = tmp_path / "sg.toml"
     text = FULL_STATE_TEXT.replace('method = "butterworth"', 'method = "savgol"\nwindow = 8')
-    p.write_text(text, encoding="utf-8")
+    p.write_text(re.sub(r"cutoff_hz = .*\n", "", text), encoding="utf-8")
     with pytest.raises(ConfigError, match=esc(f"{p}: prefilter.window must be an odd number >= 3, got 8")):
+        load_config(p)
+    p.write_text(text, encoding="utf-8")  # cutoff_hz kept: it does not apply to savgol
+    with pytest.raises(ConfigError, match=esc(f"{p}: prefilter.cutoff_hz does not apply to method 'savgol'")):
         load_config(p)
 
 
@@ -935,3 +938,28 @@ def test_simulation_input_unknown_key_rejected_at_parse():
     d = with_(full_state_config(), "simulation", small_simulation(input=[{"type": "sine", "omega": 1.0, "omgea": 2.0}]))
     with pytest.raises(ConfigError, match=esc("simulation.input[1]") + ".*" + esc("'omgea'")):
         parse_config(d)
+
+
+def test_review_config_cases():
+    with pytest.raises(ConfigError, match=esc("model.unknown_A must be a 2x2 matrix of 0/1")):
+        parse_config(with_(full_state_config(), "model.unknown_A", [["1", 0], [0, 1]]))
+    with pytest.raises(ConfigError, match=esc("model.A must be a number or a (nested) list of numbers")):
+        parse_config(with_(full_state_config(), "model.A", [["0", 0.0], [0.0, 0.0]]))
+    with pytest.raises(ConfigError, match=esc("data.time must be one column name")):
+        parse_config(with_(full_state_config(), "data.time", ["t", "u"]))
+    with pytest.raises(ConfigError, match=esc("prefilter.window does not apply to method 'butterworth'")):
+        parse_config(with_(full_state_config(), "prefilter", {"method": "butterworth", "cutoff_hz": 2.0, "window": 11}))
+    with pytest.raises(ConfigError, match=esc('observer.input_hold = "zoh" holds the raw input')):
+        parse_config(with_(with_(full_state_config(), "observer.input_hold", "zoh"), "prefilter", {"method": "butterworth", "cutoff_hz": 2.0}))
+    with pytest.raises(ConfigError, match=esc("observer.input_hold must be one of")):
+        parse_config(with_(full_state_config(), "observer.input_hold", "cubic"))
+
+
+def test_averaging_window_longer_than_record():
+    from adaptid import Recording, fit
+    from conftest import paper_simulation
+
+    sim = paper_simulation(duration=10.0)
+    cfg = parse_config(with_(full_state_config(), "averaging", {"seconds": 1e9}))
+    with pytest.raises(ConfigError, match=esc("averaging.seconds = 1e+09 is longer than the record")):
+        fit(cfg, Recording(sim.t, sim.u, sim.y))

@@ -103,3 +103,22 @@ def test_wrong_gain_for_section():
         design(partial_model(), Q=1.0, A_H=-1.0, L1=-1.0)
     with pytest.raises(DesignError, match=r"must be a number or 2x2"):
         design(full_model(), Q=[[1.0, 0.0, 0.0]], A_H=-1.0)
+
+
+def test_P_tilde_block_diagonal_needs_diagonal_Q():
+    """Fact 3.12: with a non-diagonal Q, P~ is not block diagonal and the
+    adaptation law (which uses only P~_1) loses the cancellation of Eq. (24)."""
+    ok = design(partial_model(), Q=1.0, L1=-5.0)
+    bad = design(partial_model(), Q=[[1.0, 0.5], [0.5, 1.0]], L1=-5.0)
+    name = "P~ block diagonal (Fact 3.12)"
+    assert ok.condition(name).holds
+    assert not bad.condition(name).holds and "Q not block diagonal" in bad.condition(name).detail
+
+
+def test_lyapunov_overflow_is_a_design_error():
+    with pytest.raises(DesignError, match="no usable positive definite solution|too large"):
+        design(full_model(), Q=1.0, A_H=-1e308)
+    with pytest.raises(DesignError, match="observer.Q contains a value that is not finite"):
+        design(full_model(), Q=[[float("inf"), 0.0], [0.0, 1.0]], A_H=-1.0)
+    with pytest.raises(DesignError, match="observer.Q is too large"):
+        design(full_model(), Q=1e308, A_H=-1.0)

@@ -158,3 +158,49 @@ def test_partial_state_coupling_recovers_truth_noise_free():
     paper = fit(parse_config(partial_state_config(gamma_A=100.0, gamma_B=10.0)), Recording(sim.t, sim.u, sim.y))
     assert paper.A_hat[0, 0] == pytest.approx(-1.034, abs=2e-3)
     assert paper.B_hat[0, 0] == pytest.approx(1.048, abs=2e-3)
+
+
+def test_streaming_bad_time_leaves_the_causal_prefilter_untouched():
+    """A repeated or decreasing time stamp is refused before the prefilter moves:
+    the stream then goes on exactly as if the bad sample had never come."""
+    sim = paper_simulation(duration=4.0, noise=0.1, seed=5)
+    cfg = parse_config(full_state_config() | {"prefilter": {"method": "causal-butterworth", "cutoff_hz": 2.0}})
+    for backend in ("c", "numpy"):
+        clean, dirty = make_observer(cfg, backend=backend), make_observer(cfg, backend=backend)
+        for k in range(len(sim.t)):
+            a = clean.step(sim.t[k], sim.y[k], sim.u[k])
+            b = dirty.step(sim.t[k], sim.y[k], sim.u[k])
+            if k in (50, 120):
+                for bad_t in (sim.t[k], sim.t[k] - 0.5):
+                    with pytest.raises(DataError, match="must increase"):
+                        dirty.step(bad_t, sim.y[k] + 3.0, sim.u[k])
+        np.testing.assert_array_equal(a.x_hat, b.x_hat)
+        np.testing.assert_array_equal(a.A_hat, b.A_hat)
+
+
+def test_zero_order_hold_inputs_are_recovered():
+    """PRBS inputs are piecewise constant: with input_hold = "zoh" RK4 holds u over
+    each interval and the estimates are exact to O(h^2); linear interpolation of
+    the jumps leaves an O(h) bias."""
+    from adaptid.signals import make_components
+    from adaptid.simulate import simulate
+
+    rng = np.random.default_rng(4)
+    M = rng.standard_normal((3, 3))
+    A = M - (np.linalg.eigvals(M).real.max() + 1) * np.eye(3)
+    B = rng.standard_normal((3, 2))
+    t = np.arange(20001) / 100.0
+    comps = make_components([{"type": "prbs", "channel": 1, "hold": 0.2, "seed": 1}, {"type": "prbs", "channel": 2, "hold": 0.3, "seed": 2}], 2, 0, 200)
+    sim = simulate(A, B, comps, t, np.zeros(3))
+    errs = {}
+    for hold in ("linear", "zoh"):
+        cfg = parse_config(
+            {
+                "model": {"n": 3, "m": 2, "A": np.zeros((3, 3)).tolist(), "B": np.zeros((3, 2)).tolist()},
+                "observer": {"A_H": -10.0, "Q": 20.0, "gamma_A": 25.0, "gamma_B": 25.0, "robust": False, "regressor_gain": "whiten", "input_hold": hold},
+                "truth": {"A": A.tolist(), "B": B.tolist()},
+            }
+        )
+        errs[hold] = fit(cfg, Recording(sim.t, sim.u, sim.y)).errors()["final"]
+    assert errs["zoh"] < 2e-3
+    assert errs["linear"] > 50 * errs["zoh"]

@@ -62,8 +62,9 @@ def test_enough_cases_and_coverage(vector_dir):
     whitened = sum(1 for v in vecs if v["modes"][4] == 1)
     dense = sum(1 for v in vecs if v["modes"][4] == 2)
     euler = sum(1 for v in vecs if v["modes"][0] == 1)
+    zoh = sum(1 for v in vecs if v["modes"][0] == 2)
     nonuniform = sum(1 for v in vecs if np.ptp(np.diff(v["t"])) > 1e-9)
-    assert min(p_lt_n, projection_active, u2_on, whitened, dense, euler, nonuniform) >= 2
+    assert min(p_lt_n, projection_active, u2_on, whitened, dense, euler, zoh, nonuniform) >= 2
 
 
 def test_c_core_matches_numpy_reference(vector_dir):

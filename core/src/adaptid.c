@@ -69,7 +69,7 @@ static int config_valid(const adaptid_config *c) {
     int k;
     if (!c || c->n < 1 || c->m < 1 || c->p < 1 || c->p > c->n || c->q < 1) return 0;
     if (c->q > c->p * (c->p + c->m)) return 0;
-    if (c->integrator != ADAPTID_RK4 && c->integrator != ADAPTID_EULER) return 0;
+    if (c->integrator != ADAPTID_RK4 && c->integrator != ADAPTID_EULER && c->integrator != ADAPTID_RK4_ZOH) return 0;
     if (c->u2 < ADAPTID_U2_OFF || c->u2 > ADAPTID_U2_ADAPTIVE) return 0;
     if (c->gain_kind < ADAPTID_GAIN_DIAGONAL || c->gain_kind > ADAPTID_GAIN_DENSE) return 0;
     if (!c->A_H || !c->L || !c->B_bar || !c->P || !c->G_u2 || !c->K || !c->row || !c->col || !c->x0_hat) return 0;
@@ -409,16 +409,28 @@ KERNEL_INLINE int derivative(const adaptid_observer *o, ws_t *w, const int n, co
     return active;
 }
 
-/* Classical RK4 over one interval of length h; a, b = signals [y^_f; u; s; u] at its ends. */
+/* Classical RK4 over one interval of length h; a, b = signals [y^_f; u; s; u] at its ends,
+ * linear in between; with zoh, u stays at its value in a over the interval. */
 KERNEL_INLINE int step_rk4(const adaptid_observer *o, ws_t *w, const int n, const int p, const int m, real h,
-                           const real *a, const real *b) {
-    const int pr = p * (p + m), s2 = 2 * (p + m);
+                           const real *a, const real *b, const int zoh) {
+    const int pr = p * (p + m), r = p + m, s2 = 2 * r;
     real *RESTRICT x = w->x, *RESTRICT T = w->T, *RESTRICT xt = w->xt, *RESTRICT Tt = w->Tt, *RESTRICT mid = w->mid;
     real *k1x = w->kx, *k2x = w->kx + n, *k3x = w->kx + 2 * n, *k4x = w->kx + 3 * n;
     real *k1T = w->kT, *k2T = w->kT + pr, *k3T = w->kT + 2 * pr, *k4T = w->kT + 3 * pr;
     const real hh = R(0.5) * h, h6 = h / R(6.0);
     int i, act;
     for (i = 0; i < s2; ++i) mid[i] = R(0.5) * (a[i] + b[i]);
+    if (zoh) {
+        real *bh = w->pack; /* b with a's input */
+        for (i = 0; i < s2; ++i) bh[i] = b[i];
+        for (i = 0; i < m; ++i) {
+            mid[p + i] = a[p + i];
+            mid[r + p + i] = a[r + p + i];
+            bh[p + i] = a[p + i];
+            bh[r + p + i] = a[r + p + i];
+        }
+        b = bh;
+    }
     act = derivative(o, w, n, p, m, x, T, a, k1x, k1T);
     for (i = 0; i < n; ++i) xt[i] = x[i] + hh * k1x[i];
     for (i = 0; i < pr; ++i) Tt[i] = T[i] + hh * k1T[i];
@@ -495,8 +507,8 @@ KERNEL_INLINE int step_body(adaptid_observer *obs, ws_t *w, const int n, const i
         pack_sample(obs->measured, p, m, b, y, y_f, u);
         memcpy(w->xsave, w->x, (size_t)n * sizeof(real));
         memcpy(w->Tsave, w->T, (size_t)pr * sizeof(real));
-        act = obs->integrator == ADAPTID_RK4 ? step_rk4(obs, w, n, p, m, h, w->sig, b)
-                                              : step_euler(obs, w, n, p, m, h, w->sig);
+        act = obs->integrator == ADAPTID_EULER ? step_euler(obs, w, n, p, m, h, w->sig)
+                                                : step_rk4(obs, w, n, p, m, h, w->sig, b, obs->integrator == ADAPTID_RK4_ZOH);
         if (act) fl |= ADAPTID_FLAG_PROJECTION;
         if (obs->projection && clip_to_set(obs, w, pr)) fl |= ADAPTID_FLAG_CLIPPED;
         if (!all_finite(w->x, n) || !all_finite(w->T, pr)) {

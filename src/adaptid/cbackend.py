@@ -22,7 +22,7 @@ except ImportError as exc:  # pragma: no cover - only when the extension was not
 
 # mirror core/include/adaptid/adaptid.h
 OK, ERR_ARGUMENT, ERR_WORKSPACE, ERR_NOT_HURWITZ, ERR_NONFINITE_INPUT, ERR_NONFINITE_STATE, ERR_TIME = 0, -1, -2, -3, -4, -5, -6
-RK4, EULER = 0, 1
+RK4, EULER, RK4_ZOH = 0, 1, 2
 U2 = {"off": 0, "constant": 1, "adaptive": 2}
 GAIN_DIAGONAL, GAIN_ROW_BLOCKS, GAIN_DENSE = 0, 1, 2
 FLAG_PROJECTION, FLAG_CLIPPED = 1, 2
@@ -55,7 +55,7 @@ def config_arrays(spec) -> tuple[tuple, tuple]:
 
     scalars = (
         mdl.n, mdl.m, mdl.p, mdl.q,
-        RK4 if spec.integrator == "rk4" else EULER,
+        EULER if spec.integrator == "euler" else (RK4_ZOH if spec.input_hold == "zoh" else RK4),
         U2[spec.u2],
         1 if spec.adaptation == "measured" else 0,
         1 if spec.projection else 0,
@@ -165,12 +165,12 @@ class CCore:
 
 def _raise(rc: int, t, t_prev, index: int) -> None:
     if rc == ERR_TIME:
-        raise DataError(f"sample times must increase: t = {t!r} after {t_prev!r}")
+        raise DataError(f"sample times must increase: t = {float(t):g} after {float(t_prev):g}")
     if rc == ERR_NONFINITE_INPUT:
-        raise DataError(f"sample {index + 1} (t = {t!r}) contains a value that is not finite")
+        raise DataError(f"sample {index + 1} (t = {float(t):g}) contains a value that is not finite")
     if rc == ERR_NONFINITE_STATE:
         raise DivergenceError(
-            f"the estimates became non-finite at t = {t!r} (sample {index + 1}): the gains are too high for the "
+            f"the estimates became non-finite at t = {float(t):g} s (sample {index + 1}): the gains are too high for the "
             "sample time, or the data do not excite the parameters",
             index,
             float(t),

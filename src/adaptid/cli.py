@@ -48,7 +48,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     if not mdl.full_state:
         print("P = C P~ C^T (Eq. 21):")
         print(_fmt(d.P))
-    print(f"sigma_bar_P = {d.sigma_P:.6g}")
+    print(f"sigma_bar_P = {d.sigma_P:.6g}" if mdl.full_state else f"sigma_bar_P~ = sigma_max(P~) = {d.sigma_P:.6g} (Remark 3.11)")
     if mdl.full_state:
         if d.sigma_star is not None:
             print(f"sigma* = 2 sigma_bar_P (sigma_bar_A + 2) = {d.sigma_star:.6g}  (sigma_bar_A = {d.sigma_A:g})")
@@ -73,6 +73,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     cfg = load(args.config)
     if cfg.simulation is None:
         raise ConfigError(f"{args.config}: no [simulation] table")
+    if args.seed is not None and args.seed < 0:
+        raise ConfigError(f"--seed must be an integer >= 0, got {args.seed}")
     sim = run_simulation(cfg.simulation, cfg.truth_A, cfg.truth_B, cfg.model.p, seed=args.seed)
     mdl = cfg.model
     if cfg.data is not None:
@@ -146,14 +148,21 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``adaptid: error: ...`` and exit status 2."""
+
+    def error(self, message: str):  # noqa: D102
+        self.exit(2, f"adaptid: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="adaptid",
         description="Adaptive parameter identification and state estimation of x' = Ax + Bu + w "
         "(Lyapunov-based adaptive observers, Mallikarjunan & Madyastha).",
     )
     ap.add_argument("--version", action="version", version=f"adaptid {__version__}")
-    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
 
     p = sub.add_parser("design", help="print the observer design (P, sigma*, conditions) of a configuration")
     p.add_argument("config", help="configuration file (TOML)")
@@ -184,7 +193,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.func(args)
+        # floating-point trouble is caught where it matters (non-finite checks with
+        # messages); numpy's own warnings would only add lines to stderr
+        with np.errstate(all="ignore"):
+            return args.func(args)
     except AdaptidError as e:
         print(f"adaptid: error: {e}", file=sys.stderr)
         return 2

@@ -23,7 +23,7 @@ _SCHEMA: dict[str, set[str]] = {
     "": {"model", "observer", "prefilter", "averaging", "data", "truth", "simulation"},
     "model": {"n", "m", "p", "A", "B", "unknown_A", "unknown_B", "sigma_A"},
     "observer": {
-        "A_H", "L1", "Q", "gamma_A", "gamma_B", "robust", "noise_free", "integrator", "coupling",
+        "A_H", "L1", "Q", "gamma_A", "gamma_B", "robust", "noise_free", "integrator", "input_hold", "coupling",
         "regressor_gain", "adaptation_signal", "x0_hat", "projection",
     },
     "observer.projection": {"enabled", "theta_max", "epsilon"},
@@ -48,6 +48,7 @@ class ObserverConfig:
     robust: bool = True
     noise_free: bool = False
     integrator: str = "rk4"
+    input_hold: str = "linear"
     coupling: bool = False
     regressor_gain: Any = "none"
     adaptation_signal: str | None = None
@@ -328,6 +329,7 @@ def parse(data: dict, source: str = "<config>") -> Config:
         robust=robust,
         noise_free=noise_free,
         integrator=ot.string("integrator", "rk4", ("rk4", "euler")),
+        input_hold=ot.string("input_hold", "linear", ("linear", "zoh")),
         coupling=ot.boolean("coupling", False),
         regressor_gain=rg,
         adaptation_signal=ot.string("adaptation_signal", None, ("filtered", "measured")),
@@ -341,6 +343,16 @@ def parse(data: dict, source: str = "<config>") -> Config:
     ft = top.table("prefilter")
     if ft is not None:
         method = ft.string("method", "none")
+        applies = {
+            "none": set(),
+            "butterworth": {"cutoff_hz", "order", "inputs", "trim"},
+            "causal-butterworth": {"cutoff_hz", "order", "inputs"},
+            "savgol": {"window", "order", "inputs", "trim"},
+        }.get(method)
+        if applies is not None:
+            extra = sorted(set(ft.data) - applies - {"method"})
+            if extra:
+                raise ConfigError(f"prefilter.{extra[0]} does not apply to method {method!r}")
         prefilter = PrefilterSpec(
             method=method,
             cutoff_hz=ft.number("cutoff_hz"),
@@ -348,6 +360,11 @@ def parse(data: dict, source: str = "<config>") -> Config:
             window=ft.integer("window", default=0) or None,
             inputs=ft.boolean("inputs", True),
             trim=ft.number("trim", nonneg=True),
+        )
+    if observer.input_hold == "zoh" and prefilter.method != "none" and prefilter.inputs:
+        raise ConfigError(
+            'observer.input_hold = "zoh" holds the raw input between samples, but prefilter.inputs = true makes it '
+            'continuous: use input_hold = "linear", or prefilter.inputs = false'
         )
     if noise_free and prefilter.method != "none":
         raise ConfigError("observer.noise_free = true uses the measurement as x^_f (Sec. II-G); set prefilter.method = \"none\"")
@@ -366,8 +383,10 @@ def parse(data: dict, source: str = "<config>") -> Config:
     data = None
     dt_ = top.table("data")
     if dt_ is not None:
+        if dt_.has("time") and not (isinstance(dt_.raw("time"), str) and dt_.raw("time")):
+            raise ConfigError(f"data.time must be one column name, got {dt_.raw('time')!r}")
         data = DataSpec(
-            time=dt_.names("time")[0] if dt_.has("time") else "t",
+            time=dt_.raw("time", "t"),
             inputs=dt_.names("inputs"),
             outputs=dt_.names("outputs"),
         )

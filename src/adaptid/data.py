@@ -83,7 +83,14 @@ def read_csv(path: str | Path, spec: DataSpec) -> Recording:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
         raise DataError(f"{name}: not UTF-8 text (byte {e.start})") from None
-    reader = csv.reader(io.StringIO(text))
+    reader = csv.reader(io.StringIO(text), strict=True)
+    try:
+        return _parse_csv(name, reader, spec)
+    except csv.Error as e:
+        raise DataError(f"{name}: line {reader.line_num}: malformed CSV ({e})") from None
+
+
+def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
     header = None
     line = 0
     for row in reader:

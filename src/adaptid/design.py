@@ -134,8 +134,11 @@ def design(
     Qm = as_square("observer.Q", Q, n)
     conditions: list[Condition] = []
 
-    q_sym = np.allclose(Qm, Qm.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(Qm).max()))
-    q_eig = np.linalg.eigvalsh(0.5 * (Qm + Qm.T))
+    with np.errstate(all="ignore"):
+        q_sym = np.allclose(Qm, Qm.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(Qm).max()))
+        q_eig = np.linalg.eigvalsh(0.5 * (Qm + Qm.T))
+    if not np.all(np.isfinite(q_eig)):
+        raise DesignError("observer.Q is too large (its eigenvalues overflow)")
     q_ok = bool(q_sym and q_eig.min() > 0)
     conditions.append(
         Condition(
@@ -196,10 +199,29 @@ def design(
         raise DesignError("design condition fails: " + "; ".join(f"{c.name}: {c.detail}" for c in failed))
 
     # Eq. (3) / Eq. (18): P A_H + A_H^T P = -Q.  scipy solves a X + X a^T = q.
-    P_tilde = scipy.linalg.solve_continuous_lyapunov(AH.T, -Qm)
-    P_tilde = 0.5 * (P_tilde + P_tilde.T)
+    with np.errstate(all="ignore"):
+        try:
+            P_tilde = scipy.linalg.solve_continuous_lyapunov(AH.T, -Qm)
+        except (np.linalg.LinAlgError, ValueError):
+            P_tilde = np.full((n, n), np.nan)
+        P_tilde = 0.5 * (P_tilde + P_tilde.T)
+        if not (np.all(np.isfinite(P_tilde)) and is_spd(P_tilde)):
+            raise DesignError(
+                "the Lyapunov equation P A_H + A_H^T P = -Q (Eq. 3 / 18) has no usable positive definite solution: "
+                "A_H or Q is too large or too badly scaled"
+            )
     P = C @ P_tilde @ C.T  # Fact 3.4; = P~ for p = n
     sigma_P = float(np.linalg.norm(P_tilde, 2))  # Remark 2.8 / 3.11
+    if not model.full_state:
+        offP = np.abs(P_tilde[:p, p:]).max()
+        conditions.append(
+            Condition(
+                "P~ block diagonal (Fact 3.12)",
+                bool(offP <= 1e-12 * np.abs(P_tilde).max()),
+                f"max |P~ off-diagonal block| = {offP:.3g}" + (" (Q not block diagonal)" if np.abs(Qm[:p, p:]).max() > 0 else ""),
+                False,
+            )
+        )
 
     sigma_star = None
     sigma_tilde_star = None

@@ -48,8 +48,10 @@ fast compared with the sample time; :func:`clip_to_set` then scales theta back
 onto the boundary (Euclidean projection onto the ball), and the result records it.
 
 Between samples the ODE is integrated with classical RK4, the measurements
-and u linear between samples (default), or with forward Euler holding them
-at the sample (for comparison, NOTES §2). Sample times may be non-uniform.
+and u linear between samples (default; ``input_hold = "zoh"`` holds u at the
+sample instead, for step and PRBS inputs), or with forward Euler holding
+them at the sample (for comparison, NOTES §2). Sample times may be
+non-uniform.
 
 The streaming :class:`Observer` is the primitive; :meth:`Observer.run` is a
 loop over the same step and returns an :class:`ObserverResult`.
@@ -96,6 +98,7 @@ class EngineSpec:
     theta_max: float
     epsilon: float
     x0_hat: np.ndarray
+    input_hold: str = "linear"  # "linear" | "zoh": u between samples, for RK4
     theta0: np.ndarray = field(init=False)
     row: np.ndarray = field(init=False)
     reg: np.ndarray = field(init=False)
@@ -110,6 +113,8 @@ class EngineSpec:
             raise DesignError(f"u2 mode must be one of {U2_MODES}, got {self.u2!r}")
         if self.integrator not in INTEGRATORS:
             raise DesignError(f'observer.integrator must be "rk4" or "euler", got {self.integrator!r}')
+        if self.input_hold not in ("linear", "zoh"):
+            raise DesignError(f'observer.input_hold must be "linear" or "zoh", got {self.input_hold!r}')
         if self.adaptation not in ADAPTATION_SIGNALS:
             raise DesignError(f'observer.adaptation_signal must be "filtered" or "measured", got {self.adaptation!r}')
         if self.projection:
@@ -141,6 +146,7 @@ class EngineSpec:
         adaptation: str | None = None,
         projection: tuple[float, float] | None = None,
         x0_hat: np.ndarray | None = None,
+        input_hold: str = "linear",
     ) -> "EngineSpec":
         """Build the engine constants from a :class:`Design` and the gain K.
 
@@ -181,6 +187,7 @@ class EngineSpec:
             theta_max=float(th),
             epsilon=float(ep),
             x0_hat=np.zeros(mdl.n) if x0_hat is None else np.asarray(x0_hat, dtype=float),
+            input_hold=input_hold,
         )
 
 
@@ -249,8 +256,12 @@ def derivative(
 
 def step_rk4(spec, x_hat, theta, h, sa, sb):
     """Classical RK4 over one interval of length h; sa, sb = (s_f, s_a, u) at its ends,
-    linear in between (the midpoint value is their mean)."""
+    linear in between (the midpoint value is their mean); with ``input_hold =
+    "zoh"`` u stays at its value in sa over the interval."""
     sm = tuple(0.5 * (a + b) for a, b in zip(sa, sb))
+    if spec.input_hold == "zoh":
+        sm = (sm[0], sm[1], sa[2])
+        sb = (sb[0], sb[1], sa[2])
     k1x, k1t, a1 = derivative(spec, x_hat, theta, *sa)
     k2x, k2t, a2 = derivative(spec, x_hat + 0.5 * h * k1x, theta + 0.5 * h * k1t, *sm)
     k3x, k3t, a3 = derivative(spec, x_hat + 0.5 * h * k2x, theta + 0.5 * h * k2t, *sm)
@@ -386,7 +397,7 @@ class NumpyCore:
                 theta, clipped = clip_to_set(spec, theta)
             if not (np.all(np.isfinite(x)) and np.all(np.isfinite(theta))):
                 raise DivergenceError(
-                    f"the estimates became non-finite at t = {t!r}: the gains are too high for the sample time, "
+                    f"the estimates became non-finite at t = {float(t):g} s: the gains are too high for the sample time, "
                     "or the data do not excite the parameters",
                     -1,
                     float(t),
@@ -530,6 +541,9 @@ class Observer:
         t = float(t)
         if not np.isfinite(t):
             raise DataError(f"sample time is not finite: {t!r}")
+        last = self._core.t
+        if last is not None and not t > last:  # before the prefilter moves
+            raise DataError(f"sample times must increase: t = {t!r} after {last!r}")
         if y_f is not None:
             y_f = _vector("y_f", y_f, mdl.p)
         elif self._prefilter is not None:

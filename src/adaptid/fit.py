@@ -11,16 +11,16 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from . import prefilter as pf
 from .config import Config
 from .data import Recording
-from .design import Design, design
+from .design import Condition, Design, design
 from .engine import EngineSpec, Observer, ObserverResult, Truth
-from .errors import ConfigError
+from .errors import ConfigError, DivergenceError
 from .gains import gain_matrix, gram_matrix, whitening_condition
 
 
@@ -98,6 +98,35 @@ def adaptation_signal(config: Config) -> str:
     return config.observer.adaptation_signal or "filtered"
 
 
+RK4_LIMIT = 2.78  # h |lambda| on the negative real axis where classical RK4 stops being stable
+EULER_LIMIT = 2.0
+
+
+def sampling_condition(spec: EngineSpec, t: np.ndarray) -> Condition:
+    """Whether the sample time is short enough for the observer's fastest mode.
+
+    With u2 on, the observer's error dynamics are A_H - kappa_eff P~^-1 C^T C
+    (kappa_eff = sigma*/2, or sigma~* at the initial estimate); RK4 (Euler) is
+    stable for h |lambda| below about 2.78 (2).
+    """
+    mdl = spec.model
+    kap = 0.0
+    if spec.u2 == "constant":
+        kap = spec.kappa
+    elif spec.u2 == "adaptive":
+        kap = spec.kappa * (float(np.linalg.norm(spec.L)) + 2.0)
+    M = spec.A_H - kap * spec.G_u2 @ mdl.C
+    rho = float(np.abs(np.linalg.eigvals(M)).max())
+    h = float(np.max(np.diff(t)))
+    limit = EULER_LIMIT if spec.integrator == "euler" else RK4_LIMIT
+    return Condition(
+        "sample time short enough (sampled data)",
+        h * rho < limit,
+        f"h max|eig(A_H - kappa P~^-1 C^T C)| = {h * rho:.3g} with h = {h:.3g} s; {spec.integrator.upper()} needs < {limit:g}",
+        False,
+    )
+
+
 def make_spec(config: Config, d: Design, gram: np.ndarray | None = None) -> EngineSpec:
     """Engine constants for the configuration; ``gram`` is needed for whitening."""
     ob = config.observer
@@ -110,6 +139,7 @@ def make_spec(config: Config, d: Design, gram: np.ndarray | None = None) -> Engi
         adaptation=adaptation_signal(config),
         projection=ob.projection,
         x0_hat=ob.x0_hat,
+        input_hold=ob.input_hold,
     )
 
 
@@ -139,10 +169,19 @@ def fit(config: Config, rec: Recording, x_true: np.ndarray | None = None, backen
     s = pre.y_f if adaptation_signal(config) == "filtered" else pre.y
     gram = gram_matrix(pre.t, np.hstack([s, pre.u]))
     spec = make_spec(config, d, gram)
+    sampling = sampling_condition(spec, pre.t)
+    d = replace(d, conditions=d.conditions + (sampling,))
     truth = None
     if config.has_truth:
         truth = Truth(config.truth_A, config.truth_B, None if x_true is None else np.asarray(x_true)[pre.keep])
-    res = Observer(spec, backend=backend).run(pre.t, pre.y, pre.u, y_f=pre.y_f, truth=truth)
+    try:
+        res = Observer(spec, backend=backend).run(pre.t, pre.y, pre.u, y_f=pre.y_f, truth=truth)
+    except DivergenceError as e:
+        hint = f"; {sampling.detail}" if not sampling.holds else ""
+        raise DivergenceError(f"{e}{hint}", e.index, e.t) from None
+    sec = config.averaging.seconds
+    if sec is not None and sec > pre.t[-1] - pre.t[0]:
+        raise ConfigError(f"averaging.seconds = {sec:g} is longer than the record ({pre.t[-1] - pre.t[0]:g} s used)")
     mask = config.averaging.mask(pre.t)
     th_avg = _time_average(pre.t[mask], res.theta[mask])
     A_avg, B_avg = mdl.matrices_of(th_avg)

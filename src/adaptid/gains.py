@@ -76,7 +76,8 @@ def gram_matrix(t: np.ndarray, phi: np.ndarray) -> np.ndarray:
     w[:-1] += 0.5 * dt
     w[1:] += 0.5 * dt
     w /= w.sum()
-    return (phi * w[:, None]).T @ phi
+    with np.errstate(all="ignore"):
+        return (phi * w[:, None]).T @ phi
 
 
 def _inv_sqrt_spd(M: np.ndarray) -> np.ndarray:

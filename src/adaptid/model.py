@@ -173,6 +173,8 @@ class ModelStructure:
 
 def _matrix(name: str, value: object, shape: tuple[int, int]) -> np.ndarray:
     try:
+        if isinstance(value, str) or any(isinstance(v, str) for v in np.array(value, dtype=object).ravel()):
+            raise TypeError
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ConfigError(f"{name} must be a {shape[0]}x{shape[1]} matrix of numbers") from None
@@ -191,6 +193,11 @@ def _mask(name: str, value: object, shape: tuple[int, int]) -> np.ndarray:
             return np.zeros(shape, dtype=bool)
         raise ConfigError(f'{name} must be "all", "none" or a {shape[0]}x{shape[1]} matrix of 0/1, got {value!r}')
     try:
+        raw = np.array(value, dtype=object)
+        if raw.dtype == object and raw.ndim and not all(
+            isinstance(v, (int, float, bool, np.integer, np.floating, np.bool_)) for v in raw.ravel()
+        ):
+            raise TypeError
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ConfigError(f"{name} must be a {shape[0]}x{shape[1]} matrix of 0/1") from None

@@ -83,9 +83,9 @@ def design_dict(d: Design) -> dict:
         "A_H": d.A_H,
         "L": d.L,
         "Q": d.Q,
-        "P": d.P_tilde,
-        "P_reduced": d.P,
-        "sigma_P": d.sigma_P,
+        "P": d.P,  # the P of the adaptation law: Eq. (3) for p = n, C P~ C^T (Eq. 21) for p < n
+        "P_tilde": d.P_tilde,  # the solution of Eq. (3) / Eq. (18), n x n
+        "sigma_P": d.sigma_P,  # sigma_max(P~), Remark 2.8 / 3.11
         "sigma_A": d.sigma_A,
         "sigma_star": d.sigma_star,
         "sigma_tilde_star": d.sigma_tilde_star,

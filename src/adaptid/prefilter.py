@@ -123,7 +123,10 @@ def prepare(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray, u: np.ndarray) ->
             y_f[k], u_f[k] = f.step(float(t[k]), y[k], u[k])
         return Prefiltered(t, y, y_f, u_f, np.ones(len(t), dtype=bool))
     sig = np.hstack([y, u]) if spec.inputs else y
-    out = apply(spec, t, sig)
+    with np.errstate(all="ignore"):
+        out = apply(spec, t, sig)
+    if not np.all(np.isfinite(out)):
+        raise DataError(f"the {spec.method} prefilter overflows on this record: its values are too large")
     y_f = out[:, :p]
     u_f = out[:, p:] if spec.inputs else u
     edge = spec.edge_seconds(float(np.median(np.diff(t))))

@@ -20,7 +20,7 @@ first p states with N(0, sigma_v^2) entries.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -82,9 +82,12 @@ def simulate(
     sv = _noise_std("simulation.measurement_noise", measurement_noise, p)
     rng = np.random.default_rng(seed)
     N = len(t)
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(x0))):
+        raise ConfigError("truth.A, truth.B and simulation.x0 must be finite")
     W = rng.standard_normal((N, n)) * sw  # w on [t_k, t_k+1)
     V = rng.standard_normal((N, p)) * sv
 
+    components = [_snap(c, t) if isinstance(c, PiecewiseConstant) else c for c in components]
     sines = [c for c in components if isinstance(c, Sinusoid)]
     pcs = [c for c in components if isinstance(c, PiecewiseConstant)]
     chirps = [c for c in components if isinstance(c, Chirp)]
@@ -132,33 +135,48 @@ def simulate(
     X = np.empty((N, n))
     x = x0.copy()
     X[0] = x
-    for k in range(N - 1):
-        ta, tb = t[k], t[k + 1]
-        inner = switch[(switch > ta) & (switch < tb)]
-        if chirps:
-            inner = np.union1d(inner, np.linspace(ta, tb, chirp_substeps + 1)[1:-1])
-        edges = np.concatenate([[ta], inner, [tb]])
-        for a, b in zip(edges[:-1], edges[1:]):
-            tau = b - a
-            if tau <= 1e-12 * max(1.0, abs(b)):
-                continue
-            # value on [a, b): piecewise constants just after a, chirp linear from a to b
-            ua = u_rest(a)
-            c0 = B @ ua + W[k]
+    with np.errstate(all="ignore"):  # an overflow is reported below
+        for k in range(N - 1):
+            ta, tb = t[k], t[k + 1]
+            inner = switch[(switch > ta) & (switch < tb)]
             if chirps:
-                dc = B @ (chirp_value(b) - chirp_value(a))
-            else:
-                dc = np.zeros(n)
-            E = transition(tau)
-            x_new = E[:n, :n] @ x + E[:n, n + nz : n + nz + n] @ c0 + E[:n, n + nz + n :] @ dc
-            if nz:
-                x_new += E[:n, n : n + nz] @ z
-                z = E[n : n + nz, n : n + nz] @ z
-            x = x_new
-        X[k + 1] = x
+                inner = np.union1d(inner, np.linspace(ta, tb, chirp_substeps + 1)[1:-1])
+            edges = np.concatenate([[ta], inner, [tb]])
+            for a, b in zip(edges[:-1], edges[1:]):
+                tau = b - a
+                if tau <= 1e-12 * max(1.0, abs(b)):
+                    continue
+                # value on [a, b): piecewise constants just after a, chirp linear from a to b
+                ua = u_rest(a)
+                c0 = B @ ua + W[k]
+                if chirps:
+                    dc = B @ (chirp_value(b) - chirp_value(a))
+                else:
+                    dc = np.zeros(n)
+                E = transition(tau)
+                x_new = E[:n, :n] @ x + E[:n, n + nz : n + nz + n] @ c0 + E[:n, n + nz + n :] @ dc
+                if nz:
+                    x_new += E[:n, n : n + nz] @ z
+                    z = E[n : n + nz, n : n + nz] @ z
+                x = x_new
+            X[k + 1] = x
+    if not np.all(np.isfinite(X)):
+        k = int(np.argmax(~np.all(np.isfinite(X), axis=1)))
+        raise ConfigError(
+            f"the simulated states overflow at t = {t[k]:g} s (is truth.A stable, and are x0 and the inputs of sensible size?)"
+        )
     U = evaluate(components, t, m)
     Y = X[:, :p] + V
     return SimulationResult(t=t, u=U, x=X, y=Y)
+
+
+def _snap(c: PiecewiseConstant, t: np.ndarray) -> PiecewiseConstant:
+    """Move switch times that miss a sample time by rounding (start + k hold against
+    k / rate) onto it, so that the sampled u and the simulated input agree."""
+    k = np.clip(np.searchsorted(t, c.times), 1, len(t) - 1)
+    near = np.where(np.abs(t[k - 1] - c.times) < np.abs(t[k] - c.times), t[k - 1], t[k])
+    tol = 1e-9 * float(np.min(np.diff(t)))
+    return replace(c, times=np.where(np.abs(near - c.times) <= tol, near, c.times))
 
 
 def run_simulation(sim: "SimulationSpec", A, B, p: int, *, seed: int | None = None) -> SimulationResult:

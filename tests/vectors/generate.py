@@ -143,8 +143,12 @@ def random_case(index: int) -> Case:
         projection = (max(0.6 * float(np.linalg.norm(theta_star)), 0.05), 0.1)
     robust = bool(rng.random() < 0.5)
     integrator = "euler" if rng.random() < 0.2 else "rk4"
-    spec = EngineSpec.from_design(d, K, robust=robust, integrator=integrator, adaptation=adaptation, projection=projection)
-    name = f"random_{index:02d}_n{n}m{m}p{p}_{kind}_{integrator}{'_proj' if projection else ''}{'_u2' if robust else ''}"
+    hold = "zoh" if integrator == "rk4" and rng.random() < 0.3 else "linear"
+    spec = EngineSpec.from_design(
+        d, K, robust=robust, integrator=integrator, adaptation=adaptation, projection=projection, input_hold=hold
+    )
+    tag = integrator + ("_zoh" if hold == "zoh" else "")
+    name = f"random_{index:02d}_n{n}m{m}p{p}_{kind}_{tag}{'_proj' if projection else ''}{'_u2' if robust else ''}"
     return Case(name, spec, pre.t, pre.y, pre.y_f, pre.u)
 
 

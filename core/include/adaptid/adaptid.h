@@ -17,8 +17,9 @@
  * sigma* / 2) or kappa * (||A^_0 - L||_F + 2) (Section III: sigma~*).
  * Proj_K is Definition 3.9 in the metric of K; a step that ends outside
  * theta^T theta <= theta_max^2 + epsilon is scaled back onto it.
- * Between samples: classical RK4 with the signals linear in between, or
- * forward Euler with them held. Sample times may be non-uniform.
+ * Between samples: classical RK4 with the signals linear in between (or with
+ * u held, for zero-order-hold inputs), or forward Euler with them held.
+ * Sample times may be non-uniform.
  *
  * Design (Lyapunov solve, gains) is done by the caller; adaptid_init checks
  * Theorem 2.6 from the given P~ and Q.
@@ -56,8 +57,9 @@ typedef double adaptid_real;
 #define ADAPTID_ERR_TIME (-6)              /* the sample time does not increase */
 
 /* integrators */
-#define ADAPTID_RK4 0
-#define ADAPTID_EULER 1
+#define ADAPTID_RK4 0     /* classical RK4, the measurements and u linear between samples */
+#define ADAPTID_EULER 1   /* forward Euler, all signals held at the sample */
+#define ADAPTID_RK4_ZOH 2 /* RK4, the measurements linear, u held (steps, PRBS: zero-order-hold inputs) */
 
 /* pseudo-control u2 */
 #define ADAPTID_U2_OFF 0
@@ -78,7 +80,7 @@ typedef struct {
     int m; /* inputs, >= 1 */
     int p; /* measured states (the first p), 1 <= p <= n */
     int q; /* unknown parameters, >= 1 */
-    int integrator;          /* ADAPTID_RK4 or ADAPTID_EULER */
+    int integrator;          /* ADAPTID_RK4, ADAPTID_EULER or ADAPTID_RK4_ZOH */
     int u2;                  /* ADAPTID_U2_* */
     int adaptation_measured; /* 0: s = y^_f; 1: s = y */
     int projection;          /* 0 or 1 */
