@@ -1,14 +1,18 @@
 # Two commands set everything up on a fresh machine:
-#   make demo   creates .venv, installs adaptid, reproduces the paper's Section IV into results/
-#   make test   creates .venv, installs adaptid with its test tools, runs the whole test suite
+#   make demo   creates .venv, installs adaptid (building its C core), reproduces the paper's Section IV into results/
+#   make test   creates .venv, installs adaptid and its test tools, then runs every test:
+#               the C core's own tests (ctest) in double, in float and under AddressSanitizer and
+#               UndefinedBehaviorSanitizer, a valgrind memcheck, and the Python test suite
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+BUILD  := build
+VECTORS := $(CURDIR)/$(BUILD)/vectors
 
-.PHONY: demo test clean
+.PHONY: demo test test-c test-python bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml CMakeLists.txt core/CMakeLists.txt core/src/adaptid.c core/include/adaptid/adaptid.h src/adaptid/_core.c
 	$(PYTHON) -c 'import sys; sys.exit("adaptid needs Python >= 3.11, found " + sys.version.split()[0]) if sys.version_info < (3, 11) else None'
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
@@ -18,8 +22,29 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/adaptid reproduce all --out results
 
-test: $(STAMP)
-	$(BIN)/python -m pytest -q
+test: test-c test-python
+
+$(VECTORS)/index.txt: $(STAMP) tests/vectors/generate.py src/adaptid/engine.py
+	$(BIN)/python tests/vectors/generate.py $(VECTORS)
+
+test-c: $(STAMP) $(VECTORS)/index.txt
+	cmake -S core -B $(BUILD)/core -DADAPTID_VECTORS=$(VECTORS) > /dev/null
+	cmake --build $(BUILD)/core
+	ctest --test-dir $(BUILD)/core --output-on-failure
+	cmake -S core -B $(BUILD)/core-float -DADAPTID_FLOAT=ON -DADAPTID_VECTORS=$(VECTORS) > /dev/null
+	cmake --build $(BUILD)/core-float
+	ctest --test-dir $(BUILD)/core-float --output-on-failure
+	cmake -S core -B $(BUILD)/core-sanitize -DADAPTID_SANITIZE=ON -DCMAKE_BUILD_TYPE=Debug -DADAPTID_VECTORS=$(VECTORS) > /dev/null
+	cmake --build $(BUILD)/core-sanitize
+	ctest --test-dir $(BUILD)/core-sanitize --output-on-failure
+	valgrind --quiet --error-exitcode=1 --leak-check=full --errors-for-leak-kinds=all $(BUILD)/core/test_unit
+	valgrind --quiet --error-exitcode=1 --leak-check=full --errors-for-leak-kinds=all $(BUILD)/core/test_vectors $(VECTORS)
+
+test-python: $(STAMP) $(VECTORS)/index.txt
+	ADAPTID_VECTORS=$(VECTORS) $(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/run.py
 
 clean:
-	rm -rf $(VENV) results build src/*.egg-info
+	rm -rf $(VENV) results $(BUILD) src/*.egg-info
