@@ -98,68 +98,65 @@ def simulate(
         S[2 * k, 2 * k + 1] = s.omega
         S[2 * k + 1, 2 * k] = -s.omega
         Cz[s.channel, 2 * k] = s.amplitude
-    z = np.concatenate([[np.sin(s.omega * t[0] + s.phase), np.cos(s.omega * t[0] + s.phase)] for s in sines]) if sines else np.zeros(0)
 
-    def chirp_value(tt: float) -> np.ndarray:
-        v = np.zeros(m)
-        for c in chirps:
-            v[c.channel] += c.value(np.array([tt]))[0]
-        return v
-
-    def u_rest(tt: float) -> np.ndarray:
-        """Non-sinusoidal part of u at tt (piecewise constants right-continuous)."""
-        v = chirp_value(tt)
-        for c in pcs:
-            v[c.channel] += c.value(np.array([tt]))[0]
-        return v
+    # the event grid: sample times, switch times inside the record, chirp sub-steps
+    events = [t]
+    if pcs:
+        sw_ = np.concatenate([c.times for c in pcs])
+        events.append(sw_[(sw_ > t[0]) & (sw_ < t[-1])])
+    if chirps:
+        frac = np.arange(1, chirp_substeps) / chirp_substeps
+        events.append((t[:-1, None] + np.diff(t)[:, None] * frac[None, :]).ravel())
+    grid = np.unique(np.concatenate(events))
+    keep = np.concatenate([[True], np.diff(grid) > 1e-12 * np.maximum(1.0, np.abs(grid[1:]))])
+    grid = grid[keep | np.isin(grid, t)]
+    a, b = grid[:-1], grid[1:]
+    tau = b - a
+    k_of = np.searchsorted(t, a, side="right") - 1  # sample interval of each sub-interval
+    # values on [a, b): sinusoids through their exosystem state at a (closed form),
+    # piecewise constants just after a, w of the sample interval, the chirp linear from a to b
+    Z = np.zeros((len(a), nz))
+    for k, s in enumerate(sines):
+        Z[:, 2 * k] = np.sin(s.omega * a + s.phase)
+        Z[:, 2 * k + 1] = np.cos(s.omega * a + s.phase)
+    U_pc = np.zeros((len(a), m))
+    for c in pcs:
+        U_pc[:, c.channel] += c.value(a)
+    U_ch_a = np.zeros((len(a), m))
+    U_ch_b = np.zeros((len(a), m))
+    for c in chirps:
+        U_ch_a[:, c.channel] += c.value(a)
+        U_ch_b[:, c.channel] += c.value(b)
+    C0 = (U_pc + U_ch_a) @ B.T + W[k_of]
+    DC = (U_ch_b - U_ch_a) @ B.T
 
     dim = n + nz + 2 * n
-    cache: dict[float, np.ndarray] = {}
-
-    def transition(tau: float) -> np.ndarray:
-        key = float(f"{tau:.13g}")
-        E = cache.get(key)
-        if E is None:
+    keys = np.array([float(f"{x:.13g}") for x in tau]) if len(np.unique(tau)) > 1 else np.full(len(tau), float(f"{tau[0]:.13g}"))
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    Phis = np.empty((len(uniq), n, n))
+    F = np.empty((len(a), n))
+    with np.errstate(all="ignore"):  # an overflow is reported below
+        for g, key in enumerate(uniq):
             Maug = np.zeros((dim, dim))
             Maug[:n, :n] = A
             Maug[:n, n : n + nz] = B @ Cz
             Maug[n : n + nz, n : n + nz] = S
             Maug[:n, n + nz : n + nz + n] = np.eye(n)
-            Maug[n + nz : n + nz + n, n + nz + n :] = np.eye(n) / tau
-            E = scipy.linalg.expm(Maug * tau)
-            if len(cache) < 4096:
-                cache[key] = E
-        return E
-
-    switch = np.unique(np.concatenate([c.times for c in pcs])) if pcs else np.zeros(0)
-    X = np.empty((N, n))
-    x = x0.copy()
-    X[0] = x
-    with np.errstate(all="ignore"):  # an overflow is reported below
-        for k in range(N - 1):
-            ta, tb = t[k], t[k + 1]
-            inner = switch[(switch > ta) & (switch < tb)]
-            if chirps:
-                inner = np.union1d(inner, np.linspace(ta, tb, chirp_substeps + 1)[1:-1])
-            edges = np.concatenate([[ta], inner, [tb]])
-            for a, b in zip(edges[:-1], edges[1:]):
-                tau = b - a
-                if tau <= 1e-12 * max(1.0, abs(b)):
-                    continue
-                # value on [a, b): piecewise constants just after a, chirp linear from a to b
-                ua = u_rest(a)
-                c0 = B @ ua + W[k]
-                if chirps:
-                    dc = B @ (chirp_value(b) - chirp_value(a))
-                else:
-                    dc = np.zeros(n)
-                E = transition(tau)
-                x_new = E[:n, :n] @ x + E[:n, n + nz : n + nz + n] @ c0 + E[:n, n + nz + n :] @ dc
-                if nz:
-                    x_new += E[:n, n : n + nz] @ z
-                    z = E[n : n + nz, n : n + nz] @ z
-                x = x_new
-            X[k + 1] = x
+            Maug[n + nz : n + nz + n, n + nz + n :] = np.eye(n) / key
+            E = scipy.linalg.expm(Maug * key)
+            sel = inverse == g
+            Phis[g] = E[:n, :n]
+            F[sel] = Z[sel] @ E[:n, n : n + nz].T + C0[sel] @ E[:n, n + nz : n + nz + n].T + DC[sel] @ E[:n, n + nz + n :].T
+        sample_at = np.isin(b, t)
+        X = np.empty((N, n))
+        x = x0.copy()
+        X[0] = x
+        row = 1
+        for j in range(len(a)):
+            x = Phis[inverse[j]] @ x + F[j]
+            if sample_at[j]:
+                X[row] = x
+                row += 1
     if not np.all(np.isfinite(X)):
         k = int(np.argmax(~np.all(np.isfinite(X), axis=1)))
         raise ConfigError(
