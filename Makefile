@@ -44,7 +44,7 @@ test-python: $(STAMP) $(VECTORS)/index.txt
 	ADAPTID_VECTORS=$(VECTORS) $(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/run.py
+	$(BIN)/python benchmarks/run.py --write docs/performance.md
 
 clean:
 	rm -rf $(VENV) results $(BUILD) src/*.egg-info

@@ -2,7 +2,8 @@
 
     python benchmarks/design_choices.py
 
-1. Noise-free full-state example: error against the duration (why 200 s).
+1. Noise-free full-state example: error against the duration (why 200 s),
+   and RK4 against forward Euler.
 2. Noisy partial-state example: the signal of the adaptation law (Eq. 21
    literally, "measured", against "filtered"), 3 seeds.
 3. A 6-state, 2-input system excited up to 2.1 Hz, noise-free, 4 Hz
@@ -29,6 +30,15 @@ def duration_sweep() -> None:
         c = replace(cfg, simulation=replace(cfg.simulation, duration=T))
         sim = run_simulation(c.simulation, c.truth_A, c.truth_B, 2)
         print(f"   {T:5.0f} s: {fit(c, Recording(sim.t, sim.u, sim.y)).errors()['final']:.2e}")
+
+
+def integrators() -> None:
+    base = noise_free(example_config("full-state"))
+    sim = run_simulation(base.simulation, base.truth_A, base.truth_B, 2)
+    print("1b. the same, 200 s, by integrator between samples (NOTES §2)")
+    for integ in ("rk4", "euler"):
+        c = replace(base, observer=replace(base.observer, integrator=integ))
+        print(f"   {integ:5}: {fit(c, Recording(sim.t, sim.u, sim.y)).errors()['final']:.2e}")
 
 
 def adaptation_signal() -> None:
@@ -80,5 +90,6 @@ def filter_inputs() -> None:
 
 if __name__ == "__main__":
     duration_sweep()
+    integrators()
     adaptation_signal()
     filter_inputs()

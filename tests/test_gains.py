@@ -18,13 +18,16 @@ def test_scalar_gains_are_eq_4():
     """theta = A11 A12 B11 A21 A22 B21 (row-major over [A B]): K = diag(Gamma_A, Gamma_A, Gamma_B, ...)."""
     mdl = ModelStructure(2, 1, 2, np.zeros((2, 2)), np.zeros((2, 1)), "all", "all")
     K = gain_matrix(mdl, 40.0, 1.0)
-    np.testing.assert_allclose(K, np.diag([40.0, 40.0, 1.0, 40.0, 40.0, 1.0]))
+    assert K.kind == "diagonal"
+    np.testing.assert_allclose(np.asarray(K), np.diag([40.0, 40.0, 1.0, 40.0, 40.0, 1.0]))
 
 
 def test_left_matrix_gain_couples_rows_of_one_column():
     mdl = ModelStructure(2, 1, 2, np.zeros((2, 2)), np.zeros((2, 1)), "all", "all")
     GA = np.array([[2.0, 0.5], [0.5, 1.0]])
     K = gain_matrix(mdl, GA, 3.0)
+    assert K.kind == "dense"
+    K = np.asarray(K)
     # theta = A11 A12 B11 A21 A22 B21; A11 and A21 share column 1 of A
     assert K[0, 3] == pytest.approx(0.5) and K[1, 4] == pytest.approx(0.5)
     assert K[0, 1] == 0.0 and K[0, 4] == 0.0 and K[0, 2] == 0.0
@@ -39,6 +42,8 @@ def test_whitening_is_inverse_gram_per_row():
     phi = rng.standard_normal((500, 3)) @ np.array([[1.0, 0.3, 0.0], [0.0, 2.0, 0.5], [0.0, 0.0, 0.7]])
     R = gram_matrix(np.arange(500.0), phi)
     K = gain_matrix(mdl, 5.0, 5.0, "whiten", R)
+    assert K.kind == "blocks"
+    K = np.asarray(K)
     # theta = A11 A12 B11 | A22 B21: row 1 -> regressor entries 0, 1, 2; row 2 -> 1, 2
     np.testing.assert_allclose(K[:3, :3], 5.0 * np.linalg.inv(R), rtol=1e-10)
     np.testing.assert_allclose(K[3:, 3:], 5.0 * np.linalg.inv(R[np.ix_([1, 2], [1, 2])]), rtol=1e-10)
@@ -93,3 +98,18 @@ def test_whitening_identifies_ill_conditioned_grey_box_and_V_decreases():
         assert np.diff(res.V).max() <= 1e-6 * res.V[0]
     assert errs["whiten"] < 1e-3
     assert errs["none"] > 10 * errs["whiten"]
+
+
+def test_large_black_box_gain_is_structured():
+    """n = 128 black box (18,432 unknowns): the gain is built per row, never as a dense q x q matrix."""
+    n, m = 128, 16
+    mdl = ModelStructure(n, m, n, np.zeros((n, n)), np.zeros((n, m)), "all", "all")
+    K = gain_matrix(mdl, 2.0, 3.0)
+    assert K.kind == "diagonal" and K.q == n * (n + m)
+    rng = np.random.default_rng(0)
+    R = gram_matrix(np.arange(400.0), rng.standard_normal((400, n + m)))
+    Kw = gain_matrix(mdl, 2.0, 2.0, "whiten", R)
+    assert Kw.kind == "blocks" and len(Kw.blocks) == n
+    np.testing.assert_allclose(Kw.blocks[5], 2.0 * np.linalg.inv(R), rtol=1e-8)
+    v = rng.standard_normal(K.q)
+    np.testing.assert_allclose(Kw.solve((Kw @ v)[None, :])[0], v, rtol=1e-8, atol=1e-10)

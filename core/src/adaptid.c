@@ -38,6 +38,21 @@ typedef adaptid_real real;
 #define KERNEL_INLINE static inline
 #endif
 
+/* Dot product with four partial sums: the short dependency chains let the loop run at
+ * the machine's throughput instead of its add latency (long rows, n >= 8). */
+KERNEL_INLINE real dot(const real *RESTRICT a, const real *RESTRICT b, const int len) {
+    real s0 = 0, s1 = 0, s2 = 0, s3 = 0;
+    int j = 0;
+    for (; j + 4 <= len; j += 4) {
+        s0 += a[j] * b[j];
+        s1 += a[j + 1] * b[j + 1];
+        s2 += a[j + 2] * b[j + 2];
+        s3 += a[j + 3] * b[j + 3];
+    }
+    for (; j < len; ++j) s0 += a[j] * b[j];
+    return (s0 + s1) + (s2 + s3);
+}
+
 /* Private header at the start of the workspace: pointers into the rest. */
 typedef struct {
     /* constants */
@@ -311,21 +326,12 @@ static void apply_gain(const adaptid_observer *o, ws_t *w, const real *RESTRICT 
             const real *RESTRICT Kb = w->Kb + (size_t)i * r * r;
             const real *RESTRICT g = in + i * r;
             real *RESTRICT d = out + i * r;
-            for (j = 0; j < r; ++j) {
-                real acc = 0;
-                for (k = 0; k < r; ++k) acc += Kb[j * r + k] * g[k];
-                d[j] = acc;
-            }
+            for (j = 0; j < r; ++j) d[j] = dot(Kb + j * r, g, r);
         }
     } else {
         real *RESTRICT gq = w->gq, *RESTRICT dq = w->dq;
         for (k = 0; k < q; ++k) gq[k] = in[w->row[k] * r + w->reg[k]];
-        for (i = 0; i < q; ++i) {
-            real acc = 0;
-            const real *RESTRICT Ki = w->Kb + (size_t)i * q;
-            for (j = 0; j < q; ++j) acc += Ki[j] * gq[j];
-            dq[i] = acc;
-        }
+        for (i = 0; i < q; ++i) dq[i] = dot(w->Kb + (size_t)i * q, gq, q);
         memset(out, 0, (size_t)p * r * sizeof(real));
         for (k = 0; k < q; ++k) out[w->row[k] * r + w->reg[k]] = dq[k];
     }
@@ -344,35 +350,18 @@ KERNEL_INLINE int derivative(const adaptid_observer *o, ws_t *w, const int n, co
 
     for (i = 0; i < p; ++i) e[i] = phia[i] - x[i]; /* NOTES §1: measurement minus estimate */
     /* x^' = A_H x^ + [A^_0 - L | B^] [y^_f; u] */
-    for (i = 0; i < n; ++i) {
-        const real *RESTRICT Ai = A + i * n, *RESTRICT Ti = T + i * r;
-        real acc = 0;
-        for (j = 0; j < n; ++j) acc += Ai[j] * x[j];
-        for (j = 0; j < r; ++j) acc += Ti[j] * phif[j];
-        dx[i] = acc;
-    }
+    for (i = 0; i < n; ++i) dx[i] = dot(A + i * n, x, n) + dot(T + i * r, phif, r);
     if (o->u2 != ADAPTID_U2_OFF) { /* -u2 = +kappa_eff P~^-1 C^T e */
         real kap = o->kappa;
         if (o->u2 == ADAPTID_U2_ADAPTIVE) { /* sigma~* = sigma_bar_P~ (||A^_0 - L||_F + 2) */
             real nrm = o->normL2;
-            for (i = 0; i < p; ++i)
-                for (j = 0; j < p; ++j) nrm += T[i * r + j] * T[i * r + j];
+            for (i = 0; i < p; ++i) nrm += dot(T + i * r, T + i * r, p);
             kap = o->kappa * (SQRT(nrm) + R(2.0));
         }
-        for (i = 0; i < n; ++i) {
-            const real *RESTRICT Gi = w->G + i * p;
-            real acc = 0;
-            for (j = 0; j < p; ++j) acc += Gi[j] * e[j];
-            dx[i] += kap * acc;
-        }
+        for (i = 0; i < n; ++i) dx[i] += kap * dot(w->G + i * p, e, p);
     }
     /* Eq. (4)/(21): dT = K (P e phi^T) at the unknown entries */
-    for (i = 0; i < p; ++i) {
-        const real *RESTRICT Pi = w->P + i * p;
-        real acc = 0;
-        for (j = 0; j < p; ++j) acc += Pi[j] * e[j];
-        Pe[i] = acc;
-    }
+    for (i = 0; i < p; ++i) Pe[i] = dot(w->P + i * p, e, p);
     if (o->gain_kind == ADAPTID_GAIN_DIAGONAL) {
         const real *RESTRICT Kd = w->Kd;
         for (i = 0; i < p; ++i) {
@@ -389,17 +378,15 @@ KERNEL_INLINE int derivative(const adaptid_observer *o, ws_t *w, const int n, co
         real *RESTRICT dev = w->dev;
         real tt = 0, G, c = 0;
         const int pr = p * r;
-        for (i = 0; i < pr; ++i) {
-            dev[i] = T[i] - w->T0[i];
-            tt += dev[i] * dev[i];
-        }
+        for (i = 0; i < pr; ++i) dev[i] = T[i] - w->T0[i];
+        tt = dot(dev, dev, pr);
         G = (tt - o->theta_max2) / o->epsilon;
         if (G >= 0) {
-            for (i = 0; i < pr; ++i) c += dev[i] * dT[i];
+            c = dot(dev, dT, pr);
             if (c > 0) {
-                real tKt = 0, f;
+                real tKt, f;
                 apply_gain(o, w, dev, w->Kdev);
-                for (i = 0; i < pr; ++i) tKt += dev[i] * w->Kdev[i];
+                tKt = dot(dev, w->Kdev, pr);
                 f = c * (G < 1 ? G : R(1.0)) / tKt; /* the cap: see engine.projection */
                 for (i = 0; i < pr; ++i) dT[i] -= w->Kdev[i] * f;
                 active = 1;

@@ -15,20 +15,21 @@ with P from P A_H + A_H^T P = -Q (Eq. 3 / Eq. 18). See docs/theory.md.
 
 __version__ = "0.1.0"
 
+from .batch import Run, run_many
 from .config import Config, load as load_config, parse as parse_config
 from .data import Recording, read_csv
 from .design import Condition, Design, design
 from .engine import EngineSpec, Observer, ObserverResult, ObserverState, StepOutput, Truth
-from .errors import AdaptidError, ConfigError, DataError, DesignError
-from .fit import FitResult, fit, make_observer
+from .errors import AdaptidError, ConfigError, DataError, DesignError, DivergenceError
+from .fit import FitResult, fit, fit_many, make_observer
 from .gains import gain_matrix, gram_matrix
 from .model import ModelStructure
 from .prefilter import PrefilterSpec
 from .simulate import SimulationResult, simulate
 
 __all__ = [
-    "AdaptidError", "Condition", "Config", "ConfigError", "DataError", "Design", "DesignError", "EngineSpec",
-    "FitResult", "ModelStructure", "Observer", "ObserverResult", "ObserverState", "PrefilterSpec", "Recording",
-    "SimulationResult", "StepOutput", "Truth", "design", "fit", "gain_matrix", "gram_matrix", "load_config",
-    "make_observer", "parse_config", "read_csv", "simulate",
+    "AdaptidError", "Condition", "Config", "ConfigError", "DataError", "Design", "DesignError", "DivergenceError",
+    "EngineSpec", "FitResult", "ModelStructure", "Observer", "ObserverResult", "ObserverState", "PrefilterSpec",
+    "Recording", "Run", "SimulationResult", "StepOutput", "Truth", "design", "fit", "fit_many", "gain_matrix",
+    "gram_matrix", "load_config", "make_observer", "parse_config", "read_csv", "run_many", "simulate",
 ]

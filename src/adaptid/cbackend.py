@@ -33,22 +33,19 @@ def available() -> bool:
     return _core is not None
 
 
-def gain_storage(K: np.ndarray, rows: np.ndarray) -> tuple[int, np.ndarray]:
-    """The most compact storage of K: diagonal, one block per row of Theta, or dense."""
-    K = np.asarray(K, dtype=float)
-    if not (K - np.diag(np.diag(K))).any():
-        return GAIN_DIAGONAL, np.ascontiguousarray(np.diag(K))
-    same_row = rows[:, None] == rows[None, :]
-    if not K[~same_row].any():
-        blocks = [K[np.ix_(idx, idx)].ravel() for idx in (np.nonzero(rows == r)[0] for r in np.unique(rows))]
-        return GAIN_ROW_BLOCKS, np.ascontiguousarray(np.concatenate(blocks))
-    return GAIN_DENSE, np.ascontiguousarray(K.ravel())
+def gain_storage(K) -> tuple[int, np.ndarray]:
+    """The core's storage code and values of a GainMatrix."""
+    if K.kind == "diagonal":
+        return GAIN_DIAGONAL, np.ascontiguousarray(K.diag)
+    if K.kind == "blocks":
+        return GAIN_ROW_BLOCKS, np.ascontiguousarray(np.concatenate([b.ravel() for b in K.blocks]))
+    return GAIN_DENSE, np.ascontiguousarray(K.full.ravel())
 
 
 def config_arrays(spec) -> tuple[tuple, tuple]:
     """(scalars, arrays) of the core's configuration for an EngineSpec."""
     mdl = spec.model
-    kind, Kvals = gain_storage(spec.K, mdl.rows)
+    kind, Kvals = gain_storage(spec.K)
 
     def f64(a):
         return np.ascontiguousarray(np.asarray(a, dtype=np.float64).ravel())

@@ -134,6 +134,32 @@ def cmd_fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_montecarlo(args: argparse.Namespace) -> int:
+    import time
+
+    from .config import load
+    from .data import write_csv
+    from .montecarlo import montecarlo
+    from .output import OutputDir, to_jsonable, write_json
+
+    cfg = load(args.config)
+    t0 = time.perf_counter()
+    mc = montecarlo(cfg, args.runs, seed0=args.seed, workers=args.workers)
+    elapsed = time.perf_counter() - t0
+    summ = mc.summary()
+    with OutputDir(args.out) as tmp:
+        names = [n.replace("[", "").replace("]", "").replace(",", "_") for n in mc.names]
+        header = ["seed"] + [f"{n}_final" for n in names] + [f"{n}_avg" for n in names] + ["max_abs_error_final", "max_abs_error_avg"]
+        cols = np.column_stack([mc.seeds, mc.theta_final, mc.theta_avg, mc.error_final, mc.error_avg])
+        write_csv(tmp / "runs.csv", header, cols)
+        write_json(tmp / "montecarlo.json", to_jsonable({"config": str(args.config), "seconds": elapsed, **summ}))
+    ef, ea = summ["max_abs_error_final"], summ["max_abs_error_average"]
+    print(f"{args.runs} runs (seeds {args.seed} .. {args.seed + args.runs - 1}) in {elapsed:.2f} s; results in {args.out}/")
+    print(f"  max abs error, final:    median {ef['median']:.3g}  [p05 {ef['p05']:.3g}, p95 {ef['p95']:.3g}]")
+    print(f"  max abs error, averaged: median {ea['median']:.3g}  [p05 {ea['p05']:.3g}, p95 {ea['p95']:.3g}]")
+    return 0
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import EXAMPLES, run_example, summary
 
@@ -180,6 +206,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (estimates.json, trajectories.csv, figures)")
     p.add_argument("--no-plots", action="store_true", help="do not write figures")
     p.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser("montecarlo", help="simulate and fit the [truth] system over many noise seeds, on all cores")
+    p.add_argument("config", help="configuration file (TOML) with [truth] and [simulation]")
+    p.add_argument("--runs", type=int, required=True, help="number of seeds")
+    p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    p.add_argument("--out", required=True, help="output folder (montecarlo.json, runs.csv)")
+    p.set_defaults(func=cmd_montecarlo)
 
     p = sub.add_parser("reproduce", help="reproduce the paper's Section IV examples")
     p.add_argument("example", choices=["full-state", "partial-state", "all"])

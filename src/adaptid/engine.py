@@ -66,6 +66,7 @@ import numpy as np
 
 from .design import Design
 from .errors import DataError, DesignError, DivergenceError
+from .gains import GainMatrix
 from .model import ModelStructure
 from .prefilter import StreamPrefilter
 
@@ -89,7 +90,7 @@ class EngineSpec:
     P: np.ndarray
     P_tilde: np.ndarray
     G_u2: np.ndarray
-    K: np.ndarray
+    K: GainMatrix  # (an array is turned into one)
     u2: str  # "off" | "constant" | "adaptive"
     kappa: float  # constant: sigma*/2; adaptive: sigma_bar_P~ (factor of ||A^_0 - L|| + 2)
     adaptation: str  # "filtered" | "measured"
@@ -122,6 +123,11 @@ class EngineSpec:
                 raise DesignError(f"observer.projection.theta_max must be > 0, got {self.theta_max}")
             if not (np.isfinite(self.epsilon) and self.epsilon > 0):
                 raise DesignError(f"observer.projection.epsilon must be > 0, got {self.epsilon}")
+        if not isinstance(self.K, GainMatrix):
+            K = np.asarray(self.K, dtype=float)
+            if K.shape != (mdl.q, mdl.q):
+                raise DesignError(f"the gain K must be {mdl.q}x{mdl.q}, got {K.shape}")
+            object.__setattr__(self, "K", GainMatrix.from_dense(K, mdl.rows))
         x0 = np.asarray(self.x0_hat, dtype=float)
         if x0.shape != (mdl.n,) or not np.all(np.isfinite(x0)):
             raise DesignError(f"observer.x0_hat must be {mdl.n} finite numbers")
@@ -139,7 +145,7 @@ class EngineSpec:
     def from_design(
         cls,
         d: Design,
-        K: np.ndarray,
+        K: "GainMatrix | np.ndarray",
         *,
         robust: bool,
         integrator: str = "rk4",
@@ -178,7 +184,7 @@ class EngineSpec:
             P=np.array(d.P),
             P_tilde=np.array(d.P_tilde),
             G_u2=G_u2,
-            K=np.array(K),
+            K=K,
             u2=u2,
             kappa=float(kappa),
             adaptation=adaptation,
@@ -598,7 +604,7 @@ def lyapunov(spec: EngineSpec, t, x_hat, theta_dev, error, truth: Truth) -> np.n
     mdl = spec.model
     theta_star = mdl.theta_of(truth.A, truth.B) - spec.theta0
     dth = theta_star[None, :] - theta_dev
-    Kinv_dth = np.linalg.solve(spec.K, dth.T).T
+    Kinv_dth = spec.K.solve(dth)
     par = np.einsum("ij,ij->i", dth, Kinv_dth)
     if mdl.full_state:
         st = np.einsum("ij,jk,ik->i", error, spec.P, error)

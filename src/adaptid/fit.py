@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -19,7 +20,8 @@ from . import prefilter as pf
 from .config import Config
 from .data import Recording
 from .design import Condition, Design, design
-from .engine import EngineSpec, Observer, ObserverResult, Truth
+from .batch import Run, run_many
+from .engine import EngineSpec, Observer, ObserverResult, Truth, lyapunov
 from .errors import ConfigError, DivergenceError
 from .gains import gain_matrix, gram_matrix, whitening_condition
 
@@ -153,12 +155,21 @@ def make_observer(config: Config, gram: np.ndarray | None = None, backend: str =
     return Observer(spec, filt, backend=backend)
 
 
-def fit(config: Config, rec: Recording, x_true: np.ndarray | None = None, backend: str = "c") -> FitResult:
-    """Run the configured observer over a recording.
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """Everything before the observer runs: prefiltered record, design, gain."""
 
-    ``x_true`` (N, n), when known (simulation), lets V(t) of Eq. (23) be
-    evaluated for p < n. ``backend``: "c" (compiled core) or "numpy".
-    """
+    config: Config
+    recording: Recording
+    prefiltered: pf.Prefiltered
+    design: Design
+    spec: EngineSpec
+    gram: np.ndarray
+    sampling: Condition
+    truth: Truth | None
+
+
+def _plan(config: Config, rec: Recording, x_true: np.ndarray | None = None) -> _Plan:
     mdl = config.model
     if rec.u.shape[1] != mdl.m or rec.y.shape[1] != mdl.p:
         raise ConfigError(
@@ -166,40 +177,83 @@ def fit(config: Config, rec: Recording, x_true: np.ndarray | None = None, backen
         )
     d = make_design(config)
     pre = pf.prepare(config.prefilter, rec.t, rec.y, rec.u)
+    sec = config.averaging.seconds
+    if sec is not None and sec > pre.t[-1] - pre.t[0]:
+        raise ConfigError(f"averaging.seconds = {sec:g} is longer than the record ({pre.t[-1] - pre.t[0]:g} s used)")
     s = pre.y_f if adaptation_signal(config) == "filtered" else pre.y
     gram = gram_matrix(pre.t, np.hstack([s, pre.u]))
     spec = make_spec(config, d, gram)
     sampling = sampling_condition(spec, pre.t)
-    d = replace(d, conditions=d.conditions + (sampling,))
     truth = None
     if config.has_truth:
         truth = Truth(config.truth_A, config.truth_B, None if x_true is None else np.asarray(x_true)[pre.keep])
-    try:
-        res = Observer(spec, backend=backend).run(pre.t, pre.y, pre.u, y_f=pre.y_f, truth=truth)
-    except DivergenceError as e:
-        hint = f"; {sampling.detail}" if not sampling.holds else ""
-        raise DivergenceError(f"{e}{hint}", e.index, e.t) from None
-    sec = config.averaging.seconds
-    if sec is not None and sec > pre.t[-1] - pre.t[0]:
-        raise ConfigError(f"averaging.seconds = {sec:g} is longer than the record ({pre.t[-1] - pre.t[0]:g} s used)")
-    mask = config.averaging.mask(pre.t)
+    return _Plan(config, rec, pre, replace(d, conditions=d.conditions + (sampling,)), spec, gram, sampling, truth)
+
+
+def _diagnosed(plan: _Plan, e: DivergenceError) -> DivergenceError:
+    hint = f"; {plan.sampling.detail}" if not plan.sampling.holds else ""
+    return DivergenceError(f"{e}{hint}", e.index, e.t)
+
+
+def _finish(plan: _Plan, res: ObserverResult) -> FitResult:
+    mdl = plan.config.model
+    pre = plan.prefiltered
+    if plan.truth is not None and res.V is None:
+        res = replace(res, V=lyapunov(plan.spec, res.t, res.x_hat, res.theta - plan.spec.theta0, res.error, plan.truth))
+    mask = plan.config.averaging.mask(pre.t)
     th_avg = _time_average(pre.t[mask], res.theta[mask])
     A_avg, B_avg = mdl.matrices_of(th_avg)
     A_fin, B_fin = mdl.matrices_of(res.theta[-1])
     return FitResult(
-        config=config,
-        recording=rec,
+        config=plan.config,
+        recording=plan.recording,
         prefiltered=pre,
-        design=d,
-        spec=spec,
+        design=plan.design,
+        spec=plan.spec,
         result=res,
-        gram=gram,
+        gram=plan.gram,
         average_from=float(pre.t[mask][0]),
         A_hat=A_fin,
         B_hat=B_fin,
         A_hat_avg=A_avg,
         B_hat_avg=B_avg,
     )
+
+
+def fit(config: Config, rec: Recording, x_true: np.ndarray | None = None, backend: str = "c") -> FitResult:
+    """Run the configured observer over a recording.
+
+    ``x_true`` (N, n), when known (simulation), lets V(t) of Eq. (23) be
+    evaluated for p < n. ``backend``: "c" (compiled core) or "numpy".
+    """
+    plan = _plan(config, rec, x_true)
+    pre = plan.prefiltered
+    try:
+        res = Observer(plan.spec, backend=backend).run(pre.t, pre.y, pre.u, y_f=pre.y_f)
+    except DivergenceError as e:
+        raise _diagnosed(plan, e) from None
+    return _finish(plan, res)
+
+
+def fit_many(
+    config: Config,
+    recordings: Sequence[Recording],
+    x_true: Sequence[np.ndarray] | None = None,
+    *,
+    workers: int | None = None,
+    backend: str = "c",
+) -> list[FitResult]:
+    """:func:`fit` for many recordings (seeds, manoeuvres); the observer runs
+    spread over all cores (batch.run_many). Result i belongs to recordings[i]."""
+    plans = [_plan(config, r, None if x_true is None else x_true[i]) for i, r in enumerate(recordings)]
+    if not (isinstance(config.observer.regressor_gain, str) and config.observer.regressor_gain == "whiten"):
+        plans = [replace(p, spec=plans[0].spec) for p in plans]  # one configuration: one set-up core, copied per run
+    runs = [Run(p.prefiltered.t, p.prefiltered.y, p.prefiltered.u, p.prefiltered.y_f) for p in plans]
+    try:
+        results = run_many([p.spec for p in plans], runs, workers=workers, backend=backend)
+    except DivergenceError as e:
+        raise _diagnosed(plans[0], e) from None
+    return [_finish(p, r) for p, r in zip(plans, results)]
 
 
 def _time_average(t: np.ndarray, v: np.ndarray) -> np.ndarray:

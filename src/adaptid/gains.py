@@ -34,6 +34,8 @@ theta' = vec(gamma P e phi^T Gamma_x), the law of NOTES §5.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .design import as_square, is_spd
@@ -90,13 +92,92 @@ def _sqrt_spd(M: np.ndarray) -> np.ndarray:
     return (V * np.sqrt(lam)) @ V.T
 
 
+DENSE_LIMIT = 3000  # unknowns up to which a gain that couples rows is stored as a dense q x q matrix
+
+
+@dataclass(frozen=True, eq=False)
+class GainMatrix:
+    """The q x q gain K in the most compact of three storages.
+
+    * ``diagonal``: ``diag`` (q,) - the paper's scalar or per-row gains;
+    * ``blocks``: one symmetric block per row of Theta (the entries of a row are
+      contiguous in theta), ``blocks[b]`` for theta[starts[b]:starts[b+1]] -
+      a regressor-side gain (whitening) with diagonal Gamma_A, Gamma_B;
+    * ``dense``: ``full`` (q, q) - a matrix Gamma_A or Gamma_B couples rows.
+
+    ``K @ v`` and :meth:`solve` work in every storage; ``np.asarray(K)`` gives
+    the dense matrix (small q only).
+    """
+
+    q: int
+    kind: str
+    diag: np.ndarray | None = None
+    blocks: tuple[np.ndarray, ...] = ()
+    starts: np.ndarray | None = None
+    full: np.ndarray | None = None
+
+    @classmethod
+    def from_dense(cls, K: np.ndarray, rows: np.ndarray) -> "GainMatrix":
+        K = np.asarray(K, dtype=float)
+        q = K.shape[0]
+        if not (K - np.diag(np.diag(K))).any():
+            return cls(q, "diagonal", diag=np.diag(K).copy())
+        same_row = rows[:, None] == rows[None, :]
+        if not K[~same_row].any():
+            starts = np.concatenate([[0], np.nonzero(np.diff(rows))[0] + 1, [q]])
+            return cls(q, "blocks", blocks=tuple(K[a:b, a:b].copy() for a, b in zip(starts[:-1], starts[1:])), starts=starts)
+        return cls(q, "dense", full=K.copy())
+
+    def __matmul__(self, v: np.ndarray) -> np.ndarray:
+        if self.kind == "diagonal":
+            return self.diag * v if v.ndim == 1 else self.diag[:, None] * v
+        if self.kind == "dense":
+            return self.full @ v
+        out = np.empty_like(v, dtype=float)
+        for blk, a, b in zip(self.blocks, self.starts[:-1], self.starts[1:]):
+            out[a:b] = blk @ v[a:b]
+        return out
+
+    def solve(self, V: np.ndarray) -> np.ndarray:
+        """K^-1 applied to each row of V (N, q)."""
+        if self.kind == "diagonal":
+            return V / self.diag
+        if self.kind == "dense":
+            return np.linalg.solve(self.full, V.T).T
+        out = np.empty_like(V, dtype=float)
+        for blk, a, b in zip(self.blocks, self.starts[:-1], self.starts[1:]):
+            out[:, a:b] = np.linalg.solve(blk, V[:, a:b].T).T
+        return out
+
+    def __array__(self, dtype=None, copy=None):
+        if self.kind == "dense":
+            K = self.full.copy()
+        elif self.kind == "diagonal":
+            K = np.diag(self.diag)
+        else:
+            K = np.zeros((self.q, self.q))
+            for blk, a, b in zip(self.blocks, self.starts[:-1], self.starts[1:]):
+                K[a:b, a:b] = blk
+        return K if dtype is None else K.astype(dtype)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.q, self.q)
+
+    def is_positive_definite(self) -> bool:
+        if self.kind == "diagonal":
+            return bool(np.all(self.diag > 0) and np.all(np.isfinite(self.diag)))
+        mats = self.blocks if self.kind == "blocks" else (self.full,)
+        return all(is_spd(M) for M in mats)
+
+
 def gain_matrix(
     model: ModelStructure,
     gamma_A: object,
     gamma_B: object,
     regressor_gain: object = "none",
     gram: np.ndarray | None = None,
-) -> np.ndarray:
+) -> GainMatrix:
     """Assemble K = T Lambda T (module docstring).
 
     Parameters
@@ -113,14 +194,7 @@ def gain_matrix(
     row, reg, grp = parameter_layout(model)
     q = model.q
 
-    # Lambda: the left gain couples entries of the same group and column.
-    Lam = np.zeros((q, q))
-    for k in range(q):
-        for l in range(q):
-            if grp[k] == grp[l] and reg[k] == reg[l]:
-                Lam[k, l] = (GA if grp[k] == 0 else GB)[row[k], row[l]]
-
-    # T: per-row regressor-side root.
+    # T: per-row regressor-side root (None = identity).
     if isinstance(regressor_gain, str):
         if regressor_gain not in ("none", "whiten"):
             raise DesignError(f'observer.regressor_gain must be "none", "whiten" or a matrix, got {regressor_gain!r}')
@@ -131,33 +205,61 @@ def gain_matrix(
         Gx = as_square("observer.regressor_gain", regressor_gain, r)
         if not is_spd(Gx):
             raise DesignError("observer.regressor_gain must be symmetric positive definite")
-    T = np.zeros((q, q))
-    names = model.parameter_names()
-    for i in np.unique(row):
-        ks = np.nonzero(row == i)[0]
-        J = reg[ks]
-        if isinstance(regressor_gain, str) and regressor_gain == "none":
-            block = np.eye(len(ks))
-        elif isinstance(regressor_gain, str):  # whiten
-            Rjj = np.asarray(gram)[np.ix_(J, J)]
-            lam = np.linalg.eigvalsh(0.5 * (Rjj + Rjj.T))
-            scale = max(lam.max(), 1e-300)
-            if lam.min() <= 1e-12 * scale:
-                bad = ", ".join(names[k] for k in ks)
-                raise DataError(
-                    "regressor_gain = \"whiten\": the regressor of row "
-                    f"{i + 1} ({bad}) is not exciting (Gram matrix singular, cond > 1e12)"
-                )
-            block = _inv_sqrt_spd(Rjj)
+    starts = np.concatenate([[0], np.nonzero(np.diff(row))[0] + 1, [q]])
+    Tblocks = None
+    if not (isinstance(regressor_gain, str) and regressor_gain == "none"):
+        names = model.parameter_names()
+        Tblocks = []
+        for a, b in zip(starts[:-1], starts[1:]):
+            J = reg[a:b]
+            if isinstance(regressor_gain, str):  # whiten
+                Rjj = np.asarray(gram)[np.ix_(J, J)]
+                lam = np.linalg.eigvalsh(0.5 * (Rjj + Rjj.T))
+                if not np.all(np.isfinite(lam)) or lam.min() <= 1e-12 * max(lam.max(), 1e-300):
+                    bad = ", ".join(names[a:b])
+                    raise DataError(
+                        "regressor_gain = \"whiten\": the regressor of row "
+                        f"{row[a] + 1} ({bad}) is not exciting (Gram matrix singular, cond > 1e12)"
+                    )
+                Tblocks.append(_inv_sqrt_spd(Rjj))
+            else:
+                Tblocks.append(_sqrt_spd(Gx[np.ix_(J, J)]))
+
+    # Lambda: the left gain couples entries of the same group and column; diagonal
+    # Gamma_A and Gamma_B make it diagonal.
+    couples = bool(np.any(GA - np.diag(np.diag(GA))) or np.any(GB - np.diag(np.diag(GB))))
+    lam_diag = np.where(grp == 0, np.diag(GA)[row], np.diag(GB)[row])
+    if not couples:
+        if Tblocks is None:
+            K = GainMatrix(q, "diagonal", diag=lam_diag.astype(float))
         else:
-            block = _sqrt_spd(Gx[np.ix_(J, J)])
-        T[np.ix_(ks, ks)] = block
-    K = T @ Lam @ T
-    K = 0.5 * (K + K.T)
-    if not is_spd(K):
+            blocks = tuple(
+                _sym(Tb @ (lam_diag[a:b, None] * Tb)) for Tb, a, b in zip(Tblocks, starts[:-1], starts[1:])
+            )
+            K = GainMatrix(q, "blocks", blocks=blocks, starts=starts)
+    else:
+        if q > DENSE_LIMIT:
+            raise DesignError(
+                f"a matrix gamma_A or gamma_B couples the rows of all {q} unknowns into a dense gain; "
+                f"with more than {DENSE_LIMIT} unknowns give them as a number or a list"
+            )
+        Lam = np.zeros((q, q))
+        same = (grp[:, None] == grp[None, :]) & (reg[:, None] == reg[None, :])
+        G_of = np.where(grp[:, None] == 0, GA[row[:, None], row[None, :]], GB[row[:, None], row[None, :]])
+        Lam[same] = G_of[same]
+        if Tblocks is not None:
+            T = np.zeros((q, q))
+            for Tb, a, b in zip(Tblocks, starts[:-1], starts[1:]):
+                T[a:b, a:b] = Tb
+            Lam = T @ Lam @ T
+        K = GainMatrix.from_dense(_sym(Lam), row)
+    if not K.is_positive_definite():
         raise DesignError("the adaptation gain K is not positive definite (check gamma_A, gamma_B, regressor_gain)")
-    K.setflags(write=False)
     return K
+
+
+def _sym(M: np.ndarray) -> np.ndarray:
+    return 0.5 * (M + M.T)
 
 
 def whitening_condition(gram: np.ndarray) -> float:
@@ -166,4 +268,4 @@ def whitening_condition(gram: np.ndarray) -> float:
     return float(lam.max() / lam.min()) if lam.min() > 0 else float("inf")
 
 
-__all__ = ["gain_matrix", "gram_matrix", "left_gain", "parameter_layout", "whitening_condition"]
+__all__ = ["GainMatrix", "gain_matrix", "gram_matrix", "left_gain", "parameter_layout", "whitening_condition"]

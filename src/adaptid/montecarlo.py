@@ -1,0 +1,84 @@
+"""Monte Carlo studies: the configured observer over many noise seeds.
+
+Each run simulates the [truth] system of the configuration with its own seed
+(measurement and process noise), then fits it; the observer runs spread over
+all cores (fit.fit_many). The result holds the final and time-averaged
+estimates of every run and their errors against the truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import Config
+from .data import Recording
+from .errors import ConfigError
+from .fit import fit_many
+from .simulate import run_simulation
+
+
+@dataclass(frozen=True, eq=False)
+class MonteCarloResult:
+    """Estimates of R runs; rows follow ``seeds``."""
+
+    names: list[str]
+    truth: np.ndarray  # (q,)
+    seeds: np.ndarray  # (R,)
+    theta_final: np.ndarray  # (R, q)
+    theta_avg: np.ndarray  # (R, q)
+
+    @property
+    def error_final(self) -> np.ndarray:
+        """(R,) max abs error of the final estimates."""
+        return np.abs(self.theta_final - self.truth).max(axis=1)
+
+    @property
+    def error_avg(self) -> np.ndarray:
+        """(R,) max abs error of the time-averaged estimates."""
+        return np.abs(self.theta_avg - self.truth).max(axis=1)
+
+    def summary(self) -> dict:
+        def stats(v: np.ndarray) -> dict:
+            return {
+                "median": float(np.median(v)),
+                "p05": float(np.percentile(v, 5)),
+                "p95": float(np.percentile(v, 95)),
+                "max": float(np.max(v)),
+            }
+
+        return {
+            "runs": int(len(self.seeds)),
+            "max_abs_error_final": stats(self.error_final),
+            "max_abs_error_average": stats(self.error_avg),
+            "parameters": {
+                n: {"true": float(self.truth[k]), "average_median": float(np.median(self.theta_avg[:, k])),
+                    "average_std": float(np.std(self.theta_avg[:, k]))}
+                for k, n in enumerate(self.names)
+            },
+        }
+
+
+def montecarlo(config: Config, runs: int, *, seed0: int = 0, workers: int | None = None, backend: str = "c") -> MonteCarloResult:
+    """Simulate and fit ``runs`` seeds, seed0 .. seed0 + runs - 1."""
+    if config.simulation is None or not config.has_truth:
+        raise ConfigError("a Monte Carlo study needs [truth] and [simulation] in the configuration")
+    if runs < 1:
+        raise ConfigError(f"--runs must be >= 1, got {runs}")
+    if seed0 < 0:
+        raise ConfigError(f"--seed must be >= 0, got {seed0}")
+    mdl = config.model
+    seeds = np.arange(seed0, seed0 + runs)
+    recs = []
+    for s in seeds:
+        sim = run_simulation(config.simulation, config.truth_A, config.truth_B, mdl.p, seed=int(s))
+        recs.append(Recording(sim.t, sim.u, sim.y, source=f"simulation seed {s}"))
+    fits = fit_many(config, recs, workers=workers, backend=backend)
+    return MonteCarloResult(
+        names=mdl.parameter_names(),
+        truth=mdl.theta_of(config.truth_A, config.truth_B),
+        seeds=seeds,
+        theta_final=np.array([mdl.theta_of(f.A_hat, f.B_hat) for f in fits]),
+        theta_avg=np.array([mdl.theta_of(f.A_hat_avg, f.B_hat_avg) for f in fits]),
+    )
