@@ -72,7 +72,7 @@ typedef struct {
     real *kx, *kT;        /* 4 n; 4 p r: RK4 stages */
     real *xt, *Tt;        /* n; n x r */
     real *mid, *pack;     /* 2r; 2 x 2r */
-    real *e, *Pe, *v, *gq, *dq; /* p; p; r; q; q */
+    real *e, *Pe, *gq, *dq; /* p; p; q; q */
     real *dev, *Kdev;     /* p x r */
     real *xsave, *Tsave;  /* n; p x r */
     real *chk;            /* n x n (init only) */
@@ -153,7 +153,6 @@ static size_t layout(int n, int m, int p, int q, size_t kb, unsigned char *base,
     TAKE(real, pack, 4 * r);
     TAKE(real, e, Pn);
     TAKE(real, Pe, Pn);
-    TAKE(real, v, r);
     TAKE(real, gq, Qn);
     TAKE(real, dq, Qn);
     TAKE(real, dev, Pn * r);

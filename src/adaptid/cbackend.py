@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .engine import result_arrays
 from .errors import DataError, DesignError, DivergenceError
 
 try:
@@ -121,11 +122,8 @@ class CCore:
         return bool(rc & FLAG_PROJECTION), bool(rc & FLAG_CLIPPED)
 
     def run(self, t, y, y_f, u):
-        mdl = self.spec.model
         N = len(t)
-        xs = np.empty((N, mdl.n))
-        ths = np.empty((N, mdl.q))
-        errs = np.empty((N, mdl.p))
+        xs, ths, errs = result_arrays(self.spec.model, N)
         flags = np.zeros(N, dtype=np.uint8)
         c = np.ascontiguousarray
         rc, done = self._c.run(N, c(t, dtype=np.float64), c(y, dtype=np.float64), c(y_f, dtype=np.float64), c(u, dtype=np.float64), xs, ths, errs, flags)

@@ -367,6 +367,11 @@ class ObserverResult:
         return len(self.t)
 
 
+def result_arrays(model: ModelStructure, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Empty x^ (N, n), theta (N, q) and e (N, p) for a run of N samples."""
+    return np.empty((N, model.n)), np.empty((N, model.q)), np.empty((N, model.p))
+
+
 class NumpyCore:
     """The per-sample work in NumPy: the readable reference of the C core.
 
@@ -414,11 +419,8 @@ class NumpyCore:
         return active, clipped
 
     def run(self, t, y, y_f, u):
-        mdl = self.spec.model
         N = len(t)
-        xs = np.empty((N, mdl.n))
-        ths = np.empty((N, mdl.q))
-        errs = np.empty((N, mdl.p))
+        xs, ths, errs = result_arrays(self.spec.model, N)
         act = np.zeros(N, dtype=bool)
         clip = np.zeros(N, dtype=bool)
         for k in range(N):
