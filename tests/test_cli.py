@@ -638,18 +638,29 @@ def test_simulate_negative_seed(tmp_path, cfg_path, capsys):
 
 
 def test_fit_diverging_gains_are_diagnosed(tmp_path, good_csv, capsys):
-    """A_H = -300 at 50 Hz is beyond RK4's stability: the fit stops with the time and the cause."""
+    """A_H = -300 at 50 Hz is beyond RK4's stability: the fit stops at the sample where
+    the estimates blow up, names the estimate and the likely cause, keeps the
+    trajectory up to there marked incomplete, and exits with status 3."""
     cfg = write_config(tmp_path / "fast.toml", full_state_config(A_H=-300.0, Q=600.0))
-    fit_error(tmp_path, capsys, cfg, good_csv, "became non-finite at t = ", "RK4 needs < 2.78")
+    out_dir = tmp_path / "out"
+    code, out, err = run_main(["fit", cfg, "--data", good_csv, "--out", out_dir, "--no-plots"], capsys)
+    assert code == 3
+    assert_one_line_error(err, "diverged at t = ", "RK4 needs < 2.78", "marked incomplete")
+    assert re.search(r"(x\^_\d|[AB]\[\d,\d\]) = ", err)
+    est = json.loads((out_dir / "estimates.json").read_text())
+    assert est["complete"] is False and est["stopped"]["reason"] == "diverged"
+    rows = (out_dir / "trajectories.csv").read_text().splitlines()
+    assert 2 < len(rows) - 1 < 501 and len(rows) - 1 == est["samples_used"]
+    assert est["stopped"]["sample"] == est["samples_used"] + 1
 
 
 def test_fit_csv_with_huge_values(tmp_path, cfg_path, capsys):
     data = tmp_path / "d.csv"
     data.write_text(HEADER + "".join(f"{k * 0.02:.2f},0.5,1e200,5.0\n" for k in range(200)), encoding="utf-8")
     code, out, err = run_main(["fit", cfg_path, "--data", data, "--out", tmp_path / "out"], capsys)
-    assert code == 2
-    assert_one_line_error(err, "non-finite")
-    assert_no_output(tmp_path / "out")
+    assert code in (2, 3)
+    assert_one_line_error(err)
+    assert "diverged" in err or "overflow" in err or "not finite" in err
 
 
 def test_simulate_unstable_truth_is_refused(tmp_path, capsys):

@@ -204,3 +204,62 @@ def test_zero_order_hold_inputs_are_recovered():
         errs[hold] = fit(cfg, Recording(sim.t, sim.u, sim.y)).errors()["final"]
     assert errs["zoh"] < 2e-3
     assert errs["linear"] > 50 * errs["zoh"]
+
+
+@pytest.mark.parametrize("backend", ["c", "numpy"])
+def test_state_file_resume_is_identical(tmp_path, backend):
+    """A stream saves its complete state to a file; a new observer resumes from it
+    with results identical to the uninterrupted run (causal prefilter included)."""
+    sim = paper_simulation(duration=20.0, noise=0.1, seed=6)
+    cfg = parse_config(full_state_config(robust=True) | {"prefilter": {"method": "causal-butterworth", "cutoff_hz": 2.0}})
+    whole = make_observer(cfg, backend=backend)
+    first = make_observer(cfg, backend=backend)
+    half = 437
+    for k in range(len(sim.t)):
+        a = whole.step(sim.t[k], sim.y[k], sim.u[k])
+        if k < half:
+            first.step(sim.t[k], sim.y[k], sim.u[k])
+    path = tmp_path / "state.json"
+    first.save_state(path)
+    resumed = make_observer(cfg, backend=backend)
+    resumed.load_state(path)
+    for k in range(half, len(sim.t)):
+        b = resumed.step(sim.t[k], sim.y[k], sim.u[k])
+    np.testing.assert_array_equal(a.x_hat, b.x_hat)
+    np.testing.assert_array_equal(a.A_hat, b.A_hat)
+    other = make_observer(parse_config(full_state_config(robust=True, gamma_A=41.0) | {"prefilter": {"method": "causal-butterworth", "cutoff_hz": 2.0}}), backend=backend)
+    with pytest.raises(DataError, match="another configuration"):
+        other.load_state(path)
+    path.write_text("{not json", encoding="utf-8")
+    with pytest.raises(DataError, match="not an observer state file"):
+        resumed.load_state(path)
+
+
+@pytest.mark.parametrize("backend", ["c", "numpy"])
+def test_divergence_keeps_the_trajectory_up_to_the_failing_sample(backend):
+    from adaptid import DivergenceError
+
+    sim = paper_simulation(duration=20.0)
+    cfg = parse_config(full_state_config(A_H=-300.0, Q=600.0))
+    with pytest.raises(DivergenceError) as ei:
+        fit(cfg, Recording(sim.t, sim.u, sim.y), backend=backend)
+    e = ei.value
+    assert e.what is not None and " = " in e.what
+    part = e.partial
+    assert part is not None and not part.complete
+    assert part.result.samples == e.index and np.all(np.isfinite(part.result.theta))
+    assert part.stopped["reason"] == "diverged" and part.stopped["sample"] == e.index + 1
+    assert sim.t[e.index] == pytest.approx(e.t)
+
+
+def test_divergence_at_the_same_sample_in_both_backends():
+    from adaptid import DivergenceError
+
+    sim = paper_simulation(duration=20.0)
+    cfg = parse_config(full_state_config(A_H=-300.0, Q=600.0))
+    idx = []
+    for backend in ("c", "numpy"):
+        with pytest.raises(DivergenceError) as ei:
+            fit(cfg, Recording(sim.t, sim.u, sim.y), backend=backend)
+        idx.append((ei.value.index, ei.value.what.split(" = ")[0]))
+    assert idx[0] == idx[1]

@@ -29,7 +29,7 @@ def read_vector(path: Path) -> dict:
     it = iter(tokens)
     assert next(it) == "adaptid-vector" and next(it) == "1"
     out: dict = {"name": next(it)}
-    for label, count in (("sizes", 4), ("modes", 5), ("scalars", 3), ("K_length", 1), ("samples", 1)):
+    for label, count in (("sizes", 4), ("modes", 5), ("scalars", 4), ("K_length", 1), ("samples", 1)):
         assert next(it) == label
         out[label] = [float(next(it)) for _ in range(count)]
     while True:
@@ -74,12 +74,12 @@ def test_c_core_matches_numpy_reference(vector_dir):
         v = read_vector(vector_dir / name)
         n, m, p, q = (int(x) for x in v["sizes"])
         integ, u2, measured, proj, kind = (int(x) for x in v["modes"])
-        kappa, tmax, eps = v["scalars"]
+        kappa, tmax, eps, limit = v["scalars"]
         N = int(v["samples"][0])
         arrays = [np.ascontiguousarray(v[k]) for k in ("A_H", "L", "B_bar", "P", "G_u2", "K")]
         arrays += [np.ascontiguousarray(v[k], dtype=np.int32) for k in ("row", "col")]
         arrays += [np.ascontiguousarray(v[k]) for k in ("x0_hat", "P_tilde", "Q")]
-        core = _core.Core(n, m, p, q, integ, u2, measured, proj, kind, kappa, tmax, eps, len(v["K"]), *arrays)
+        core = _core.Core(n, m, p, q, integ, u2, measured, proj, kind, kappa, tmax, eps, limit, len(v["K"]), *arrays)
         xs, ths, errs = np.empty(N * n), np.empty(N * q), np.empty(N * p)
         flags = np.zeros(N, dtype=np.uint8)
         rc, done = core.run(N, v["t"], v["y"], v["y_f"], v["u"], xs, ths, errs, flags)

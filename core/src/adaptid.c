@@ -15,6 +15,7 @@
  */
 #include "adaptid/adaptid.h"
 
+#include <float.h>
 #include <math.h>
 #include <string.h>
 
@@ -24,10 +25,12 @@ typedef adaptid_real real;
 #define R(x) x##f
 #define SQRT sqrtf
 #define FABS fabsf
+#define REAL_MAX FLT_MAX
 #else
 #define R(x) x
 #define SQRT sqrt
 #define FABS fabs
+#define REAL_MAX DBL_MAX
 #endif
 
 #if defined(__GNUC__) || defined(__clang__)
@@ -296,6 +299,7 @@ int adaptid_init(adaptid_observer *obs, const adaptid_config *cfg, void *work, s
     obs->kappa = cfg->kappa;
     obs->theta_max2 = cfg->theta_max * cfg->theta_max;
     obs->epsilon = cfg->epsilon;
+    obs->limit = cfg->limit > 0 ? cfg->limit : REAL_MAX;
     obs->gain_len = kb;
     obs->kernel = kernel_for(n, p, m);
     obs->work = (unsigned char *)work;
@@ -464,6 +468,13 @@ KERNEL_INLINE int all_finite(const real *v, const int count) {
     return ok;
 }
 
+/* every |v_i| <= limit (false for NaN and infinities) */
+KERNEL_INLINE int all_within(const real *v, const int count, const real limit) {
+    int i, ok = 1;
+    for (i = 0; i < count; ++i) ok &= FABS(v[i]) <= limit;
+    return ok;
+}
+
 /* sig = [y^_f; u; s; u] of one sample */
 KERNEL_INLINE void pack_sample(const int measured, const int p, const int m, real *sig, const real *y, const real *y_f,
                                const real *u) {
@@ -497,7 +508,7 @@ KERNEL_INLINE int step_body(adaptid_observer *obs, ws_t *w, const int n, const i
                                                 : step_rk4(obs, w, n, p, m, h, w->sig, b, obs->integrator == ADAPTID_RK4_ZOH);
         if (act) fl |= ADAPTID_FLAG_PROJECTION;
         if (obs->projection && clip_to_set(obs, w, pr)) fl |= ADAPTID_FLAG_CLIPPED;
-        if (!all_finite(w->x, n) || !all_finite(w->T, pr)) {
+        if (!all_within(w->x, n, obs->limit) || !all_within(w->T, pr, obs->limit)) {
             memcpy(w->x, w->xsave, (size_t)n * sizeof(real));
             memcpy(w->T, w->Tsave, (size_t)pr * sizeof(real));
             return ADAPTID_ERR_NONFINITE_STATE;

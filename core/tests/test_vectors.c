@@ -76,7 +76,7 @@ static int run_case(const char *path, double *worst) {
     FILE *f = fopen(path, "r");
     int n, m, p, q, integ, u2, measured, proj, kind, rc = 1, ok;
     size_t N, kl, ws, done = 0;
-    double kappa, tmax, eps;
+    double kappa, tmax, eps, limit;
     adaptid_config c;
     adaptid_observer o;
     real *AH = NULL, *L = NULL, *Bb = NULL, *P = NULL, *G = NULL, *K = NULL, *x0 = NULL, *Pt = NULL, *Q = NULL;
@@ -93,7 +93,7 @@ static int run_case(const char *path, double *worst) {
     ok = fscanf(f, "adaptid-vector 1 %127s", name) == 1 && read_label(f, "sizes") &&
          fscanf(f, "%d %d %d %d", &n, &m, &p, &q) == 4 && read_label(f, "modes") &&
          fscanf(f, "%d %d %d %d %d", &integ, &u2, &measured, &proj, &kind) == 5 && read_label(f, "scalars") &&
-         fscanf(f, "%lf %lf %lf", &kappa, &tmax, &eps) == 3 && read_label(f, "K_length") && fscanf(f, "%zu", &kl) == 1 &&
+         fscanf(f, "%lf %lf %lf %lf", &kappa, &tmax, &eps, &limit) == 4 && read_label(f, "K_length") && fscanf(f, "%zu", &kl) == 1 &&
          read_label(f, "samples") && fscanf(f, "%zu", &N) == 1;
     if (!ok) {
         fprintf(stderr, "%s: bad header\n", path);
@@ -138,6 +138,7 @@ static int run_case(const char *path, double *worst) {
     c.kappa = (real)kappa;
     c.theta_max = (real)tmax;
     c.epsilon = (real)eps;
+    c.limit = (real)(limit < 3e38 ? limit : 0); /* a double limit beyond float's range means none */
     c.A_H = AH;
     c.L = L;
     c.B_bar = Bb;

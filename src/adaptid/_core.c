@@ -56,8 +56,9 @@ static PyObject *Core_new(PyTypeObject *type, PyObject *args, PyObject *kwds) {
     (void)kwds;
     memset(&c, 0, sizeof c);
     memset(views, 0, sizeof views);
-    if (!PyArg_ParseTuple(args, "iiiiiiiiidddnOOOOOOOOOOO", &c.n, &c.m, &c.p, &c.q, &c.integrator, &c.u2,
-                          &c.adaptation_measured, &c.projection, &c.gain_kind, &c.kappa, &c.theta_max, &c.epsilon, &klen,
+    if (!PyArg_ParseTuple(args, "iiiiiiiiiddddnOOOOOOOOOOO", &c.n, &c.m, &c.p, &c.q, &c.integrator, &c.u2,
+                          &c.adaptation_measured, &c.projection, &c.gain_kind, &c.kappa, &c.theta_max, &c.epsilon,
+                          &c.limit, &klen,
                           &objs[0], &objs[1], &objs[2], &objs[3], &objs[4], &objs[5], &objs[6], &objs[7], &objs[8],
                           &objs[9], &objs[10]))
         return NULL;

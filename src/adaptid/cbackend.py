@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .engine import result_arrays
-from .errors import DataError, DesignError, DivergenceError
+from .engine import divergence_message, result_arrays
+from .errors import DataError, DesignError, DivergenceError, FitInterrupted
 
 try:
     from . import _core
@@ -61,6 +61,7 @@ def config_arrays(spec) -> tuple[tuple, tuple]:
         float(spec.kappa),
         float(spec.theta_max) if spec.projection else 1.0,
         float(spec.epsilon) if spec.projection else 1.0,
+        float(spec.limit),
         len(Kvals),
     )
     Q = -(spec.P_tilde @ spec.A_H + spec.A_H.T @ spec.P_tilde)  # the Q of Eq. (3)/(18) that P~ solves
@@ -116,21 +117,47 @@ class CCore:
         u = np.ascontiguousarray(u, dtype=np.float64)
         rc = self._c.step(float(t), y, y_f, u, self._x, self._th)
         if rc < 0:
-            _raise(rc, t, self.t, 0)
+            self._sync()
+            raise _error(rc, self, None, np.array([t]), y[None, :], y_f[None, :], u[None, :])
         self.t = float(t)
         self._sa = (y if self.spec.adaptation == "measured" else y_f).copy()
         return bool(rc & FLAG_PROJECTION), bool(rc & FLAG_CLIPPED)
 
     def run(self, t, y, y_f, u):
+        """The whole record in chunks of the C batch run (GIL released); between
+        chunks Ctrl-C is honoured with the samples done so far."""
+        mdl = self.spec.model
         N = len(t)
-        xs, ths, errs = result_arrays(self.spec.model, N)
+        xs, ths, errs = result_arrays(mdl, N)
         flags = np.zeros(N, dtype=np.uint8)
         c = np.ascontiguousarray
-        rc, done = self._c.run(N, c(t, dtype=np.float64), c(y, dtype=np.float64), c(y_f, dtype=np.float64), c(u, dtype=np.float64), xs, ths, errs, flags)
-        if rc != OK:
-            _raise(rc, t[done], t[done - 1] if done else None, done)
+        t, y, y_f, u = (c(a, dtype=np.float64) for a in (t, y, y_f, u))
+        chunk = max(256, min(65536, 4_000_000 // (mdl.n * mdl.n + mdl.q)))
+        done_total = 0
+
+        def partial(k):
+            return (xs[:k], ths[:k], errs[:k], (flags[:k] & FLAG_PROJECTION).astype(bool), (flags[:k] & FLAG_CLIPPED).astype(bool))
+
+        try:
+            for a in range(0, N, chunk):
+                b = min(N, a + chunk)
+                rc, done = self._c.run(b - a, t[a:b], y[a:b], y_f[a:b], u[a:b], xs[a:b], ths[a:b], errs[a:b], flags[a:b])
+                if rc != OK:
+                    k = a + done
+                    self._sync()
+                    err = _error(rc, self, k, t, y, y_f, u)
+                    if isinstance(err, DivergenceError):
+                        err.arrays = partial(k)
+                    raise err
+                done_total = b
+        except KeyboardInterrupt:
+            self._sync()
+            k = done_total
+            stop = FitInterrupted(f"interrupted at t = {float(t[min(k, N - 1)]):g} s (sample {k + 1})", k, float(t[min(k, N - 1)]))
+            stop.arrays = partial(k)
+            raise stop from None
         self._sync()
-        return xs, ths, errs, (flags & FLAG_PROJECTION).astype(bool), (flags & FLAG_CLIPPED).astype(bool)
+        return partial(N)
 
     def _sync(self) -> None:
         self._c.get_state(self._state)
@@ -158,16 +185,25 @@ class CCore:
         return CCore(self.spec, _core_obj=self._c.copy())
 
 
-def _raise(rc: int, t, t_prev, index: int) -> None:
+def _error(rc: int, core: CCore, index: int | None, t, y, y_f, u) -> Exception:
+    """The exception for a failed step at sample ``index`` (None: a streaming step)."""
+    k = 0 if index is None else index
+    tk = float(t[k])
+    where = f"t = {tk:g}" + ("" if index is None else f" (sample {index + 1})")
     if rc == ERR_TIME:
-        raise DataError(f"sample times must increase: t = {float(t):g} after {float(t_prev):g}")
+        return DataError(f"sample times must increase: {where} after t = {core.t:g}")
     if rc == ERR_NONFINITE_INPUT:
-        raise DataError(f"sample {index + 1} (t = {float(t):g}) contains a value that is not finite")
+        return DataError(f"the sample at {where} contains a value that is not finite")
     if rc == ERR_NONFINITE_STATE:
-        raise DivergenceError(
-            f"the estimates became non-finite at t = {float(t):g} s (sample {index + 1}): the gains are too high for the "
-            "sample time, or the data do not excite the parameters",
-            index,
-            float(t),
-        )
-    raise DesignError(f"the C core failed with code {rc}")
+        # name the quantity: replay the failing step in the NumPy reference from the kept state
+        from .engine import NumpyCore
+
+        ref = NumpyCore(core.spec)
+        ref.set_state(core.get_state())
+        what = "an estimate became non-finite"
+        try:
+            ref.advance(tk, y[k], y_f[k], u[k])
+        except DivergenceError as e:
+            what = e.what
+        return DivergenceError(divergence_message(what, tk, index), k, tk, what=what)
+    return DesignError(f"the C core failed with code {rc}")

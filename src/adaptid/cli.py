@@ -96,29 +96,46 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _write_fit(out: str, fr, data: str, plots: bool) -> None:
+    """estimates.json, trajectories.csv and figures of a fit, all or nothing."""
+    from .data import write_csv
+    from .output import OutputDir, estimates_dict, trajectory_table, write_json
+
+    cfg = fr.config
+    with OutputDir(out) as tmp:
+        header, cols = trajectory_table(fr)
+        write_csv(tmp / "trajectories.csv", header, cols)
+        if plots:
+            from .plots import plot_parameters, plot_states
+
+            res = fr.result
+            y = fr.prefiltered.y[: res.samples]
+            plot_states(tmp / "states.png", res.t, res.x_hat, y, reference_label="measured", title="measured (solid) and estimated (dotted) states")
+            truth = cfg.model.theta_of(cfg.truth_A, cfg.truth_B) if cfg.has_truth else None
+            plot_parameters(tmp / "parameters.png", res.t, res.theta, cfg.model.parameter_names(), truth=truth, average_from=fr.average_from)
+        write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data}))
+
+
 def cmd_fit(args: argparse.Namespace) -> int:
     from .config import load
-    from .data import read_csv, write_csv
-    from .errors import ConfigError
+    from .data import read_csv
+    from .errors import ConfigError, DivergenceError, RunStopped
     from .fit import fit
-    from .output import OutputDir, estimates_dict, trajectory_table, write_json
 
     cfg = load(args.config)
     if cfg.data is None:
         raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs column names)")
     rec = read_csv(args.data, cfg.data)
-    fr = fit(cfg, rec)
-    with OutputDir(args.out) as tmp:
-        header, cols = trajectory_table(fr)
-        write_csv(tmp / "trajectories.csv", header, cols)
-        if not args.no_plots:
-            from .plots import plot_parameters, plot_states
-
-            res = fr.result
-            plot_states(tmp / "states.png", res.t, res.x_hat, fr.prefiltered.y, reference_label="measured", title="measured (solid) and estimated (dotted) states")
-            truth = cfg.model.theta_of(cfg.truth_A, cfg.truth_B) if cfg.has_truth else None
-            plot_parameters(tmp / "parameters.png", res.t, res.theta, cfg.model.parameter_names(), truth=truth, average_from=fr.average_from)
-        write_json(tmp / "estimates.json", estimates_dict(fr, {"data": str(args.data)}))
+    try:
+        fr = fit(cfg, rec)
+    except RunStopped as e:
+        message = str(e)
+        if e.partial is not None:
+            _write_fit(args.out, e.partial, str(args.data), not args.no_plots)
+            message += f"; the results up to t = {e.partial.result.t[-1]:g} s are in {args.out}/, marked incomplete"
+        print(f"adaptid: error: {message}", file=sys.stderr)
+        return 3 if isinstance(e, DivergenceError) else 130
+    _write_fit(args.out, fr, str(args.data), not args.no_plots)
     mdl = cfg.model
     print(f"fit {args.data}: {fr.samples} samples over {fr.duration:g} s; estimates in {args.out}/estimates.json")
     names = mdl.parameter_names()

@@ -60,12 +60,12 @@ loop over the same step and returns an :class:`ObserverResult`.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .design import Design
-from .errors import DataError, DesignError, DivergenceError
+from .errors import DataError, DesignError, DivergenceError, FitInterrupted, RunStopped
 from .gains import GainMatrix
 from .model import ModelStructure
 from .prefilter import StreamPrefilter
@@ -100,6 +100,7 @@ class EngineSpec:
     epsilon: float
     x0_hat: np.ndarray
     input_hold: str = "linear"  # "linear" | "zoh": u between samples, for RK4
+    limit: float = 1e150  # |x^| or |estimate| beyond this counts as divergence
     theta0: np.ndarray = field(init=False)
     row: np.ndarray = field(init=False)
     reg: np.ndarray = field(init=False)
@@ -141,6 +142,18 @@ class EngineSpec:
         object.__setattr__(self, "flat_B", mdl.rows[isB] * mdl.m + mdl.cols[isB] - mdl.n)
         object.__setattr__(self, "theta0", mdl.theta_of(mdl.A, mdl.B))
 
+    def fingerprint(self) -> str:
+        """A hash of every constant: states saved by one observer resume only in an identical one."""
+        import hashlib
+
+        h = hashlib.sha256()
+        mdl = self.model
+        for a in (mdl.A, mdl.B, mdl.rows, mdl.cols, self.A_H, self.L, self.B_bar, self.P, self.G_u2, self.x0_hat, np.asarray(self.K)):
+            h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+        h.update(repr((mdl.n, mdl.m, mdl.p, self.u2, self.kappa, self.adaptation, self.integrator, self.input_hold,
+                       self.projection, self.theta_max, self.epsilon)).encode())
+        return h.hexdigest()[:32]
+
     @classmethod
     def from_design(
         cls,
@@ -153,6 +166,7 @@ class EngineSpec:
         projection: tuple[float, float] | None = None,
         x0_hat: np.ndarray | None = None,
         input_hold: str = "linear",
+        limit: float = 1e150,
     ) -> "EngineSpec":
         """Build the engine constants from a :class:`Design` and the gain K.
 
@@ -194,6 +208,7 @@ class EngineSpec:
             epsilon=float(ep),
             x0_hat=np.zeros(mdl.n) if x0_hat is None else np.asarray(x0_hat, dtype=float),
             input_hold=input_hold,
+            limit=float(limit),
         )
 
 
@@ -367,6 +382,31 @@ class ObserverResult:
         return len(self.t)
 
 
+def _jsonable_state(d: dict) -> dict:
+    return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
+
+
+def blowup(spec: EngineSpec, x: np.ndarray, theta: np.ndarray) -> str | None:
+    """The first estimate that is non-finite or beyond spec.limit, as 'name = value'; else None."""
+    lim = spec.limit
+    for i, v in enumerate(x):
+        if not abs(v) <= lim:
+            return f"x^_{i + 1} = {v:.3g}"
+    absolute = spec.theta0 + theta
+    if not np.all(np.abs(absolute) <= lim):
+        k = int(np.argmax(~(np.abs(absolute) <= lim)))
+        return f"{spec.model.parameter_names()[k]} = {absolute[k]:.3g}"
+    return None
+
+
+def divergence_message(what: str, t: float, index: int | None) -> str:
+    where = f"t = {float(t):g} s" + ("" if index is None else f" (sample {index + 1})")
+    return (
+        f"the estimates diverged at {where}: {what}; the gains are too high for the sample time, "
+        "or the data do not excite the parameters"
+    )
+
+
 def result_arrays(model: ModelStructure, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Empty x^ (N, n), theta (N, q) and e (N, p) for a run of N samples."""
     return np.empty((N, model.n)), np.empty((N, model.q)), np.empty((N, model.p))
@@ -406,13 +446,9 @@ class NumpyCore:
             x, theta, active = self._step(spec, self.x, self.theta, h, self.last, sample)
             if spec.projection:
                 theta, clipped = clip_to_set(spec, theta)
-            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(theta))):
-                raise DivergenceError(
-                    f"the estimates became non-finite at t = {float(t):g} s: the gains are too high for the sample time, "
-                    "or the data do not excite the parameters",
-                    -1,
-                    float(t),
-                )
+            bad = blowup(spec, x, theta)
+            if bad is not None:
+                raise DivergenceError(divergence_message(bad, t, None), -1, float(t), what=bad)
             self.x, self.theta = x, theta
         self.t = t
         self.last = sample
@@ -423,14 +459,21 @@ class NumpyCore:
         xs, ths, errs = result_arrays(self.spec.model, N)
         act = np.zeros(N, dtype=bool)
         clip = np.zeros(N, dtype=bool)
-        for k in range(N):
-            try:
+        k = 0
+        try:
+            for k in range(N):
                 act[k], clip[k] = self.advance(float(t[k]), y[k], y_f[k], u[k])
-            except DivergenceError as e:
-                raise DivergenceError(f"{e} (sample {k + 1})", k, e.t) from None
-            xs[k] = self.x
-            ths[k] = self.theta
-            errs[k] = self.error()
+                xs[k] = self.x
+                ths[k] = self.theta
+                errs[k] = self.error()
+        except DivergenceError as e:
+            stop = DivergenceError(divergence_message(e.what, t[k], k), k, float(t[k]), what=e.what)
+            stop.arrays = (xs[:k], ths[:k], errs[:k], act[:k], clip[:k])
+            raise stop from None
+        except KeyboardInterrupt:
+            stop = FitInterrupted(f"interrupted at t = {float(t[k]):g} s (sample {k + 1})", k, float(t[k]))
+            stop.arrays = (xs[:k], ths[:k], errs[:k], act[:k], clip[:k])
+            raise stop from None
         return xs, ths, errs, act, clip
 
     def get_state(self) -> np.ndarray:
@@ -531,6 +574,64 @@ class Observer:
         if self._prefilter is not None and state.prefilter is not None:
             self._prefilter.set_state(state.prefilter)
 
+    def save_state(self, path) -> None:
+        """Write the complete state to a file (JSON; floats round-trip exactly),
+        written to a temporary name and renamed, so a crash leaves the old file."""
+        import json
+        import os
+
+        st = self.get_state()
+        data = {
+            "adaptid_observer_state": 1,
+            "fingerprint": self.spec.fingerprint(),
+            "t": st.t,
+            "x_hat": st.x_hat.tolist(),
+            "theta": st.theta.tolist(),
+            "last": None if st.last is None else [a.tolist() for a in st.last],
+            "prefilter": None if st.prefilter is None else _jsonable_state(st.prefilter),
+        }
+        tmp = f"{path}.tmp"
+        try:
+            with open(tmp, "w", encoding="utf-8") as f:
+                json.dump(data, f)
+            os.replace(tmp, path)
+        except OSError as e:
+            raise DataError(f"{path}: cannot write the observer state ({e.strerror})") from None
+
+    def load_state(self, path) -> None:
+        """Resume from a file written by :meth:`save_state` for the same configuration."""
+        import json
+
+        try:
+            with open(path, encoding="utf-8") as f:
+                data = json.load(f)
+        except FileNotFoundError:
+            raise DataError(f"{path}: no such state file") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise DataError(f"{path}: not an observer state file ({e})") from None
+        if not isinstance(data, dict) or data.get("adaptid_observer_state") != 1:
+            raise DataError(f"{path}: not an observer state file")
+        if data.get("fingerprint") != self.spec.fingerprint():
+            raise DataError(f"{path}: the state was saved by an observer with another configuration")
+        try:
+            last = None if data["last"] is None else tuple(np.array(a, dtype=float) for a in data["last"])
+            pre = data["prefilter"]
+            if pre is not None:
+                pre = {k: (None if v is None else (np.array(v, dtype=float) if isinstance(v, list) else float(v))) for k, v in pre.items()}
+            state = ObserverState(
+                t=None if data["t"] is None else float(data["t"]),
+                x_hat=np.array(data["x_hat"], dtype=float),
+                theta=np.array(data["theta"], dtype=float),
+                last=last,
+                prefilter=pre,
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise DataError(f"{path}: damaged observer state file ({e})") from None
+        mdl = self.spec.model
+        if state.x_hat.shape != (mdl.n,) or state.theta.shape != (mdl.q,):
+            raise DataError(f"{path}: damaged observer state file (sizes)")
+        self.set_state(state)
+
     @property
     def theta(self) -> np.ndarray:
         """Current unknown entries (absolute values)."""
@@ -591,7 +692,16 @@ class Observer:
                     y_f[k], u[k] = self._prefilter.step(float(t[k]), y[k], u[k])
             else:
                 y_f = y
-        xs, ths, errs, act, clip = self._core.run(t, y, y_f, u)
+        try:
+            xs, ths, errs, act, clip = self._core.run(t, y, y_f, u)
+        except RunStopped as e:
+            k = e.index
+            if e.arrays is not None and k >= 1:
+                xs, ths, errs, act, clip = e.arrays
+                tr = None if truth is None else replace(truth, x=None if truth.x is None else truth.x[:k])
+                V = None if tr is None else lyapunov(self.spec, t[:k], xs, ths, errs, tr)
+                e.partial = ObserverResult(mdl, t[:k], xs, self.spec.theta0 + ths, errs, act, clip, V)
+            raise
         V = None if truth is None else lyapunov(self.spec, t, xs, ths, errs, truth)
         return ObserverResult(mdl, t, xs, self.spec.theta0 + ths, errs, act, clip, V)
 

@@ -25,11 +25,29 @@ class DesignError(AdaptidError):
     """The observer design violates a condition of the paper that it needs."""
 
 
-class DivergenceError(AdaptidError):
-    """The estimates became non-finite at a sample (gains too high for the
-    sample time, or data that do not excite the parameters)."""
+class RunStopped(AdaptidError):
+    """The observer stopped before the end of the record.
 
-    def __init__(self, message: str, index: int, t: float) -> None:
+    ``index`` is the sample at which it stopped (0-based; the samples before it
+    were processed), ``t`` its time. ``partial`` holds what was computed up to
+    there (an ObserverResult from Observer.run, a FitResult from fit), marked
+    incomplete, when there is something to keep.
+    """
+
+    def __init__(self, message: str, index: int, t: float, partial=None, what: str | None = None) -> None:
         super().__init__(message)
-        self.index = index  # the sample at which the step failed (0-based)
+        self.index = index
         self.t = t
+        self.partial = partial
+        self.what = what  # for a divergence: the estimate that blew up, "name = value"
+        self.arrays = None  # raw per-sample arrays of the core, up to index
+
+
+class DivergenceError(RunStopped):
+    """The estimates became non-finite, or grew beyond any sensible size, at a
+    sample (gains too high for the sample time, or data that do not excite
+    the parameters)."""
+
+
+class FitInterrupted(RunStopped):
+    """The run was interrupted (Ctrl-C)."""

@@ -22,7 +22,7 @@ from .data import Recording
 from .design import Condition, Design, design
 from .batch import Run, run_many
 from .engine import EngineSpec, Observer, ObserverResult, Truth, lyapunov
-from .errors import ConfigError, DivergenceError
+from .errors import ConfigError, DivergenceError, RunStopped
 from .gains import gain_matrix, gram_matrix, whitening_condition
 
 
@@ -42,6 +42,12 @@ class FitResult:
     B_hat: np.ndarray  # (n, m) final
     A_hat_avg: np.ndarray  # (n, n) time-averaged over the trailing window
     B_hat_avg: np.ndarray  # (n, m)
+    stopped: dict | None = None  # why the run ended early: reason, t, sample, message
+
+    @property
+    def complete(self) -> bool:
+        """False when the observer stopped before the end of the record."""
+        return self.stopped is None
 
     @property
     def samples(self) -> int:
@@ -129,8 +135,12 @@ def sampling_condition(spec: EngineSpec, t: np.ndarray) -> Condition:
     )
 
 
-def make_spec(config: Config, d: Design, gram: np.ndarray | None = None) -> EngineSpec:
-    """Engine constants for the configuration; ``gram`` is needed for whitening."""
+def make_spec(config: Config, d: Design, gram: np.ndarray | None = None, scale: float = 1.0) -> EngineSpec:
+    """Engine constants for the configuration; ``gram`` is needed for whitening.
+
+    ``scale`` is the size of the data (largest |y|, |u|); an estimate beyond
+    1e12 times it and the model's entries counts as divergence.
+    """
     ob = config.observer
     K = gain_matrix(config.model, ob.gamma_A, ob.gamma_B, ob.regressor_gain, gram)
     return EngineSpec.from_design(
@@ -142,6 +152,7 @@ def make_spec(config: Config, d: Design, gram: np.ndarray | None = None) -> Engi
         projection=ob.projection,
         x0_hat=ob.x0_hat,
         input_hold=ob.input_hold,
+        limit=1e12 * max(1.0, scale, float(np.abs(config.model.A).max()), float(np.abs(config.model.B).max())),
     )
 
 
@@ -182,7 +193,7 @@ def _plan(config: Config, rec: Recording, x_true: np.ndarray | None = None) -> _
         raise ConfigError(f"averaging.seconds = {sec:g} is longer than the record ({pre.t[-1] - pre.t[0]:g} s used)")
     s = pre.y_f if adaptation_signal(config) == "filtered" else pre.y
     gram = gram_matrix(pre.t, np.hstack([s, pre.u]))
-    spec = make_spec(config, d, gram)
+    spec = make_spec(config, d, gram, scale=float(max(np.abs(pre.y).max(), np.abs(pre.u).max())))
     sampling = sampling_condition(spec, pre.t)
     truth = None
     if config.has_truth:
@@ -190,18 +201,25 @@ def _plan(config: Config, rec: Recording, x_true: np.ndarray | None = None) -> _
     return _Plan(config, rec, pre, replace(d, conditions=d.conditions + (sampling,)), spec, gram, sampling, truth)
 
 
-def _diagnosed(plan: _Plan, e: DivergenceError) -> DivergenceError:
-    hint = f"; {plan.sampling.detail}" if not plan.sampling.holds else ""
-    return DivergenceError(f"{e}{hint}", e.index, e.t)
+def _stopped(plan: _Plan, e: RunStopped) -> RunStopped:
+    """The same stop, with the diagnosis of the sampling condition and the partial fit."""
+    hint = f"; {plan.sampling.detail}" if isinstance(e, DivergenceError) and not plan.sampling.holds else ""
+    message = f"{e}{hint}"
+    partial = None
+    if isinstance(e.partial, ObserverResult) and e.partial.samples >= 2:
+        kind = "diverged" if isinstance(e, DivergenceError) else "interrupted"
+        partial = _finish(plan, e.partial, stopped={"reason": kind, "t": e.t, "sample": e.index + 1, "message": message})
+    return type(e)(message, e.index, e.t, partial=partial, what=e.what)
 
 
-def _finish(plan: _Plan, res: ObserverResult) -> FitResult:
+def _finish(plan: _Plan, res: ObserverResult, stopped: dict | None = None) -> FitResult:
     mdl = plan.config.model
     pre = plan.prefiltered
     if plan.truth is not None and res.V is None:
-        res = replace(res, V=lyapunov(plan.spec, res.t, res.x_hat, res.theta - plan.spec.theta0, res.error, plan.truth))
-    mask = plan.config.averaging.mask(pre.t)
-    th_avg = _time_average(pre.t[mask], res.theta[mask])
+        tr = plan.truth if plan.truth.x is None else replace(plan.truth, x=plan.truth.x[: res.samples])
+        res = replace(res, V=lyapunov(plan.spec, res.t, res.x_hat, res.theta - plan.spec.theta0, res.error, tr))
+    mask = plan.config.averaging.mask(res.t)
+    th_avg = _time_average(res.t[mask], res.theta[mask])
     A_avg, B_avg = mdl.matrices_of(th_avg)
     A_fin, B_fin = mdl.matrices_of(res.theta[-1])
     return FitResult(
@@ -212,11 +230,12 @@ def _finish(plan: _Plan, res: ObserverResult) -> FitResult:
         spec=plan.spec,
         result=res,
         gram=plan.gram,
-        average_from=float(pre.t[mask][0]),
+        average_from=float(res.t[mask][0]),
         A_hat=A_fin,
         B_hat=B_fin,
         A_hat_avg=A_avg,
         B_hat_avg=B_avg,
+        stopped=stopped,
     )
 
 
@@ -230,8 +249,8 @@ def fit(config: Config, rec: Recording, x_true: np.ndarray | None = None, backen
     pre = plan.prefiltered
     try:
         res = Observer(plan.spec, backend=backend).run(pre.t, pre.y, pre.u, y_f=pre.y_f)
-    except DivergenceError as e:
-        raise _diagnosed(plan, e) from None
+    except RunStopped as e:
+        raise _stopped(plan, e) from None
     return _finish(plan, res)
 
 
@@ -251,8 +270,8 @@ def fit_many(
     runs = [Run(p.prefiltered.t, p.prefiltered.y, p.prefiltered.u, p.prefiltered.y_f) for p in plans]
     try:
         results = run_many([p.spec for p in plans], runs, workers=workers, backend=backend)
-    except DivergenceError as e:
-        raise _diagnosed(plans[0], e) from None
+    except RunStopped as e:
+        raise type(e)(f"{e}", e.index, e.t, what=e.what) from None
     return [_finish(p, r) for p, r in zip(plans, results)]
 
 

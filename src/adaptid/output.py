@@ -108,7 +108,8 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
     th_avg = mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg)
     out: dict[str, Any] = {
         "adaptid_version": __version__,
-        "complete": True,
+        "complete": fr.complete,
+        "stopped": fr.stopped,
         "config": fr.config.source,
         "samples": fr.samples,
         "duration": fr.duration,
@@ -159,13 +160,14 @@ def trajectory_table(fr: FitResult, x_true: np.ndarray | None = None) -> tuple[l
     cols = [r.t[:, None]]
     header = ["t"]
     pre = fr.prefiltered
+    k = r.samples  # all of the used record, or up to where the run stopped
     if x_true is not None:
         header += [f"x{i + 1}" for i in range(mdl.n)]
-        cols.append(np.asarray(x_true)[pre.keep])
+        cols.append(np.asarray(x_true)[pre.keep][:k])
     header += [f"u{i + 1}" for i in range(mdl.m)]
-    cols.append(pre.u)
+    cols.append(pre.u[:k])
     header += [f"y{i + 1}" for i in range(mdl.p)] + [f"y_f{i + 1}" for i in range(mdl.p)]
-    cols += [pre.y, pre.y_f]
+    cols += [pre.y[:k], pre.y_f[:k]]
     header += [f"x_hat{i + 1}" for i in range(mdl.n)]
     cols.append(r.x_hat)
     header += [f"{n}_hat".replace("[", "").replace("]", "").replace(",", "_") for n in mdl.parameter_names()]

@@ -174,7 +174,7 @@ def _fmt(label: str, values) -> str:
 
 def write_case(case: Case, path: Path) -> None:
     scalars, arrays = config_arrays(case.spec)
-    n, m, p, q, integ, u2, measured, proj, kind, kappa, tmax, eps, klen = scalars
+    n, m, p, q, integ, u2, measured, proj, kind, kappa, tmax, eps, limit, klen = scalars
     A_H, L, B_bar, P, G, K, row, col, x0, Pt, Q = arrays
     xs, ths, errs, flags = expected(case)
     if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(ths))):
@@ -183,7 +183,7 @@ def write_case(case: Case, path: Path) -> None:
         f"adaptid-vector 1 {case.name}\n",
         f"sizes {n} {m} {p} {q}\n",
         f"modes {integ} {u2} {measured} {proj} {kind}\n",
-        f"scalars {kappa!r} {tmax!r} {eps!r}\n",
+        f"scalars {kappa!r} {tmax!r} {eps!r} {limit!r}\n",
         f"K_length {klen}\n",
         f"samples {len(case.t)}\n",
         _fmt("A_H", A_H), _fmt("L", L), _fmt("B_bar", B_bar), _fmt("P", P), _fmt("G_u2", G), _fmt("K", K),

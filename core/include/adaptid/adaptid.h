@@ -53,7 +53,7 @@ typedef double adaptid_real;
 #define ADAPTID_ERR_WORKSPACE (-2)         /* the workspace is too small or misaligned */
 #define ADAPTID_ERR_NOT_HURWITZ (-3)       /* P~, Q do not certify A_H Hurwitz (Theorem 2.6) */
 #define ADAPTID_ERR_NONFINITE_INPUT (-4)   /* a sample (t, y, y_f, u) is NaN or infinite */
-#define ADAPTID_ERR_NONFINITE_STATE (-5)   /* the step produced a non-finite x^ or theta; state kept */
+#define ADAPTID_ERR_NONFINITE_STATE (-5)   /* the step produced a non-finite (or beyond-limit) x^ or theta; state kept */
 #define ADAPTID_ERR_TIME (-6)              /* the sample time does not increase */
 
 /* integrators */
@@ -88,6 +88,7 @@ typedef struct {
     adaptid_real kappa;      /* u2 gain (see above) */
     adaptid_real theta_max;  /* projection radius, > 0 when projection */
     adaptid_real epsilon;    /* projection tolerance, > 0 when projection */
+    adaptid_real limit;      /* |x^| and |T| entries above this count as divergence; <= 0: only non-finite */
     const adaptid_real *A_H;   /* n x n */
     const adaptid_real *L;     /* n x p */
     const adaptid_real *B_bar; /* n x m */
@@ -104,7 +105,7 @@ typedef struct {
 /* The observer. Its fields are private: they point into the workspace. */
 typedef struct {
     int n, m, p, q, integrator, u2, measured, projection, gain_kind;
-    adaptid_real kappa, theta_max2, epsilon, normL2;
+    adaptid_real kappa, theta_max2, epsilon, normL2, limit;
     size_t gain_len;
     int kernel;
     unsigned char *work;

@@ -1,0 +1,81 @@
+"""Ctrl-C during a long fit: a consistent result, marked partial.
+
+The fit runs in a child process that sends itself SIGINT while the C core is
+busy (a 128-state system with its diagonal unknown, 150,000 samples: several
+seconds of work, interrupted after two seconds).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+CHILD = textwrap.dedent(
+    """
+    import os, signal, sys, threading, json
+    import numpy as np
+    import adaptid, adaptid.data
+    from adaptid.cli import main
+
+    n, m, N = 128, 1, 150_000
+    t = np.arange(N) * 0.01
+    y = np.column_stack([np.sin((0.5 + 0.05 * i) * t + i) for i in range(n)])
+    u = np.column_stack([np.cos((0.3 + 0.1 * j) * t) for j in range(m)])
+    rec = adaptid.Recording(t, u, y, source="long.csv")
+    cfg = {
+        "model": {"n": n, "m": m, "A": np.zeros((n, n)).tolist(), "B": np.zeros((n, m)).tolist(),
+                  "unknown_A": np.eye(n, dtype=int).tolist(), "unknown_B": "none"},
+        "observer": {"A_H": -10.0, "Q": 20.0, "gamma_A": 1.0, "gamma_B": 1.0, "robust": False},
+        "data": {"time": "t", "inputs": [f"u{j}" for j in range(m)], "outputs": [f"y{i}" for i in range(n)]},
+    }
+    mode, out = sys.argv[1], sys.argv[2]
+    threading.Timer(2.0, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+    if mode == "api":
+        try:
+            adaptid.fit(adaptid.parse_config(cfg), rec)
+            print(json.dumps({"outcome": "finished"}))
+        except adaptid.errors.FitInterrupted as e:
+            p = e.partial
+            print(json.dumps({"outcome": "interrupted", "index": e.index, "samples": p.result.samples,
+                              "complete": p.complete, "finite": bool(np.all(np.isfinite(p.result.theta)))}))
+    else:
+        import tomllib
+        path = out + ".toml"
+        with open(path, "w") as f:
+            f.write("[model]\\nn = %d\\nm = %d\\nA = %s\\nB = %s\\n" % (n, m, cfg["model"]["A"], cfg["model"]["B"]))
+            f.write('unknown_A = %s\\nunknown_B = "none"\\n' % cfg["model"]["unknown_A"])
+            f.write('[observer]\\nA_H = -10.0\\nQ = 20.0\\nrobust = false\\n')
+            f.write('[data]\\ntime = "t"\\ninputs = %s\\noutputs = %s\\n' % (json.dumps(cfg["data"]["inputs"]), json.dumps(cfg["data"]["outputs"])))
+        adaptid.data.read_csv = lambda path, spec: rec
+        sys.exit(main(["fit", path, "--data", "long.csv", "--out", out, "--no-plots"]))
+    """
+)
+
+
+def run_child(mode: str, out: str):
+    return subprocess.run([sys.executable, "-c", CHILD, mode, out], capture_output=True, text=True, timeout=600)
+
+
+def test_ctrl_c_in_the_api_gives_a_partial_result(tmp_path):
+    r = run_child("api", str(tmp_path / "x"))
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["outcome"] == "interrupted"
+    assert 0 < res["samples"] == res["index"] < 150_000
+    assert res["complete"] is False and res["finite"]
+
+
+def test_ctrl_c_in_the_cli_writes_a_consistent_partial_result(tmp_path):
+    out = tmp_path / "out"
+    r = run_child("cli", str(out))
+    assert r.returncode == 130, (r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("adaptid: error: interrupted at t = ") and "marked incomplete" in lines[0]
+    assert "Traceback" not in r.stderr
+    est = json.loads((out / "estimates.json").read_text())
+    assert est["complete"] is False and est["stopped"]["reason"] == "interrupted"
+    rows = (out / "trajectories.csv").read_text().splitlines()
+    assert len(rows) - 1 == est["samples_used"] == est["stopped"]["sample"] - 1
+    assert sorted(p.name for p in out.iterdir()) == ["estimates.json", "trajectories.csv"]
