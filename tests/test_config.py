@@ -539,14 +539,14 @@ def test_partial_state_A_H_not_hurwitz():
 
 def test_Q_not_symmetric():
     cfg = parse_config(full_state_config(Q=[[20.0, 1.0], [0.0, 20.0]]))
-    with pytest.raises(DesignError, match=r"Q symmetric positive definite: symmetric: no"):
+    with pytest.raises(DesignError, match=r"observer.Q: Q symmetric positive definite does not hold \(symmetric: no"):
         make_design(cfg)
 
 
 @pytest.mark.parametrize("Q", [[[1.0, 2.0], [2.0, 1.0]], 0.0, -20.0])
 def test_Q_not_positive_definite(Q):
     cfg = parse_config(full_state_config(Q=Q))
-    with pytest.raises(DesignError, match=r"Q symmetric positive definite: symmetric: yes, lambda_min\(Q\) = "):
+    with pytest.raises(DesignError, match=r"observer.Q: Q symmetric positive definite does not hold \(symmetric: yes, lambda_min\(Q\) = "):
         make_design(cfg)
 
 

@@ -177,6 +177,27 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_stream(args: argparse.Namespace) -> int:
+    from .config import load
+    from .errors import DivergenceError
+    from .stream import run_stream
+
+    cfg = load(args.config)
+    try:
+        stats = run_stream(cfg, sys.stdin.buffer, sys.stdout, sys.stderr, every=args.every, resume=args.resume, save=args.save)
+    except DivergenceError as e:
+        print(f"adaptid: error: {e}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("adaptid: stream interrupted" + (f"; state saved to {args.save}" if args.save else ""), file=sys.stderr)
+        return 130
+    print(
+        f"adaptid: stream: {stats.accepted} samples, {stats.skipped} lines skipped, {stats.written} estimates written",
+        file=sys.stderr,
+    )
+    return 0
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import EXAMPLES, run_example, summary
 
@@ -231,6 +252,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.add_argument("--out", required=True, help="output folder (montecarlo.json, runs.csv)")
     p.set_defaults(func=cmd_montecarlo)
+
+    p = sub.add_parser("stream", help="estimate from CSV samples on standard input, line by line")
+    p.add_argument("config", help="configuration file (TOML) with [data]; prefilter none or causal-butterworth")
+    p.add_argument("--every", type=int, default=1, help="write the estimates every k accepted samples (default 1)")
+    p.add_argument("--resume", default=None, help="start from an observer state file (see --save)")
+    p.add_argument("--save", default=None, help="write the observer state to this file at the end of the stream")
+    p.set_defaults(func=cmd_stream)
 
     p = sub.add_parser("reproduce", help="reproduce the paper's Section IV examples")
     p.add_argument("example", choices=["full-state", "partial-state", "all"])

@@ -18,6 +18,8 @@ import numpy as np
 from .config import DataSpec
 from .errors import DataError
 
+MAX_VALUE = 1e150  # |u|, |y| beyond this overflow in the observer's products (squares near 1e300)
+
 
 @dataclass(frozen=True, eq=False)
 class Recording:
@@ -49,6 +51,13 @@ class Recording:
             if bad.any():
                 k, j = np.argwhere(bad)[0]
                 raise DataError(f"{src}: {name} is not finite at sample {k + 1} (column {j + 1}): {arr[k, j]}")
+            big = np.abs(arr) > MAX_VALUE
+            if name != "time" and big.any():
+                k, j = np.argwhere(big)[0]
+                raise DataError(
+                    f"{src}: {name} at sample {k + 1} (column {j + 1}) is {arr[k, j]:.3g}: beyond {MAX_VALUE:.0e} "
+                    "the observer's products overflow (rescale the data)"
+                )
         dt = np.diff(t)
         if not np.all(dt > 0):
             k = int(np.argmax(~(dt > 0)))
@@ -127,6 +136,8 @@ def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
                 raise DataError(f"{name}: line {ln}, column {w!r}: not a number: {cell!r}") from None
             if not math.isfinite(v):
                 raise DataError(f"{name}: line {ln}, column {w!r}: value is not finite: {cell!r}")
+            if abs(v) > MAX_VALUE and w != spec.time:
+                raise DataError(f"{name}: line {ln}, column {w!r}: {cell} is beyond {MAX_VALUE:.0e}, where the observer overflows")
             vals.append(v)
         rows.append(vals)
     if not rows:

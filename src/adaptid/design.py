@@ -28,7 +28,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from .errors import DesignError
 from .model import ModelStructure
@@ -196,9 +195,17 @@ def design(
 
     failed = [c for c in conditions if c.required and not c.holds]
     if failed:
-        raise DesignError("design condition fails: " + "; ".join(f"{c.name}: {c.detail}" for c in failed))
+        where = {
+            "Q symmetric positive definite": "observer.Q",
+            "A_H Hurwitz (Theorem 2.6)": "observer.A_H" if model.full_state else "observer.L1 (A_H = A_bar + L C; A_4 must be Hurwitz)",
+        }
+        raise DesignError(
+            "design condition fails: " + "; ".join(f"{where.get(c.name, c.name)}: {c.name} does not hold ({c.detail})" for c in failed)
+        )
 
     # Eq. (3) / Eq. (18): P A_H + A_H^T P = -Q.  scipy solves a X + X a^T = q.
+    import scipy.linalg  # imported on use (slow to import)
+
     with np.errstate(all="ignore"):
         try:
             P_tilde = scipy.linalg.solve_continuous_lyapunov(AH.T, -Qm)

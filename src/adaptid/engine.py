@@ -663,6 +663,24 @@ class Observer:
         A, B = mdl.matrices_of(self.theta)
         return StepOutput(t, self._core.x.copy(), A, B, self._core.error(), active, clipped)
 
+    def feed(self, t, y, u):
+        """Continue the stream with a block of samples (no reset): the same as
+        calling :meth:`step` on each, returned as arrays
+        (x^ (N, n), theta (N, q) absolute, e (N, p), projection active, clipped).
+        The samples must already be valid (finite, increasing times)."""
+        t = np.asarray(t, dtype=float)
+        y = np.asarray(y, dtype=float)
+        u = np.asarray(u, dtype=float)
+        if self._prefilter is not None:
+            y_f = np.empty_like(y)
+            u = u.copy()
+            for k in range(len(t)):
+                y_f[k], u[k] = self._prefilter.step(float(t[k]), y[k], u[k])
+        else:
+            y_f = y
+        xs, ths, errs, act, clip = self._core.run(t, y, y_f, u)
+        return xs, self.spec.theta0 + ths, errs, act, clip
+
     # -- whole record ----------------------------------------------------------
     def run(self, t, y, u, y_f=None, truth: Truth | None = None) -> ObserverResult:
         """Reset, then feed a whole record sample by sample (the same step).

@@ -22,7 +22,7 @@ from .data import Recording
 from .design import Condition, Design, design
 from .batch import Run, run_many
 from .engine import EngineSpec, Observer, ObserverResult, Truth, lyapunov
-from .errors import ConfigError, DivergenceError, RunStopped
+from .errors import ConfigError, DesignError, DivergenceError, RunStopped
 from .gains import gain_matrix, gram_matrix, whitening_condition
 
 
@@ -82,8 +82,15 @@ class FitResult:
 
 
 def make_design(config: Config) -> Design:
-    """The design of the configured observer (no data needed)."""
+    """The design of the configured observer (no data needed); errors name the file."""
     ob = config.observer
+    try:
+        return _design(config, ob)
+    except DesignError as e:
+        raise DesignError(f"{config.source}: {e}") from None
+
+
+def _design(config: Config, ob) -> Design:
     return design(
         config.model,
         Q=ob.Q,

@@ -35,8 +35,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-import scipy.signal
 
 from .errors import ConfigError, DataError
 
@@ -159,6 +157,8 @@ def apply(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     else:
         tu = t[0] + h * np.arange(int(np.floor((t[-1] - t[0]) / h + 1e-9)) + 1)
         yu = np.column_stack([np.interp(tu, t, y[:, i]) for i in range(y.shape[1])])
+    import scipy.signal  # imported on use: it is slow to import, and a stream may not need it
+
     if spec.method == "butterworth":
         nyq = 0.5 / h
         if spec.cutoff_hz >= nyq:
@@ -187,6 +187,8 @@ class CausalButterworth:
     """
 
     def __init__(self, order: int, cutoff_hz: float, channels: int) -> None:
+        import scipy.signal
+
         z, p, k = scipy.signal.butter(order, 2 * np.pi * cutoff_hz, btype="low", analog=True, output="zpk")
         F, G, H, D = scipy.signal.zpk2ss(z, p, k)
         self.F = np.asarray(F, dtype=float)
@@ -211,6 +213,8 @@ class CausalButterworth:
             Maug[:N, :N] = self.F
             Maug[:N, N] = self.G
             Maug[N, N + 1] = 1.0 / h
+            import scipy.linalg
+
             E = scipy.linalg.expm(Maug * h)
             hit = (E[:N, :N], E[:N, N], E[:N, N + 1])
             if len(self._cache) < 64:

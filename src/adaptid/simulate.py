@@ -24,7 +24,6 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.linalg
 
 from .errors import ConfigError
 from .signals import Chirp, Component, PiecewiseConstant, Sinusoid, evaluate, make_components
@@ -129,6 +128,8 @@ def simulate(
         U_ch_b[:, c.channel] += c.value(b)
     C0 = (U_pc + U_ch_a) @ B.T + W[k_of]
     DC = (U_ch_b - U_ch_a) @ B.T
+
+    import scipy.linalg  # imported on use (slow to import)
 
     dim = n + nz + 2 * n
     keys = np.array([float(f"{x:.13g}") for x in tau]) if len(np.unique(tau)) > 1 else np.full(len(tau), float(f"{tau[0]:.13g}"))

@@ -1,0 +1,103 @@
+"""adaptid stream: samples from a pipe, garbage lines skipped, estimates out."""
+
+from __future__ import annotations
+
+import io
+import subprocess
+import sys
+
+import numpy as np
+from conftest import full_state_config, paper_simulation
+
+from adaptid import parse_config
+from adaptid.engine import Observer
+from adaptid.fit import make_observer
+from adaptid.stream import run_stream
+
+
+def csv_lines(sim, start=0, stop=None):
+    rows = np.column_stack([sim.t, sim.u, sim.y])[start:stop]
+    return [",".join(repr(float(v)) for v in r) for r in rows]
+
+
+def stream(cfg, text: str, every=1, **kw):
+    out, err = io.StringIO(), io.StringIO()
+    stats = run_stream(cfg, io.BytesIO(text.encode()), out, err, every=every, **kw)
+    return stats, out.getvalue(), err.getvalue()
+
+
+def test_garbage_lines_are_reported_and_skipped():
+    sim = paper_simulation(duration=20.0, noise=0.1, seed=2)
+    cfg = parse_config(full_state_config(robust=True))
+    lines = csv_lines(sim)
+    bad = {
+        10: "garbage",  # wrong number of fields
+        20: "0.3,abc,1,2",  # not a number
+        30: f"{float(sim.t[29])!r},nan,1,2",  # not finite
+        40: f"{float(sim.t[5])!r},0.1,1,2",  # time goes back
+        50: "",  # empty
+        60: "# a comment",
+    }
+    text_lines = ["t,u,x1,x2"]
+    for k, line in enumerate(lines):
+        if k in bad:
+            text_lines.append(bad[k])
+        text_lines.append(line)
+    stats, out, err = stream(cfg, "\n".join(text_lines) + "\n")
+    assert stats.accepted == len(lines) and stats.skipped == 4
+    msgs = err.strip().splitlines()
+    assert len(msgs) == 4 and all(m.startswith("adaptid: <stdin> line ") and m.endswith("; skipped") for m in msgs)
+    assert "1 fields, the header has 4" in msgs[0] and "line 12:" in msgs[0]  # header is line 1
+    assert "not a number: 'abc'" in msgs[1] and "a value is not finite" in msgs[2] and "does not increase" in msgs[3]
+    # the estimates equal a run over the good samples
+    ref = Observer(make_observer(cfg).spec).run(sim.t, sim.y, sim.u)
+    rows = np.loadtxt(io.StringIO(out), delimiter=",", skiprows=1)
+    assert out.splitlines()[0] == "t,x_hat1,x_hat2,A1_1,A1_2,B1_1,A2_1,A2_2,B2_1"
+    np.testing.assert_allclose(rows[:, 0], sim.t)
+    np.testing.assert_allclose(rows[:, 3:], ref.theta, rtol=1e-10, atol=1e-11)
+
+
+def test_every_k_and_resume_from_a_state_file(tmp_path):
+    sim = paper_simulation(duration=20.0, noise=0.1, seed=3)
+    cfg = parse_config(full_state_config(robust=True) | {"prefilter": {"method": "causal-butterworth", "cutoff_hz": 2.0}})
+    lines = csv_lines(sim)
+    _, whole, _ = stream(cfg, "\n".join(["t,u,x1,x2"] + lines) + "\n", every=7)
+    state = tmp_path / "state.json"
+    _, first, _ = stream(cfg, "\n".join(["t,u,x1,x2"] + lines[:350]) + "\n", every=7, save=str(state))
+    _, second, _ = stream(cfg, "\n".join(["t,u,x1,x2"] + lines[350:]) + "\n", every=7, resume=str(state))
+    w = whole.splitlines()
+    assert len(w) - 1 == len(lines) // 7
+    # the resumed stream counts its samples from its start: compare by time
+    tail = {r.split(",")[0]: r for r in second.splitlines()[1:]}
+    for r in w[1:]:
+        if r.split(",")[0] in tail:
+            assert tail[r.split(",")[0]] == r
+    assert len(first.splitlines()) - 1 == 350 // 7
+
+
+def run_cli(args, stdin: str):
+    return subprocess.run([sys.executable, "-m", "adaptid.cli", *args], input=stdin, capture_output=True, text=True, timeout=120)
+
+
+def test_stream_command_through_a_pipe(tmp_path):
+    from test_cli import to_toml
+
+    cfg = tmp_path / "s.toml"
+    cfg.write_text(to_toml(full_state_config()), encoding="utf-8")
+    sim = paper_simulation(duration=4.0)
+    text = "\n".join(["t,u,x1,x2"] + csv_lines(sim)[:100] + ["1,2,3"] + csv_lines(sim)[100:]) + "\n"
+    r = run_cli(["stream", str(cfg), "--every", "10"], text)
+    assert r.returncode == 0, r.stderr
+    assert len(r.stdout.splitlines()) == 1 + len(sim.t) // 10
+    err = r.stderr.strip().splitlines()
+    assert err[0] == "adaptid: <stdin> line 102: 3 fields, the header has 4; skipped"
+    assert err[-1].startswith(f"adaptid: stream: {len(sim.t)} samples, 1 lines skipped")
+    # errors before any sample are one line, exit 2
+    r = run_cli(["stream", str(cfg)], "a,b,c\n1,2,3\n")
+    assert r.returncode == 2 and r.stderr.strip().startswith("adaptid: error: <stdin>: line 1: the header lacks column 't'")
+    r = run_cli(["stream", str(cfg)], "")
+    assert r.returncode == 2 and "no header line" in r.stderr
+    zp = tmp_path / "zp.toml"
+    zp.write_text(to_toml(full_state_config() | {"prefilter": {"method": "butterworth", "cutoff_hz": 2.0}}), encoding="utf-8")
+    r = run_cli(["stream", str(zp)], "t,u,x1,x2\n")
+    assert r.returncode == 2 and "needs the whole record" in r.stderr and len(r.stderr.strip().splitlines()) == 1
