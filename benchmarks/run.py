@@ -10,7 +10,8 @@ Measures, on fixed data, after checking that the results agree:
 2. time per sample against n (n = 2, 8, 32, 128, m = max(1, n/8), all states
    measured, every entry unknown);
 3. Monte Carlo throughput: 1,000 runs x 10,000 samples of the paper's example
-   (adaptid.batch.run_many, all cores).
+   (adaptid.batch.run_many, all cores);
+4. `adaptid stream` through a pipe, samples per second.
 
 With --write the table and the machine go into the given Markdown file.
 """
@@ -144,6 +145,28 @@ def monte_carlo(runs: int, N: int) -> tuple[float, int]:
     return sec, os.cpu_count() or 1
 
 
+def stream_throughput(N: int, every: int) -> float:
+    """Samples per second of `adaptid stream` with CSV lines through a pipe (cat | adaptid stream)."""
+    sim = paper_data(N, 2)
+    with tempfile.TemporaryDirectory() as tmp:
+        data = Path(tmp) / "rec.csv"
+        with open(data, "w") as f:
+            f.write("t,u,x1,x2\n")
+            np.savetxt(f, np.column_stack([sim.t, sim.u, sim.x]), delimiter=",", fmt="%.10g")
+        cfg = Path(tmp) / "stream.toml"
+        cfg.write_text(
+            "[model]\nn = 2\nm = 1\nA = [[0.0, 0.0], [0.0, 0.0]]\nB = [[0.0], [0.0]]\nsigma_A = 4.5\n"
+            "[observer]\nA_H = -10.0\nQ = 20.0\ngamma_A = 40.0\ngamma_B = 1.0\n"
+            '[data]\ntime = "t"\ninputs = ["u"]\noutputs = ["x1", "x2"]\n'
+        )
+        cmd = f"cat {data} | {sys.executable} -m adaptid.cli stream {cfg} --every {every} > /dev/null 2> {tmp}/err"
+        t0 = time.perf_counter()
+        subprocess.run(cmd, shell=True, check=True)
+        sec = time.perf_counter() - t0
+        assert f"{N} samples, 0 lines skipped" in (Path(tmp) / "err").read_text()
+    return N / sec
+
+
 def machine() -> str:
     cpu = platform.processor() or "unknown CPU"
     try:
@@ -227,10 +250,21 @@ def main() -> int:
     out(f"{runs} runs x {N} samples of the paper's full-state example on {cores} cores: {sec:.2f} s "
         f"({runs * N / sec / 1e6:.1f} M samples/s).")
     out()
+    Ns = 200_000 if args.quick else 1_000_000
+    out("## Streaming through a pipe (`cat rec.csv | adaptid stream CONFIG`)")
+    out()
+    out("Lines parsed and checked in blocks, each block through the C core; the time includes starting the tool.")
+    out()
+    out("| estimates written | samples per second |")
+    out("|---|---|")
+    for every in (1, 100):
+        out(f"| every {every} sample{'s' if every > 1 else ''} | {stream_throughput(Ns, every) / 1e3:.0f} k |")
+    out()
     out(f"Machine: {machine()}.")
     out()
     out("Targets: >= 300x the NumPy reference; >= 10 M samples/s single-threaded on the full-state example; "
-        "no faster than n² growth from n = 32 to 128; 1,000 x 10,000 Monte Carlo in <= 2 s on 2 cores.")
+        "no faster than n² growth from n = 32 to 128; 1,000 x 10,000 Monte Carlo in <= 2 s on 2 cores; "
+        ">= 200,000 samples/s through a pipe.")
     if args.write:
         header = [
             "# Performance",

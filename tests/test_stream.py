@@ -101,3 +101,17 @@ def test_stream_command_through_a_pipe(tmp_path):
     zp.write_text(to_toml(full_state_config() | {"prefilter": {"method": "butterworth", "cutoff_hz": 2.0}}), encoding="utf-8")
     r = run_cli(["stream", str(zp)], "t,u,x1,x2\n")
     assert r.returncode == 2 and "needs the whole record" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_gap_longer_than_the_stable_step_is_held_across():
+    sim = paper_simulation(duration=10.0, noise=0.0)
+    cfg = parse_config(full_state_config())
+    lines = csv_lines(sim)
+    shifted = [",".join([repr(float(v.split(",")[0]) + 100.0)] + v.split(",")[1:]) for v in lines[250:]]
+    stats, out, err = stream(cfg, "\n".join(["t,u,x1,x2"] + lines[:250] + shifted) + "\n")
+    assert stats.accepted == len(lines) and stats.skipped == 0
+    msgs = err.strip().splitlines()
+    assert len(msgs) == 1 and "line 252: a gap of 100.02 s, longer than the stable step" in msgs[0] and "held" in msgs[0]
+    rows = np.loadtxt(io.StringIO(out), delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(rows[250, 1:], rows[249, 1:])  # held at the gap
+    assert np.all(np.isfinite(rows)) and not np.array_equal(rows[-1, 1:], rows[250, 1:])  # and going on after it

@@ -663,6 +663,24 @@ class Observer:
         A, B = mdl.matrices_of(self.theta)
         return StepOutput(t, self._core.x.copy(), A, B, self._core.error(), active, clipped)
 
+    def hold(self, t: float, y, u) -> None:
+        """Move to the sample at t without integrating (a gap in the data): x^
+        and the estimates are held, the next interval starts at this sample, and
+        the causal prefilter restarts here."""
+        mdl = self.spec.model
+        y = _vector("y", y, mdl.p)
+        u = _vector("u", u, mdl.m)
+        if self._prefilter is not None:
+            self._prefilter.reset()
+            y_f, u = self._prefilter.step(float(t), y, u)
+        else:
+            y_f = y
+        s = self._core.get_state()
+        n, q, p = mdl.n, mdl.q, mdl.p
+        s_a = y_f if self.spec.adaptation == "filtered" else y
+        s = np.concatenate([[1.0, float(t)], s[2 : 2 + n + q], y_f, s_a, u])
+        self._core.set_state(s)
+
     def feed(self, t, y, u):
         """Continue the stream with a block of samples (no reset): the same as
         calling :meth:`step` on each, returned as arrays

@@ -117,21 +117,27 @@ RK4_LIMIT = 2.78  # h |lambda| on the negative real axis where classical RK4 sto
 EULER_LIMIT = 2.0
 
 
-def sampling_condition(spec: EngineSpec, t: np.ndarray) -> Condition:
-    """Whether the sample time is short enough for the observer's fastest mode.
-
-    With u2 on, the observer's error dynamics are A_H - kappa_eff P~^-1 C^T C
-    (kappa_eff = sigma*/2, or sigma~* at the initial estimate); RK4 (Euler) is
-    stable for h |lambda| below about 2.78 (2).
-    """
-    mdl = spec.model
+def fastest_mode(spec: EngineSpec) -> float:
+    """max |eig| of the observer's error dynamics A_H - kappa_eff P~^-1 C^T C
+    (kappa_eff = sigma*/2, or sigma~* at the initial estimate, with u2 on)."""
     kap = 0.0
     if spec.u2 == "constant":
         kap = spec.kappa
     elif spec.u2 == "adaptive":
         kap = spec.kappa * (float(np.linalg.norm(spec.L)) + 2.0)
-    M = spec.A_H - kap * spec.G_u2 @ mdl.C
-    rho = float(np.abs(np.linalg.eigvals(M)).max())
+    M = spec.A_H - kap * spec.G_u2 @ spec.model.C
+    return float(np.abs(np.linalg.eigvals(M)).max())
+
+
+def longest_stable_step(spec: EngineSpec) -> float:
+    """The sample interval beyond which the integrator is unstable for the fastest mode."""
+    return (EULER_LIMIT if spec.integrator == "euler" else RK4_LIMIT) / fastest_mode(spec)
+
+
+def sampling_condition(spec: EngineSpec, t: np.ndarray) -> Condition:
+    """Whether the sample time is short enough for the observer's fastest mode:
+    RK4 (Euler) is stable for h |lambda| below about 2.78 (2)."""
+    rho = fastest_mode(spec)
     h = float(np.max(np.diff(t)))
     limit = EULER_LIMIT if spec.integrator == "euler" else RK4_LIMIT
     return Condition(

@@ -10,6 +10,11 @@ through the compiled core in one call, so the per-line cost stays small;
 lines are processed as soon as they arrive (whatever a read of the pipe
 returns), so a slow logger's samples come out without waiting for a block.
 
+A gap between samples longer than the integrator's stable step (RK4:
+2.78 / the observer's fastest mode) is not integrated across: the estimates
+are held and the observer goes on from the sample after the gap (reported on
+standard error).
+
 Output: a header ``t,x_hat1..,<unknowns>`` then one line every ``every``
 accepted samples with the current t, x^ and the unknown entries (12
 significant digits).
@@ -19,6 +24,7 @@ from __future__ import annotations
 
 import io
 import os
+import warnings
 from dataclasses import dataclass
 from typing import BinaryIO, TextIO
 
@@ -26,7 +32,7 @@ import numpy as np
 
 from .config import Config
 from .errors import DataError
-from .fit import make_observer
+from .fit import longest_stable_step, make_observer
 
 
 @dataclass
@@ -47,6 +53,7 @@ class Stream:
             raise DataError(f"--every must be >= 1, got {every}")
         self.config = config
         self.obs = make_observer(config)
+        self.h_max = longest_stable_step(self.obs.spec)
         self.out, self.err = out, err
         self.every = every
         self.stats = StreamStats()
@@ -55,6 +62,7 @@ class Stream:
         self.last_t = -np.inf
         self._since = 0
         self._skipped: list[tuple[int, str]] = []
+        self.gaps: list[tuple[int, float]] = []
         mdl = config.model
         self._m, self._p = mdl.m, mdl.p
 
@@ -74,12 +82,15 @@ class Stream:
 
     def _skip(self, lineno: int, why: str) -> None:
         self.stats.skipped += 1
-        self._skipped.append((lineno, why))
+        self._skipped.append((lineno, why, "; skipped"))
+
+    def _note(self, lineno: int, what: str) -> None:
+        self._skipped.append((lineno, what, ""))
 
     def _report(self) -> None:
-        """The skipped lines of a block, in line order, on standard error."""
-        for lineno, why in sorted(self._skipped):
-            self.err.write(f"adaptid: <stdin> line {lineno}: {why}; skipped\n")
+        """The skipped lines (and gaps) of a block, in line order, on standard error."""
+        for lineno, why, tail in sorted(self._skipped):
+            self.err.write(f"adaptid: <stdin> line {lineno}: {why}{tail}\n")
         self._skipped.clear()
         self.err.flush()
 
@@ -94,7 +105,9 @@ class Stream:
     def _lines(self, lines: list[bytes], first_lineno: int) -> None:
         self.stats.lines += len(lines)
         try:  # fast path: every line well formed (numpy's C parser)
-            vals = np.loadtxt(io.BytesIO(b"\n".join(lines)), delimiter=",", ndmin=2, comments=None, dtype=float)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # "input contained no data" for a block of blank lines
+                vals = np.loadtxt(io.BytesIO(b"\n".join(lines)), delimiter=",", ndmin=2, comments=None, dtype=float)
             if vals.shape != (len(lines), self.nfields):
                 raise ValueError("lines were skipped")
         except ValueError:
@@ -151,11 +164,30 @@ class Stream:
         ok &= inc
         if not ok.any():
             return
+        lines_ok = np.asarray(good_rows)[ok] + first_lineno
         sel = sel[ok]
         t = sel[:, 0]
         u = sel[:, 1 : 1 + self._m]
         y = sel[:, 1 + self._m : 1 + self._m + self._p]
-        xs, ths, _, _, _ = self.obs.feed(t, y, u)
+        # a gap longer than the integrator's stable step is held across, not integrated
+        h = np.diff(np.concatenate([[self.last_t], t]))
+        gaps = np.nonzero(h > self.h_max)[0] if np.isfinite(self.last_t) else np.nonzero(h[1:] > self.h_max)[0] + 1
+        xs = np.empty((len(t), self.config.model.n))
+        ths = np.empty((len(t), self.config.model.q))
+        start = 0
+        for g in list(gaps) + [len(t)]:
+            if g > start:
+                xs[start:g], ths[start:g], _, _, _ = self.obs.feed(t[start:g], y[start:g], u[start:g])
+            if g < len(t):
+                gap = t[g] - (t[g - 1] if g > 0 else self.last_t)
+                self.gaps.append((int(lines_ok[g]), float(gap)))
+                self.obs.hold(t[g], y[g], u[g])
+                xs[g] = self.obs.x_hat
+                ths[g] = self.obs.theta
+            start = g + 1
+        for lineno, gap in self.gaps:
+            self._note(lineno, f"a gap of {gap:g} s, longer than the stable step {self.h_max:.3g} s: the estimates are held across it")
+        self.gaps.clear()
         self.last_t = float(t[-1])
         self.stats.accepted += len(t)
         # every-th accepted sample since the start
