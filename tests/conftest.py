@@ -29,6 +29,8 @@ def full_state_config(**observer) -> dict:
         "observer": ob,
         "data": {"time": "t", "inputs": ["u"], "outputs": ["x1", "x2"]},
         "truth": {"A": A_PAPER.tolist(), "B": B_PAPER.tolist()},
+        "prefilter": {"method": "none"},
+        "passes": {"count": 1},
     }
 
 
@@ -43,6 +45,8 @@ def partial_state_config(**observer) -> dict:
         "observer": ob,
         "data": {"time": "t", "inputs": ["u"], "outputs": ["x1"]},
         "truth": {"A": A_PAPER.tolist(), "B": B_PAPER.tolist()},
+        "prefilter": {"method": "none"},
+        "passes": {"count": 1},
     }
 
 

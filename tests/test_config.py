@@ -210,8 +210,9 @@ Q = 20.0
     )
     cfg = load_config(p)
     assert cfg.model.p == 2  # default p = n
-    assert cfg.observer.robust is True
-    assert cfg.observer.gamma_A == 1.0
+    assert cfg.observer.robust is False  # u2 is off unless asked for
+    assert cfg.observer.gamma_A == "auto"  # chosen from the data at fit time
+    assert cfg.prefilter.method == "auto" and cfg.passes.count == 2
     assert cfg.source == str(p)
 
 
@@ -277,7 +278,7 @@ def test_unknown_key_in_other_tables(table, key):
     "path, value, message",
     [
         ("model.sigma_A", "4.5", "model.sigma_A must be a number, got '4.5'"),
-        ("observer.gamma_A", "40", "observer.gamma_A must be a number or a (nested) list of numbers, got '40'"),
+        ("observer.gamma_A", "40", """observer.gamma_A must be a positive number, a list, a matrix or "auto"; got '40'"""),
         ("observer.gamma_B", True, "observer.gamma_B must be a number or a (nested) list of numbers, got True"),
         ("observer.Q", "20", "observer.Q must be a number or a (nested) list of numbers, got '20'"),
         ("model.A", [[0.0, "x"], [0.0, 0.0]], "model.A must be a number or a (nested) list of numbers"),
@@ -342,9 +343,11 @@ def test_missing_model():
         parse_config(without(full_state_config(), "model"))
 
 
-def test_missing_observer():
-    with pytest.raises(ConfigError, match=esc("missing table [observer]")):
-        parse_config(without(full_state_config(), "observer"))
+def test_missing_observer_means_every_choice_automatic():
+    cfg = parse_config(without(full_state_config(), "observer"))
+    ob = cfg.observer
+    assert ob.A_H is None and ob.Q is None and ob.gamma_A == "auto" and ob.gamma_B == "auto"
+    assert ob.regressor_gain is None and ob.robust is False
 
 
 @pytest.mark.parametrize("key", ["A", "B"])
@@ -359,19 +362,20 @@ def test_missing_model_size(key):
         parse_config(without(full_state_config(), f"model.{key}"))
 
 
-def test_missing_Q():
-    with pytest.raises(ConfigError, match=esc("missing key observer.Q")):
-        parse_config(without(full_state_config(), "observer.Q"))
+@pytest.mark.parametrize(("make", "key"), [(full_state_config, "Q"), (full_state_config, "A_H"), (partial_state_config, "L1")])
+def test_missing_design_keys_are_chosen_at_fit_time(make, key):
+    """Left out, A_H / L1 / Q are picked from the data by a fit; the design without data says so."""
+    cfg = parse_config(without(make(), f"observer.{key}"))
+    assert getattr(cfg.observer, key) is None
+    with pytest.raises(ConfigError, match=esc(f"observer.{key} is chosen from the data when a fit runs")):
+        make_design(cfg)
 
 
-def test_missing_A_H_full_state():
-    with pytest.raises(ConfigError, match=esc("missing key observer.A_H (required when p = n")):
-        parse_config(without(full_state_config(), "observer.A_H"))
-
-
-def test_missing_L1_partial_state():
-    with pytest.raises(ConfigError, match=esc("missing key observer.L1 (required when p < n")):
-        parse_config(without(partial_state_config(), "observer.L1"))
+def test_A_H_and_L1_in_the_wrong_section():
+    with pytest.raises(ConfigError, match=esc("observer.L1 is for p < n")):
+        parse_config(with_(full_state_config(), "observer.L1", -1.0))
+    with pytest.raises(ConfigError, match=esc("observer.A_H is for p = n")):
+        parse_config(with_(partial_state_config(), "observer.A_H", -1.0))
 
 
 def test_model_A_wrong_shape():
@@ -590,9 +594,11 @@ def test_projection_without_theta_max():
         parse_config(partial_state_config(projection={"epsilon": 1.0}))
 
 
-def test_p_lt_n_without_projection():
-    with pytest.raises(ConfigError, match=esc("p < n needs [observer.projection] with theta_max")):
-        parse_config(without(partial_state_config(), "observer.projection"))
+def test_p_lt_n_without_projection_gets_an_automatic_set():
+    cfg = parse_config(without(partial_state_config(), "observer.projection"))
+    assert cfg.observer.projection == "auto"
+    off = parse_config(with_(partial_state_config(), "observer.projection", {"enabled": False}))
+    assert off.observer.projection is None
 
 
 def test_projection_not_a_table():
@@ -606,10 +612,9 @@ def test_robust_full_state_needs_sigma_A():
         parse_config(d)
 
 
-def test_robust_default_full_state_needs_sigma_A():
+def test_robust_is_off_by_default():
     d = without(without(full_state_config(), "observer.robust"), "model.sigma_A")
-    with pytest.raises(ConfigError, match=esc("needs model.sigma_A")):
-        parse_config(d)
+    assert parse_config(d).observer.robust is False
 
 
 def test_negative_sigma_A():
@@ -643,7 +648,7 @@ def test_noise_free_with_prefilter_none_ok():
 
 def test_prefilter_unknown_method():
     d = with_(full_state_config(), "prefilter", {"method": "kalman"})
-    with pytest.raises(ConfigError, match=esc("prefilter.method must be one of none, butterworth, savgol, causal-butterworth; got 'kalman'")):
+    with pytest.raises(ConfigError, match=esc("prefilter.method must be one of auto, none, butterworth, savgol, causal-butterworth; got 'kalman'")):
         parse_config(d)
 
 

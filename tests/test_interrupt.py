@@ -2,7 +2,7 @@
 
 The fit runs in a child process that sends itself SIGINT while the C core is
 busy (a 128-state system with its diagonal unknown, 150,000 samples: several
-seconds of work, interrupted after two seconds).
+seconds of work, interrupted half a second after the run starts).
 """
 
 from __future__ import annotations
@@ -28,10 +28,17 @@ CHILD = textwrap.dedent(
         "model": {"n": n, "m": m, "A": np.zeros((n, n)).tolist(), "B": np.zeros((n, m)).tolist(),
                   "unknown_A": np.eye(n, dtype=int).tolist(), "unknown_B": "none"},
         "observer": {"A_H": -10.0, "Q": 20.0, "gamma_A": 1.0, "gamma_B": 1.0, "robust": False},
+        "prefilter": {"method": "none"},
         "data": {"time": "t", "inputs": [f"u{j}" for j in range(m)], "outputs": [f"y{i}" for i in range(n)]},
     }
     mode, out = sys.argv[1], sys.argv[2]
-    threading.Timer(2.0, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+    # Ctrl-C half a second after the observer's run starts (whatever the set-up took)
+    import adaptid.cbackend as cb
+    run = cb.CCore.run
+    def run_then_interrupt(self, *a, **k):
+        threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+        return run(self, *a, **k)
+    cb.CCore.run = run_then_interrupt
     if mode == "api":
         try:
             adaptid.fit(adaptid.parse_config(cfg), rec)
@@ -46,7 +53,8 @@ CHILD = textwrap.dedent(
         with open(path, "w") as f:
             f.write("[model]\\nn = %d\\nm = %d\\nA = %s\\nB = %s\\n" % (n, m, cfg["model"]["A"], cfg["model"]["B"]))
             f.write('unknown_A = %s\\nunknown_B = "none"\\n' % cfg["model"]["unknown_A"])
-            f.write('[observer]\\nA_H = -10.0\\nQ = 20.0\\nrobust = false\\n')
+            f.write('[observer]\\nA_H = -10.0\\nQ = 20.0\\ngamma_A = 1.0\\ngamma_B = 1.0\\nrobust = false\\n')
+            f.write('[prefilter]\\nmethod = "none"\\n')
             f.write('[data]\\ntime = "t"\\ninputs = %s\\noutputs = %s\\n' % (json.dumps(cfg["data"]["inputs"]), json.dumps(cfg["data"]["outputs"])))
         adaptid.data.read_csv = lambda path, spec: rec
         sys.exit(main(["fit", path, "--data", "long.csv", "--out", out, "--no-plots"]))

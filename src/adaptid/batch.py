@@ -27,6 +27,8 @@ class Run:
     y: np.ndarray
     u: np.ndarray
     y_f: np.ndarray | None = None
+    theta_start: np.ndarray | None = None  # start deviation of theta (a later pass)
+    x_start: np.ndarray | None = None
 
 
 def run_many(
@@ -54,7 +56,7 @@ def run_many(
     def one(i: int) -> ObserverResult:
         obs = prototypes[id(specs[i])].copy()
         r = runs[i]
-        return obs.run(r.t, r.y, r.u, y_f=r.y_f)
+        return obs.run(r.t, r.y, r.u, y_f=r.y_f, theta_start=r.theta_start, x_start=r.x_start)
 
     workers = workers or os.cpu_count() or 1
     if workers == 1 or len(runs) == 1:

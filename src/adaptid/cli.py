@@ -116,6 +116,23 @@ def _write_fit(out: str, fr, data: str, plots: bool) -> None:
         write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data}))
 
 
+def _picked_text(picked: dict) -> str:
+    parts = []
+    pre = picked.get("prefilter")
+    if pre:
+        parts.append(
+            "prefilter " + (f"butterworth {pre['cutoff_hz']:.3g} Hz" if pre["method"] == "butterworth" else "none")
+            + f" (noise/signal {pre['noise_to_signal']:.2g})"
+        )
+    for key in ("A_H", "L1", "Q", "regressor_gain", "gamma_A", "gamma_B"):
+        if key in picked:
+            v = picked[key]
+            parts.append(f"{key} = {v:.4g}" if isinstance(v, float) else f"{key} = {v}")
+    if "projection" in picked:
+        parts.append(f"theta_max = {picked['projection']['theta_max']:.3g}")
+    return "; ".join(parts)
+
+
 def cmd_fit(args: argparse.Namespace) -> int:
     from .config import load
     from .data import read_csv
@@ -127,7 +144,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs column names)")
     rec = read_csv(args.data, cfg.data)
     try:
-        fr = fit(cfg, rec)
+        fr = fit(cfg, rec, method=args.method)
     except RunStopped as e:
         message = str(e)
         if e.partial is not None:
@@ -137,7 +154,11 @@ def cmd_fit(args: argparse.Namespace) -> int:
         return 3 if isinstance(e, DivergenceError) else 130
     _write_fit(args.out, fr, str(args.data), not args.no_plots)
     mdl = cfg.model
-    print(f"fit {args.data}: {fr.samples} samples over {fr.duration:g} s; estimates in {args.out}/estimates.json")
+    print(f"fit {args.data} ({fr.method}): {fr.samples} samples over {fr.duration:g} s; estimates in {args.out}/estimates.json")
+    if fr.picked and fr.method == "adaptive":
+        print("  picked from the data: " + _picked_text(fr.picked))
+    if len(fr.passes) > 1:
+        print("  passes: " + ", ".join(f"{p['pass']}" + ("" if p["change"] is None else f" (change {p['change']:.2g})") for p in fr.passes))
     names = mdl.parameter_names()
     fin = mdl.theta_of(fr.A_hat, fr.B_hat)
     avg = mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg)
@@ -243,6 +264,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="CSV file with a header row")
     p.add_argument("--out", required=True, help="output folder (estimates.json, trajectories.csv, figures)")
     p.add_argument("--no-plots", action="store_true", help="do not write figures")
+    p.add_argument(
+        "--method",
+        choices=["adaptive", "ls", "rls", "ukf"],
+        default="adaptive",
+        help="the adaptive observer (default) or a baseline: least squares, recursive least squares, unscented Kalman filter",
+    )
     p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("montecarlo", help="simulate and fit the [truth] system over many noise seeds, on all cores")
@@ -284,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"adaptid: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("adaptid: interrupted", file=sys.stderr)
+        print("adaptid: error: interrupted; nothing was written", file=sys.stderr)
         return 130
 
 

@@ -20,7 +20,7 @@ from .prefilter import PrefilterSpec
 from .signals import make_components
 
 _SCHEMA: dict[str, set[str]] = {
-    "": {"model", "observer", "prefilter", "averaging", "data", "truth", "simulation"},
+    "": {"model", "observer", "prefilter", "averaging", "passes", "data", "truth", "simulation", "ls", "rls", "ukf"},
     "model": {"n", "m", "p", "A", "B", "unknown_A", "unknown_B", "sigma_A"},
     "observer": {
         "A_H", "L1", "Q", "gamma_A", "gamma_B", "robust", "noise_free", "integrator", "input_hold", "coupling",
@@ -29,6 +29,10 @@ _SCHEMA: dict[str, set[str]] = {
     "observer.projection": {"enabled", "theta_max", "epsilon"},
     "prefilter": {"method", "cutoff_hz", "order", "window", "inputs", "trim"},
     "averaging": {"fraction", "seconds"},
+    "passes": {"count", "tolerance"},
+    "ls": {"window", "order"},
+    "rls": {"forgetting", "filter_hz", "damping"},
+    "ukf": {"measurement_noise", "parameter_noise", "state_noise", "alpha", "beta", "kappa"},
     "data": {"time", "inputs", "outputs"},
     "truth": {"A", "B"},
     "simulation": {"duration", "rate_hz", "x0", "process_noise", "measurement_noise", "seed", "input"},
@@ -38,22 +42,23 @@ _SCHEMA: dict[str, set[str]] = {
 @dataclass(frozen=True, eq=False)
 class ObserverConfig:
     """The [observer] table. Matrices stay as given (numbers or nested lists)
-    until :func:`adaptid.fit.build` checks them against the model."""
+    until the design checks them against the model. None (or "auto") marks a
+    choice left to adaptid (auto.py)."""
 
-    Q: Any
+    Q: Any = None
     A_H: Any = None
     L1: Any = None
-    gamma_A: Any = 1.0
-    gamma_B: Any = 1.0
-    robust: bool = True
+    gamma_A: Any = "auto"
+    gamma_B: Any = "auto"
+    robust: bool = False
     noise_free: bool = False
     integrator: str = "rk4"
     input_hold: str = "linear"
     coupling: bool = False
-    regressor_gain: Any = "none"
+    regressor_gain: Any = None  # None: "whiten" with automatic gains, else "none"
     adaptation_signal: str | None = None
     x0_hat: np.ndarray | None = None
-    projection: tuple[float, float] | None = None  # (theta_max, epsilon)
+    projection: tuple[float, float] | str | None = None  # (theta_max, epsilon), or "auto" (p < n)
 
 
 @dataclass(frozen=True)
@@ -68,6 +73,15 @@ class AveragingSpec:
         t = np.asarray(t, dtype=float)
         span = self.seconds if self.seconds is not None else float(self.fraction) * (t[-1] - t[0])
         return t >= t[-1] - span - 1e-12 * max(1.0, abs(t[-1]))
+
+
+@dataclass(frozen=True)
+class PassesSpec:
+    """Passes over the record: at most ``count``; stop early when the averaged
+    estimates change by less than ``tolerance`` (relative) from one pass to the next."""
+
+    count: int = 2
+    tolerance: float = 1e-3
 
 
 @dataclass(frozen=True)
@@ -108,6 +122,8 @@ class Config:
     truth_A: np.ndarray | None = None
     truth_B: np.ndarray | None = None
     simulation: SimulationSpec | None = None
+    passes: "PassesSpec" = field(default_factory=lambda: PassesSpec())
+    method_options: dict = field(default_factory=dict)  # [ls], [rls], [ukf] tables as given
     source: str = "<config>"
 
     @property
@@ -278,29 +294,32 @@ def parse(data: dict, source: str = "<config>") -> Config:
     model = ModelStructure(n, m, p, A, B, uA, uB)
     sigma_A = mt.number("sigma_A", nonneg=True)
 
-    ot = top.table("observer", required=True)
-    if not ot.has("Q"):
-        raise ConfigError("missing key observer.Q (Eq. 3 / Eq. 18)")
-    if model.full_state and not ot.has("A_H"):
-        raise ConfigError("missing key observer.A_H (required when p = n, Eq. 2)")
-    if not model.full_state and not ot.has("L1"):
-        raise ConfigError("missing key observer.L1 (required when p < n, Fact 3.12)")
+    ot = top.table("observer") or _Table({}, "observer")
     for key in ("gamma_A", "gamma_B"):
-        g = ot.numeric(key, 1.0)
+        g = ot.raw(key, "auto")
+        if isinstance(g, str):
+            if g != "auto":
+                raise ConfigError(f'observer.{key} must be a positive number, a list, a matrix or "auto"; got {g!r}')
+            continue
+        g = ot.numeric(key)
         if np.ndim(g) == 0 and g <= 0:
             raise ConfigError(f"observer.{key} must be > 0, got {g}")
-    rg = ot.raw("regressor_gain", "none")
+    if model.full_state and ot.has("L1"):
+        raise ConfigError("observer.L1 is for p < n; with p = n give observer.A_H (Eq. 2)")
+    if not model.full_state and ot.has("A_H"):
+        raise ConfigError("observer.A_H is for p = n; with p < n give observer.L1 (Fact 3.12)")
+    rg = ot.raw("regressor_gain", None)
     if isinstance(rg, str):
         if rg not in ("none", "whiten"):
             raise ConfigError(f'observer.regressor_gain must be "none", "whiten" or a matrix; got {rg!r}')
-    else:
+    elif rg is not None:
         rg = ot.numeric("regressor_gain")
     x0 = ot.numeric("x0_hat")
     if x0 is not None:
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (n,):
             raise ConfigError(f"observer.x0_hat must be a list of n = {n} numbers")
-    robust = ot.boolean("robust", True)
+    robust = ot.boolean("robust", False)
     noise_free = ot.boolean("noise_free", False)
     if noise_free and ot.has("robust") and robust:
         raise ConfigError("observer.noise_free = true means u2 = 0 (Sec. II-G); it conflicts with observer.robust = true")
@@ -317,15 +336,13 @@ def parse(data: dict, source: str = "<config>") -> Config:
             raise ConfigError("missing key observer.projection.theta_max (Definition 3.9)")
         proj = (th, ep)
     elif pt is None and not model.full_state:
-        raise ConfigError(
-            "p < n needs [observer.projection] with theta_max (Definition 3.9, Eq. 21); set enabled = false to run without it"
-        )
+        proj = "auto"  # Definition 3.9 with a generous set chosen from the data (auto.py)
     observer = ObserverConfig(
         Q=ot.numeric("Q"),
         A_H=ot.numeric("A_H"),
         L1=ot.numeric("L1"),
-        gamma_A=ot.numeric("gamma_A", 1.0),
-        gamma_B=ot.numeric("gamma_B", 1.0),
+        gamma_A=ot.raw("gamma_A", "auto") if isinstance(ot.raw("gamma_A", "auto"), str) else ot.numeric("gamma_A"),
+        gamma_B=ot.raw("gamma_B", "auto") if isinstance(ot.raw("gamma_B", "auto"), str) else ot.numeric("gamma_B"),
         robust=robust,
         noise_free=noise_free,
         integrator=ot.string("integrator", "rk4", ("rk4", "euler")),
@@ -339,11 +356,12 @@ def parse(data: dict, source: str = "<config>") -> Config:
     if observer.coupling and model.full_state:
         raise ConfigError("observer.coupling applies only when p < n (Section III)")
 
-    prefilter = PrefilterSpec()
+    prefilter = PrefilterSpec("auto")
     ft = top.table("prefilter")
     if ft is not None:
-        method = ft.string("method", "none")
+        method = ft.string("method", "auto")
         applies = {
+            "auto": {"inputs", "trim"},
             "none": set(),
             "butterworth": {"cutoff_hz", "order", "inputs", "trim"},
             "causal-butterworth": {"cutoff_hz", "order", "inputs"},
@@ -361,13 +379,28 @@ def parse(data: dict, source: str = "<config>") -> Config:
             inputs=ft.boolean("inputs", True),
             trim=ft.number("trim", nonneg=True),
         )
-    if observer.input_hold == "zoh" and prefilter.method != "none" and prefilter.inputs:
+    if observer.input_hold == "zoh" and prefilter.method not in ("none", "auto") and prefilter.inputs:
         raise ConfigError(
             'observer.input_hold = "zoh" holds the raw input between samples, but prefilter.inputs = true makes it '
             'continuous: use input_hold = "linear", or prefilter.inputs = false'
         )
-    if noise_free and prefilter.method != "none":
+    if noise_free and prefilter.method not in ("none", "auto"):
         raise ConfigError("observer.noise_free = true uses the measurement as x^_f (Sec. II-G); set prefilter.method = \"none\"")
+    if noise_free:
+        prefilter = PrefilterSpec("none")
+
+    passes = PassesSpec()
+    pst = top.table("passes")
+    if pst is not None:
+        passes = PassesSpec(count=pst.integer("count", default=2, minimum=1), tolerance=pst.number("tolerance", 1e-3, positive=True))
+    method_options = {}
+    for key in ("ls", "rls", "ukf"):
+        tb = top.table(key)
+        if tb is not None:
+            for k, v in tb.data.items():
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                    raise ConfigError(f"{key}.{k} must be a finite number, got {v!r}")
+            method_options[key] = dict(tb.data)
 
     averaging = AveragingSpec()
     at = top.table("averaging")
@@ -455,5 +488,7 @@ def parse(data: dict, source: str = "<config>") -> Config:
         truth_A=truth_A,
         truth_B=truth_B,
         simulation=simulation,
+        passes=passes,
+        method_options=method_options,
         source=source,
     )

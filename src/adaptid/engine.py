@@ -700,11 +700,13 @@ class Observer:
         return xs, self.spec.theta0 + ths, errs, act, clip
 
     # -- whole record ----------------------------------------------------------
-    def run(self, t, y, u, y_f=None, truth: Truth | None = None) -> ObserverResult:
+    def run(self, t, y, u, y_f=None, truth: Truth | None = None, theta_start=None, x_start=None) -> ObserverResult:
         """Reset, then feed a whole record sample by sample (the same step).
 
         t (N,), y (N, p), u (N, m), optional y_f (N, p). With ``truth`` the
-        Lyapunov function V(t) is evaluated.
+        Lyapunov function V(t) is evaluated. ``theta_start`` (deviation from the
+        initial values, q) and ``x_start`` (n) replace the reset values, for a
+        run that continues from an earlier one (another pass over the record).
         """
         mdl = self.spec.model
         t = np.asarray(t, dtype=float)
@@ -720,6 +722,14 @@ class Observer:
             k = int(np.argmax(~(np.diff(t) > 0)))
             raise DataError(f"sample times must increase: sample {k + 2} (t = {t[k + 1]!r}) follows t = {t[k]!r}")
         self.reset()
+        if theta_start is not None or x_start is not None:
+            st = self._core.get_state()
+            n, q = mdl.n, mdl.q
+            if x_start is not None:
+                st[2 : 2 + n] = x_start
+            if theta_start is not None:
+                st[2 + n : 2 + n + q] = theta_start
+            self._core.set_state(st)
         if y_f is None:
             if self._prefilter is not None:
                 y_f = np.empty_like(y)

@@ -12,12 +12,13 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from . import auto
 from . import prefilter as pf
-from .config import Config
+from .config import AveragingSpec, Config
 from .data import Recording
 from .design import Condition, Design, design
 from .batch import Run, run_many
@@ -33,8 +34,8 @@ class FitResult:
     config: Config
     recording: Recording
     prefiltered: pf.Prefiltered  # what the observer ran on (trimmed, filtered)
-    design: Design
-    spec: EngineSpec
+    design: Design | None  # None for the baselines
+    spec: EngineSpec | None
     result: ObserverResult
     gram: np.ndarray  # (p+m, p+m) Gram matrix of the regressor [s; u]
     average_from: float  # start time of the averaging window
@@ -43,6 +44,9 @@ class FitResult:
     A_hat_avg: np.ndarray  # (n, n) time-averaged over the trailing window
     B_hat_avg: np.ndarray  # (n, m)
     stopped: dict | None = None  # why the run ended early: reason, t, sample, message
+    method: str = "adaptive"  # or a baseline: "ls", "rls", "ukf"
+    picked: dict = field(default_factory=dict)  # the choices made from the data (auto.py)
+    passes: tuple = ()  # per pass: {"pass", "change", and "error" when the truth is known}
 
     @property
     def complete(self) -> bool:
@@ -82,8 +86,17 @@ class FitResult:
 
 
 def make_design(config: Config) -> Design:
-    """The design of the configured observer (no data needed); errors name the file."""
+    """The design of the configured observer (no data needed); errors name the file.
+
+    Choices left to the data (A_H or L1, Q) must have been made (auto.resolve).
+    """
     ob = config.observer
+    missing = [k for k in (("A_H" if config.model.full_state else "L1"), "Q") if getattr(ob, k) is None]
+    if missing:
+        raise ConfigError(
+            f"{config.source}: observer.{missing[0]} is chosen from the data when a fit runs; give it in the "
+            "configuration to see the design without data"
+        )
     try:
         return _design(config, ob)
     except DesignError as e:
@@ -155,7 +168,13 @@ def make_spec(config: Config, d: Design, gram: np.ndarray | None = None, scale: 
     1e12 times it and the model's entries counts as divergence.
     """
     ob = config.observer
-    K = gain_matrix(config.model, ob.gamma_A, ob.gamma_B, ob.regressor_gain, gram)
+    if isinstance(ob.gamma_A, str) or isinstance(ob.gamma_B, str) or isinstance(ob.projection, str):
+        raise ConfigError(
+            f"{config.source}: the adaptation gains (or the projection set) are chosen from the data when a fit "
+            "runs; give observer.gamma_A, gamma_B (and [observer.projection]) to run without a record"
+        )
+    rg = "none" if ob.regressor_gain is None else ob.regressor_gain
+    K = gain_matrix(config.model, ob.gamma_A, ob.gamma_B, rg, gram)
     return EngineSpec.from_design(
         d,
         K,
@@ -173,6 +192,8 @@ def make_observer(config: Config, gram: np.ndarray | None = None, backend: str =
     """A streaming observer; the prefilter must be causal ("none" or "causal-butterworth")."""
     spec = make_spec(config, make_design(config), gram)
     pre = config.prefilter
+    if pre.method == "auto":
+        pre = pf.PrefilterSpec("none")  # a stream cannot look at the record first
     if not pre.causal:
         raise ConfigError(f"prefilter.method = {pre.method!r} needs the whole record; a stream needs \"none\" or \"causal-butterworth\"")
     filt = pf.StreamPrefilter(pre, config.model.p, config.model.m) if pre.method != "none" else None
@@ -183,7 +204,7 @@ def make_observer(config: Config, gram: np.ndarray | None = None, backend: str =
 class _Plan:
     """Everything before the observer runs: prefiltered record, design, gain."""
 
-    config: Config
+    config: Config  # with every automatic choice made
     recording: Recording
     prefiltered: pf.Prefiltered
     design: Design
@@ -191,14 +212,20 @@ class _Plan:
     gram: np.ndarray
     sampling: Condition
     truth: Truth | None
+    picked: dict
 
 
-def _plan(config: Config, rec: Recording, x_true: np.ndarray | None = None) -> _Plan:
+def _check_sizes(config: Config, rec: Recording) -> None:
     mdl = config.model
     if rec.u.shape[1] != mdl.m or rec.y.shape[1] != mdl.p:
         raise ConfigError(
             f"the recording has {rec.u.shape[1]} inputs and {rec.y.shape[1]} outputs; the model needs m = {mdl.m}, p = {mdl.p}"
         )
+
+
+def _plan(config: Config, rec: Recording, x_true: np.ndarray | None = None) -> _Plan:
+    _check_sizes(config, rec)
+    config, picked = auto.resolve(config, rec)
     d = make_design(config)
     pre = pf.prepare(config.prefilter, rec.t, rec.y, rec.u)
     sec = config.averaging.seconds
@@ -211,7 +238,8 @@ def _plan(config: Config, rec: Recording, x_true: np.ndarray | None = None) -> _
     truth = None
     if config.has_truth:
         truth = Truth(config.truth_A, config.truth_B, None if x_true is None else np.asarray(x_true)[pre.keep])
-    return _Plan(config, rec, pre, replace(d, conditions=d.conditions + (sampling,)), spec, gram, sampling, truth)
+    d = replace(d, conditions=d.conditions + (sampling,))
+    return _Plan(config, rec, pre, d, spec, gram, sampling, truth, picked)
 
 
 def _stopped(plan: _Plan, e: RunStopped) -> RunStopped:
@@ -225,13 +253,13 @@ def _stopped(plan: _Plan, e: RunStopped) -> RunStopped:
     return type(e)(message, e.index, e.t, partial=partial, what=e.what)
 
 
-def _finish(plan: _Plan, res: ObserverResult, stopped: dict | None = None) -> FitResult:
+def _finish(plan: _Plan, res: ObserverResult, stopped: dict | None = None, averaging=None) -> FitResult:
     mdl = plan.config.model
     pre = plan.prefiltered
     if plan.truth is not None and res.V is None:
         tr = plan.truth if plan.truth.x is None else replace(plan.truth, x=plan.truth.x[: res.samples])
         res = replace(res, V=lyapunov(plan.spec, res.t, res.x_hat, res.theta - plan.spec.theta0, res.error, tr))
-    mask = plan.config.averaging.mask(res.t)
+    mask = (averaging or plan.config.averaging).mask(res.t)
     th_avg = _time_average(res.t[mask], res.theta[mask])
     A_avg, B_avg = mdl.matrices_of(th_avg)
     A_fin, B_fin = mdl.matrices_of(res.theta[-1])
@@ -249,22 +277,104 @@ def _finish(plan: _Plan, res: ObserverResult, stopped: dict | None = None) -> Fi
         A_hat_avg=A_avg,
         B_hat_avg=B_avg,
         stopped=stopped,
+        picked=plan.picked,
     )
 
 
-def fit(config: Config, rec: Recording, x_true: np.ndarray | None = None, backend: str = "c") -> FitResult:
-    """Run the configured observer over a recording.
-
-    ``x_true`` (N, n), when known (simulation), lets V(t) of Eq. (23) be
-    evaluated for p < n. ``backend``: "c" (compiled core) or "numpy".
-    """
-    plan = _plan(config, rec, x_true)
+def _one_pass(plan: _Plan, backend: str, start: FitResult | None = None) -> FitResult:
+    """One pass over the record; a later pass starts from the estimates the last one ended
+    with (x^ from the first filtered measurements) and averages over the whole pass."""
     pre = plan.prefiltered
+    obs = Observer(plan.spec, backend=backend)
+    theta0 = x0 = None
+    if start is not None:
+        theta0 = plan.config.model.theta_of(start.A_hat, start.B_hat) - plan.spec.theta0
+        x0 = np.concatenate([pre.y_f[0], np.zeros(plan.config.model.n - plan.config.model.p)])
     try:
-        res = Observer(plan.spec, backend=backend).run(pre.t, pre.y, pre.u, y_f=pre.y_f)
+        res = obs.run(pre.t, pre.y, pre.u, y_f=pre.y_f, theta_start=theta0, x_start=x0)
     except RunStopped as e:
         raise _stopped(plan, e) from None
-    return _finish(plan, res)
+    return _finish(plan, res, averaging=None if start is None else AveragingSpec(fraction=1.0))
+
+
+def fit(
+    config: Config,
+    rec: Recording,
+    x_true: np.ndarray | None = None,
+    backend: str = "c",
+    method: str = "adaptive",
+) -> FitResult:
+    """Run the configured observer (or a baseline method) over a recording.
+
+    Up to ``config.passes.count`` passes: each later pass starts from the
+    estimates of the one before, and the fit stops when the averaged estimates
+    change by less than ``config.passes.tolerance``. ``x_true`` (N, n), when
+    known (simulation), lets V(t) of Eq. (23) be evaluated for p < n.
+    ``backend``: "c" (compiled core) or "numpy". ``method``: "adaptive" (the
+    observer) or a baseline, "ls", "rls" or "ukf" (baselines.py).
+    """
+    if method != "adaptive":
+        return _fit_baseline(config, rec, method)
+    plan = _plan(config, rec, x_true)
+    fr = _one_pass(plan, backend)
+    report = [_pass_entry(1, None, fr)]
+    for k in range(2, config.passes.count + 1):
+        prev = fr
+        fr = _one_pass(plan, backend, start=prev)
+        change = _relative_change(prev, fr)
+        report.append(_pass_entry(k, change, fr))
+        if change < config.passes.tolerance:
+            break
+    return replace(fr, passes=tuple(report))
+
+
+def _relative_change(a: FitResult, b: FitResult) -> float:
+    mdl = a.config.model
+    ta = mdl.theta_of(a.A_hat_avg, a.B_hat_avg)
+    tb = mdl.theta_of(b.A_hat_avg, b.B_hat_avg)
+    return float(np.abs(tb - ta).max() / max(np.abs(tb).max(), 1e-300))
+
+
+def _pass_entry(k: int, change: float | None, fr: FitResult) -> dict:
+    e = {"pass": k, "change": change}
+    err = fr.errors()
+    if err is not None:
+        e["error"] = err["average"]
+    return e
+
+
+def _fit_baseline(config: Config, rec: Recording, method: str) -> FitResult:
+    """A baseline (baselines.py) in the same result type; it filters the raw data itself."""
+    from . import baselines
+
+    if method not in baselines.METHODS:
+        raise ConfigError(f"--method must be one of {', '.join(baselines.METHODS)}; got {method!r}")
+    _check_sizes(config, rec)
+    opts = config.method_options.get(method, {})
+    cls = {"ls": baselines.LSOptions, "rls": baselines.RLSOptions, "ukf": baselines.UKFOptions}[method]
+    options = cls(**{k: (int(v) if k in ("window", "order") else float(v)) for k, v in opts.items()})
+    res = baselines.run_baseline(method, config.model, rec.t, rec.y, rec.u, options)
+    pre = pf.Prefiltered(rec.t, rec.y, rec.y.copy(), rec.u, np.ones(len(rec.t), dtype=bool))
+    mdl = config.model
+    mask = config.averaging.mask(res.t)
+    A_avg, B_avg = mdl.matrices_of(_time_average(res.t[mask], res.theta[mask]))
+    A_fin, B_fin = mdl.matrices_of(res.theta[-1])
+    return FitResult(
+        config=config,
+        recording=rec,
+        prefiltered=pre,
+        design=None,
+        spec=None,
+        result=res,
+        gram=gram_matrix(rec.t, np.hstack([rec.y, rec.u])),
+        average_from=float(res.t[mask][0]),
+        A_hat=A_fin,
+        B_hat=B_fin,
+        A_hat_avg=A_avg,
+        B_hat_avg=B_avg,
+        method=method,
+        picked={"method": method, "options": dict(vars(options))},
+    )
 
 
 def fit_many(
@@ -275,17 +385,45 @@ def fit_many(
     workers: int | None = None,
     backend: str = "c",
 ) -> list[FitResult]:
-    """:func:`fit` for many recordings (seeds, manoeuvres); the observer runs
-    spread over all cores (batch.run_many). Result i belongs to recordings[i]."""
+    """:func:`fit` for many recordings (seeds, manoeuvres), the passes included; the
+    observer runs spread over all cores (batch.run_many). Result i belongs to recordings[i]."""
     plans = [_plan(config, r, None if x_true is None else x_true[i]) for i, r in enumerate(recordings)]
-    if not (isinstance(config.observer.regressor_gain, str) and config.observer.regressor_gain == "whiten"):
+    whiten = isinstance(plans[0].config.observer.regressor_gain, str) and plans[0].config.observer.regressor_gain == "whiten"
+    auto_chosen = any(p.picked for p in plans)
+    if not whiten and not auto_chosen:
         plans = [replace(p, spec=plans[0].spec) for p in plans]  # one configuration: one set-up core, copied per run
-    runs = [Run(p.prefiltered.t, p.prefiltered.y, p.prefiltered.u, p.prefiltered.y_f) for p in plans]
-    try:
-        results = run_many([p.spec for p in plans], runs, workers=workers, backend=backend)
-    except RunStopped as e:
-        raise type(e)(f"{e}", e.index, e.t, what=e.what) from None
-    return [_finish(p, r) for p, r in zip(plans, results)]
+    def batch(todo: list[int], starts: dict[int, FitResult]) -> dict[int, FitResult]:
+        runs = []
+        for i in todo:
+            p, st = plans[i], starts.get(i)
+            th0 = x0 = None
+            if st is not None:
+                th0 = p.config.model.theta_of(st.A_hat, st.B_hat) - p.spec.theta0
+                x0 = np.concatenate([p.prefiltered.y_f[0], np.zeros(p.config.model.n - p.config.model.p)])
+            runs.append(Run(p.prefiltered.t, p.prefiltered.y, p.prefiltered.u, p.prefiltered.y_f, th0, x0))
+        try:
+            results = run_many([plans[i].spec for i in todo], runs, workers=workers, backend=backend)
+        except RunStopped as e:
+            raise type(e)(f"{e}", e.index, e.t, what=e.what) from None
+        avg = None if not starts else AveragingSpec(fraction=1.0)
+        return {i: _finish(plans[i], r, averaging=avg) for i, r in zip(todo, results)}
+
+    fits = batch(list(range(len(plans))), {})
+    reports = {i: [_pass_entry(1, None, f)] for i, f in fits.items()}
+    todo = list(fits)
+    for k in range(2, config.passes.count + 1):
+        if not todo:
+            break
+        new = batch(todo, {i: fits[i] for i in todo})
+        still = []
+        for i, f in new.items():
+            change = _relative_change(fits[i], f)
+            reports[i].append(_pass_entry(k, change, f))
+            fits[i] = f
+            if change >= config.passes.tolerance:
+                still.append(i)
+        todo = still
+    return [replace(fits[i], passes=tuple(reports[i])) for i in range(len(plans))]
 
 
 def _time_average(t: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -121,9 +121,15 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
         "B_hat_avg": fr.B_hat_avg,
         "average_from": fr.average_from,
         "parameters": {n: {"final": f, "average": a} for n, f, a in zip(names, th_fin, th_avg)},
-        "design": design_dict(fr.design),
-        "regressor": {"gram_condition": fr.regressor_condition, "signal": fr.spec.adaptation},
-        "observer": {
+        "method": fr.method,
+        "picked": fr.picked,
+        "passes": list(fr.passes),
+        "regressor": {"gram_condition": fr.regressor_condition},
+    }
+    if fr.spec is not None:
+        out["design"] = design_dict(fr.design)
+        out["regressor"]["signal"] = fr.spec.adaptation
+        out["observer"] = {
             "integrator": fr.spec.integrator,
             "u2": fr.spec.u2,
             "projection": None if not fr.spec.projection else {"theta_max": fr.spec.theta_max, "epsilon": fr.spec.epsilon},
@@ -137,8 +143,7 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
                     float(fr.recording.t[-1] - fr.prefiltered.t[-1]),
                 ],
             },
-        },
-    }
+        }
     err = fr.errors()
     if err is not None:
         out["truth"] = {"A": fr.config.truth_A, "B": fr.config.truth_B, "max_abs_error": err}

@@ -3,6 +3,7 @@
 The paper assumes a recorded estimate x^_f = x - d with d bounded and says no
 more. adaptid offers four ways to make it from the measurements:
 
+* ``auto`` (the default): chosen from the data by the fit (auto.py);
 * ``none``: x^_f is the measurement itself;
 * ``butterworth``: zero-phase (forward-backward) Butterworth low-pass of a
   given order and cutoff, for recorded data (NOTES §3);
@@ -38,7 +39,7 @@ import numpy as np
 
 from .errors import ConfigError, DataError
 
-METHODS = ("none", "butterworth", "savgol", "causal-butterworth")
+METHODS = ("auto", "none", "butterworth", "savgol", "causal-butterworth")
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,11 @@ class PrefilterSpec:
         """True when the filter can run sample by sample (stream)."""
         return self.method in ("none", "causal-butterworth")
 
+    @property
+    def resolved(self) -> bool:
+        """False for "auto", which auto.resolve turns into a concrete filter from the data."""
+        return self.method != "auto"
+
     def edge_seconds(self, dt: float) -> float:
         """Seconds cut from each end of a record (zero-phase filters only)."""
         if self.causal:
@@ -110,6 +116,8 @@ def prepare(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray, u: np.ndarray) ->
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     u = np.asarray(u, dtype=float)
+    if not spec.resolved:
+        raise ConfigError('prefilter.method = "auto" is chosen from the data by the fit (auto.resolve)')
     if spec.method == "none":
         return Prefiltered(t, y, y.copy(), u, np.ones(len(t), dtype=bool))
     p = y.shape[1]
