@@ -70,7 +70,8 @@ typedef struct {
     /* state */
     real *x, *T; /* n; n x r */
     real *sig;   /* 2r: [y^_f; u; s; u] of the last sample */
-    real *tprev, *started;
+    double *tprev;
+    real *started;
     /* scratch */
     real *kx, *kT;        /* 4 n; 4 p r: RK4 stages */
     real *xt, *Tt;        /* n; n x r */
@@ -146,7 +147,7 @@ static size_t layout(int n, int m, int p, int q, size_t kb, unsigned char *base,
     TAKE(real, x, N);
     TAKE(real, T, N * r);
     TAKE(real, sig, 2 * r);
-    TAKE(real, tprev, 1);
+    TAKE(double, tprev, 1);
     TAKE(real, started, 1);
     TAKE(real, kx, 4 * N);
     TAKE(real, kT, 4 * Pn * r);
@@ -226,6 +227,46 @@ static int certifies_hurwitz(const real *A, const real *Pt, const real *Q, int n
     return resid <= tol * ((real)n * scale * normA + normQ);
 }
 
+static int finite_array(const real *v, size_t count) {
+    size_t i;
+    for (i = 0; i < count; ++i)
+        if (!isfinite(v[i])) return 0;
+    return 1;
+}
+
+/* K symmetric positive definite: positive diagonal, or a Cholesky of each block / of the whole */
+static int gain_positive_definite(const adaptid_config *c, const ws_t *w) {
+    int k;
+    if (c->gain_kind == ADAPTID_GAIN_DIAGONAL) {
+        for (k = 0; k < c->q; ++k)
+            if (!(c->K[k] > 0)) return 0;
+        return 1;
+    }
+    if (c->gain_kind == ADAPTID_GAIN_DENSE) {
+        if ((size_t)c->q * (size_t)c->q > (size_t)c->n * (size_t)c->n) {
+            /* no scratch of q x q: check the diagonal only (the caller's design makes K) */
+            for (k = 0; k < c->q; ++k)
+                if (!(c->K[k * c->q + k] > 0)) return 0;
+            return 1;
+        }
+        memcpy(w->chk, c->K, (size_t)c->q * c->q * sizeof(real));
+        return cholesky_pd(w->chk, c->q);
+    }
+    {
+        int off = 0, a = 0;
+        while (a < c->q) {
+            int b = a, qi, i;
+            while (b < c->q && c->row[b] == c->row[a]) ++b;
+            qi = b - a;
+            for (i = 0; i < qi; ++i)
+                if (!(c->K[off + i * qi + i] > 0)) return 0;
+            off += qi * qi;
+            a = b;
+        }
+        return 1;
+    }
+}
+
 int adaptid_init(adaptid_observer *obs, const adaptid_config *cfg, void *work, size_t work_size) {
     ws_t w;
     size_t need, kb;
@@ -240,13 +281,12 @@ int adaptid_init(adaptid_observer *obs, const adaptid_config *cfg, void *work, s
     kb = block_length(cfg);
     need = layout(n, m, p, q, kb, NULL, NULL);
     if (work_size < need) return ADAPTID_ERR_WORKSPACE;
-    {
-        size_t kl = given_gain_length(cfg), s;
-        for (s = 0; s < kl; ++s)
-            if (!isfinite(cfg->K[s])) return ADAPTID_ERR_ARGUMENT;
-        for (s = 0; s < (size_t)n * (size_t)n; ++s)
-            if (!isfinite(cfg->A_H[s])) return ADAPTID_ERR_ARGUMENT;
-    }
+    if (!finite_array(cfg->K, given_gain_length(cfg)) || !finite_array(cfg->A_H, (size_t)n * n) ||
+        !finite_array(cfg->L, (size_t)n * p) || !finite_array(cfg->B_bar, (size_t)n * m) ||
+        !finite_array(cfg->P, (size_t)p * p) || !finite_array(cfg->G_u2, (size_t)n * p) ||
+        !finite_array(cfg->x0_hat, (size_t)n) || !isfinite(cfg->kappa) || cfg->kappa < 0 ||
+        (cfg->projection && (!isfinite(cfg->theta_max) || !isfinite(cfg->epsilon))))
+        return ADAPTID_ERR_ARGUMENT;
     memset(work, 0, need);
     layout(n, m, p, q, kb, (unsigned char *)work, &w);
     memcpy(work, &w, sizeof(ws_t));
@@ -284,6 +324,7 @@ int adaptid_init(adaptid_observer *obs, const adaptid_config *cfg, void *work, s
         memcpy(w.Kb, cfg->K, (size_t)q * q * sizeof(real));
     }
     if (cfg->P_tilde && !certifies_hurwitz(cfg->A_H, cfg->P_tilde, cfg->Q, n, w.chk)) return ADAPTID_ERR_NOT_HURWITZ;
+    if (!gain_positive_definite(cfg, &w)) return ADAPTID_ERR_ARGUMENT;
     obs->normL2 = 0; /* ||rows >= p of -L||^2: the constant part of ||A^_0 - L||_F^2 */
     for (i = p; i < n; ++i)
         for (j = 0; j < p; ++j) obs->normL2 += w.T0[i * r + j] * w.T0[i * r + j];
@@ -299,7 +340,7 @@ int adaptid_init(adaptid_observer *obs, const adaptid_config *cfg, void *work, s
     obs->kappa = cfg->kappa;
     obs->theta_max2 = cfg->theta_max * cfg->theta_max;
     obs->epsilon = cfg->epsilon;
-    obs->limit = cfg->limit > 0 ? cfg->limit : REAL_MAX;
+    obs->limit = (cfg->limit > 0 && cfg->limit < REAL_MAX) ? cfg->limit : REAL_MAX;
     obs->gain_len = kb;
     obs->kernel = kernel_for(n, p, m);
     obs->work = (unsigned char *)work;
@@ -471,7 +512,7 @@ KERNEL_INLINE int all_finite(const real *v, const int count) {
 /* every |v_i| <= limit (false for NaN and infinities) */
 KERNEL_INLINE int all_within(const real *v, const int count, const real limit) {
     int i, ok = 1;
-    for (i = 0; i < count; ++i) ok &= FABS(v[i]) <= limit;
+    for (i = 0; i < count; ++i) ok &= (isfinite(v[i]) != 0) & (FABS(v[i]) <= limit);
     return ok;
 }
 
@@ -491,16 +532,16 @@ KERNEL_INLINE void pack_sample(const int measured, const int p, const int m, rea
 }
 
 /* One sample: everything adaptid_step does, for sizes that may be compile-time constants. */
-KERNEL_INLINE int step_body(adaptid_observer *obs, ws_t *w, const int n, const int p, const int m, real t,
+KERNEL_INLINE int step_body(adaptid_observer *obs, ws_t *w, const int n, const int p, const int m, double t,
                             const real *y, const real *y_f, const real *u, unsigned *flags) {
     const int r = p + m, pr = p * r;
     unsigned fl = 0;
     if (!isfinite(t) || !all_finite(y, p) || !all_finite(y_f, p) || !all_finite(u, m)) return ADAPTID_ERR_NONFINITE_INPUT;
     if (w->started[0] != 0) {
-        const real h = t - w->tprev[0];
+        const real h = (real)(t - w->tprev[0]);
         real *b = w->pack + 2 * r;
         int act;
-        if (!(h > 0)) return ADAPTID_ERR_TIME;
+        if (!(t > w->tprev[0]) || !(h > 0)) return ADAPTID_ERR_TIME;
         pack_sample(obs->measured, p, m, b, y, y_f, u);
         memcpy(w->xsave, w->x, (size_t)n * sizeof(real));
         memcpy(w->Tsave, w->T, (size_t)pr * sizeof(real));
@@ -525,7 +566,7 @@ KERNEL_INLINE int step_body(adaptid_observer *obs, ws_t *w, const int n, const i
 
 /* N samples, writing the outputs of adaptid_run. */
 KERNEL_INLINE int run_body(adaptid_observer *obs, ws_t *w, const int n, const int p, const int m, size_t N,
-                           const real *t, const real *y, const real *y_f, const real *u, real *x_hat, real *theta,
+                           const double *t, const real *y, const real *y_f, const real *u, real *x_hat, real *theta,
                            real *error, unsigned char *flags, size_t *done) {
     const int r = p + m, q = obs->q;
     size_t k;
@@ -556,16 +597,16 @@ KERNEL_INLINE int run_body(adaptid_observer *obs, ws_t *w, const int n, const in
 
 /* Kernels: the same step with the sizes of common small systems fixed at compile time, so that
  * the compiler unrolls the short loops; any other size runs the generic kernel. Same arithmetic. */
-typedef int (*step_fn)(adaptid_observer *, ws_t *, real, const real *, const real *, const real *, unsigned *);
-typedef int (*run_fn)(adaptid_observer *, ws_t *, size_t, const real *, const real *, const real *, const real *,
+typedef int (*step_fn)(adaptid_observer *, ws_t *, double, const real *, const real *, const real *, unsigned *);
+typedef int (*run_fn)(adaptid_observer *, ws_t *, size_t, const double *, const real *, const real *, const real *,
                       real *, real *, real *, unsigned char *, size_t *);
 
 #define DEFINE_KERNEL(NAME, N_, P_, M_)                                                                        \
-    static int step_##NAME(adaptid_observer *o, ws_t *w, real t, const real *y, const real *yf, const real *u,  \
+    static int step_##NAME(adaptid_observer *o, ws_t *w, double t, const real *y, const real *yf, const real *u,\
                            unsigned *fl) {                                                                     \
         return step_body(o, w, N_, P_, M_, t, y, yf, u, fl);                                                   \
     }                                                                                                          \
-    static int run_##NAME(adaptid_observer *o, ws_t *w, size_t N, const real *t, const real *y, const real *yf, \
+    static int run_##NAME(adaptid_observer *o, ws_t *w, size_t N, const double *t, const real *y, const real *yf,\
                           const real *u, real *x, real *th, real *e, unsigned char *f, size_t *d) {            \
         return run_body(o, w, N_, P_, M_, N, t, y, yf, u, x, th, e, f, d);                                     \
     }
@@ -599,7 +640,7 @@ static int kernel_for(int n, int p, int m) {
     return 0;
 }
 
-int adaptid_step(adaptid_observer *obs, adaptid_real t, const adaptid_real *y, const adaptid_real *y_f,
+int adaptid_step(adaptid_observer *obs, double t, const adaptid_real *y, const adaptid_real *y_f,
                  const adaptid_real *u, unsigned *flags) {
     unsigned fl = 0;
     int rc;
@@ -618,7 +659,7 @@ static void read_theta(const adaptid_observer *o, const ws_t *w, real *theta) {
     }
 }
 
-int adaptid_run(adaptid_observer *obs, size_t N, const adaptid_real *t, const adaptid_real *y, const adaptid_real *y_f,
+int adaptid_run(adaptid_observer *obs, size_t N, const double *t, const adaptid_real *y, const adaptid_real *y_f,
                 const adaptid_real *u, adaptid_real *x_hat, adaptid_real *theta, adaptid_real *error,
                 unsigned char *flags, size_t *done) {
     size_t d = 0;
@@ -637,21 +678,30 @@ size_t adaptid_state_size(const adaptid_observer *obs) {
     return (size_t)(2 + obs->n + obs->q + 2 * obs->p + obs->m);
 }
 
-void adaptid_get_state(const adaptid_observer *obs, adaptid_real *s) {
+void adaptid_get_state(const adaptid_observer *obs, double *s) {
     const ws_t *w = W(obs);
     const int n = obs->n, q = obs->q, p = obs->p, m = obs->m, r = p + m;
+    int i, k;
+    real *th = w->dq; /* scratch of q reals */
     s[0] = w->started[0];
     s[1] = w->tprev[0];
-    memcpy(s + 2, w->x, (size_t)n * sizeof(real));
-    read_theta(obs, w, s + 2 + n);
-    memcpy(s + 2 + n + q, w->sig, (size_t)p * sizeof(real));         /* y^_f */
-    memcpy(s + 2 + n + q + p, w->sig + r, (size_t)p * sizeof(real));  /* s */
-    memcpy(s + 2 + n + q + 2 * p, w->sig + p, (size_t)m * sizeof(real)); /* u */
+    for (i = 0; i < n; ++i) s[2 + i] = w->x[i];
+    for (k = 0; k < q; ++k) {
+        const int at = w->row[k] * r + w->reg[k];
+        th[k] = w->T[at] - w->T0[at];
+        s[2 + n + k] = th[k];
+    }
+    for (i = 0; i < p; ++i) {
+        s[2 + n + q + i] = w->sig[i];         /* y^_f */
+        s[2 + n + q + p + i] = w->sig[r + i]; /* s */
+    }
+    for (i = 0; i < m; ++i) s[2 + n + q + 2 * p + i] = w->sig[p + i]; /* u */
 }
 
-int adaptid_set_state(adaptid_observer *obs, const adaptid_real *s) {
+int adaptid_set_state(adaptid_observer *obs, const double *s) {
     ws_t *w;
-    int n, q, p, m, r, k;
+    int n, q, p, m, r, k, i;
+    size_t j;
     if (!obs || !obs->work || !s) return ADAPTID_ERR_ARGUMENT;
     w = W(obs);
     n = obs->n;
@@ -659,19 +709,24 @@ int adaptid_set_state(adaptid_observer *obs, const adaptid_real *s) {
     p = obs->p;
     m = obs->m;
     r = p + m;
-    if (!all_finite(s, (int)adaptid_state_size(obs))) return ADAPTID_ERR_NONFINITE_INPUT;
+    for (j = 0; j < adaptid_state_size(obs); ++j)
+        if (!isfinite(s[j]) || fabs(s[j]) > (double)REAL_MAX) return ADAPTID_ERR_NONFINITE_INPUT;
     w->started[0] = s[0] != 0 ? 1 : 0;
     w->tprev[0] = s[1];
-    memcpy(w->x, s + 2, (size_t)n * sizeof(real));
+    for (i = 0; i < n; ++i) w->x[i] = (real)s[2 + i];
     memcpy(w->T, w->T0, (size_t)n * r * sizeof(real));
     for (k = 0; k < q; ++k) {
         const int at = w->row[k] * r + w->reg[k];
-        w->T[at] = w->T0[at] + s[2 + n + k];
+        w->T[at] = w->T0[at] + (real)s[2 + n + k];
     }
-    memcpy(w->sig, s + 2 + n + q, (size_t)p * sizeof(real));
-    memcpy(w->sig + r, s + 2 + n + q + p, (size_t)p * sizeof(real));
-    memcpy(w->sig + p, s + 2 + n + q + 2 * p, (size_t)m * sizeof(real));
-    memcpy(w->sig + r + p, s + 2 + n + q + 2 * p, (size_t)m * sizeof(real));
+    for (i = 0; i < p; ++i) {
+        w->sig[i] = (real)s[2 + n + q + i];
+        w->sig[r + i] = (real)s[2 + n + q + p + i];
+    }
+    for (i = 0; i < m; ++i) {
+        w->sig[p + i] = (real)s[2 + n + q + 2 * p + i];
+        w->sig[r + p + i] = (real)s[2 + n + q + 2 * p + i];
+    }
     return ADAPTID_OK;
 }
 

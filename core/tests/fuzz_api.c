@@ -66,11 +66,11 @@ int main(int argc, char **argv) {
         c.epsilon = rnd(0, 3) ? (real)unif() : value();
         c.limit = rnd(0, 1) ? 0 : (real)(1e6 * unif());
         for (i = 0; i < n * n; ++i) AH[i] = rnd(0, 9) ? (real)((i % (n + 1) == 0 ? -5 : 0) + 0.3 * unif()) : value();
-        for (i = 0; i < n * p; ++i) L[i] = value(), G[i] = value();
-        for (i = 0; i < n * m; ++i) Bb[i] = value();
+        for (i = 0; i < n * p; ++i) L[i] = rnd(0, 40) ? (real)(2 * unif() - 1) : value(), G[i] = rnd(0, 40) ? (real)unif() : value();
+        for (i = 0; i < n * m; ++i) Bb[i] = rnd(0, 40) ? (real)(2 * unif() - 1) : value();
         for (i = 0; i < p * p; ++i) P[i] = (i % (p + 1) == 0) ? 1 : 0;
-        for (i = 0; i < 81 * 81; ++i) K[i] = rnd(0, 9) ? (real)unif() : value();
-        for (i = 0; i < n; ++i) x0[i] = value();
+        for (i = 0; i < 81 * 81; ++i) K[i] = rnd(0, 200) ? (real)unif() : value();
+        for (i = 0; i < n; ++i) x0[i] = rnd(0, 20) ? (real)unif() : value();
         for (i = 0; i < n * n; ++i) Pt[i] = (i % (n + 1) == 0) ? (real)0.1 : 0, Q[i] = (i % (n + 1) == 0) ? 1 : 0;
         /* unknowns: the first q entries of the p x r block (sometimes disordered or out of range) */
         for (k = 0; k < q; ++k) {
@@ -101,7 +101,8 @@ int main(int argc, char **argv) {
                 return 1;
             }
             if (rc == ADAPTID_OK) {
-                real t = 0, y[6], yf[6], u[3], state[256], th[81], ts[32], ys[32 * 6], us[32 * 3], xs[32 * 6], ths[32 * 81], es[32 * 6];
+                double t = 0, state[256], ts[32];
+                real y[6], yf[6], u[3], th[81], ys[32 * 6], us[32 * 3], xs[32 * 6], ths[32 * 81], es[32 * 6];
                 unsigned char fl[32];
                 unsigned flags;
                 size_t done;
@@ -110,7 +111,7 @@ int main(int argc, char **argv) {
                 for (s = 0; s < 40; ++s) {
                     for (i = 0; i < p; ++i) y[i] = rnd(0, 9) ? (real)unif() : value(), yf[i] = rnd(0, 9) ? (real)unif() : value();
                     for (i = 0; i < m; ++i) u[i] = rnd(0, 9) ? (real)unif() : value();
-                    t += rnd(0, 9) ? (real)0.01 : (rnd(0, 1) ? 0 : -(real)0.01);
+                    t += rnd(0, 9) ? 0.01 : (rnd(0, 1) ? 0 : -0.01);
                     rc = adaptid_step(&o, t, y, rnd(0, 1) ? yf : NULL, u, &flags);
                     steps++;
                     if (!known(rc)) {
@@ -119,7 +120,7 @@ int main(int argc, char **argv) {
                     }
                 }
                 for (i = 0; i < 32; ++i) {
-                    ts[i] = t + (real)0.01 * (real)(i + 1) * (rnd(0, 15) ? 1 : -1);
+                    ts[i] = t + 0.01 * (double)(i + 1) * (rnd(0, 15) ? 1 : -1);
                     for (k = 0; k < p; ++k) ys[i * p + k] = rnd(0, 15) ? (real)unif() : value();
                     for (k = 0; k < m; ++k) us[i * m + k] = (real)unif();
                 }
@@ -132,7 +133,7 @@ int main(int argc, char **argv) {
                 adaptid_get_state(&o, state);
                 if (adaptid_state_size(&o) > 256) return 1;
                 for (i = 0; i < (int)adaptid_state_size(&o); ++i)
-                    if (rnd(0, 5) == 0) state[i] = value();
+                    if (rnd(0, 5) == 0) state[i] = (double)value();
                 rc = adaptid_set_state(&o, state);
                 if (!known(rc)) return 1;
                 rc = adaptid_copy(&o2, work2, ws, &o);

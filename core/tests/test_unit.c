@@ -142,7 +142,7 @@ static void test_paper_noise_free(int integrator, double lo, double hi) {
         y[0] = (real)x[0];
         y[1] = (real)x[1];
         u[0] = (real)(sin(t) + sin(5 * t));
-        CHECK(adaptid_step(&o, (real)t, y, NULL, u, NULL) == ADAPTID_OK);
+        CHECK(adaptid_step(&o, t, y, NULL, u, NULL) == ADAPTID_OK);
         plant_advance(t, h, x);
     }
     adaptid_theta(&o, th);
@@ -159,7 +159,8 @@ static void test_projection_and_copy(void) {
     adaptid_observer o, o2;
     double x[2] = {1, 5};
     const double h = 0.02;
-    real state[32], th[6], th2[6];
+    double state[32];
+    real th[6], th2[6];
     int k;
     double r2max = 0;
     static const real K_fast[6] = {40, 40, 1, 40, 40, 1};
@@ -177,7 +178,7 @@ static void test_projection_and_copy(void) {
         y[1] = (real)x[1];
         u[0] = (real)(sin(t) + sin(5 * t));
         {
-            int rc = adaptid_step(&o, (real)t, y, NULL, u, &fl);
+            int rc = adaptid_step(&o, t, y, NULL, u, &fl);
             if (rc != ADAPTID_OK && failures < 3) fprintf(stderr, "projection run: step %d rc %d\n", k, rc);
             CHECK(rc == ADAPTID_OK);
         }
@@ -191,7 +192,7 @@ static void test_projection_and_copy(void) {
             adaptid_get_state(&o, state);
         }
         if (k > 2500) {
-            CHECK(adaptid_step(&o2, (real)t, y, NULL, u, &fl) == ADAPTID_OK);
+            CHECK(adaptid_step(&o2, t, y, NULL, u, &fl) == ADAPTID_OK);
         }
     }
     CHECK(r2max <= (4 + 0.5) * (1 + 1e-6));
@@ -202,7 +203,7 @@ static void test_projection_and_copy(void) {
     CHECK(memcmp(adaptid_x_hat(&o), adaptid_x_hat(&o2), 2 * sizeof(real)) == 0);
     CHECK(adaptid_set_state(&o2, state) == ADAPTID_OK);
     {
-        real s2[32];
+        double s2[32];
         adaptid_get_state(&o2, s2);
         CHECK(memcmp(state, s2, adaptid_state_size(&o) * sizeof(real)) == 0);
     }
@@ -212,11 +213,12 @@ static void test_divergence_is_caught(void) {
     adaptid_config c = paper_config();
     adaptid_observer o;
     static const real K_huge[6] = {1e30f, 1e30f, 1e30f, 1e30f, 1e30f, 1e30f};
-    real t[50], yy[100], uu[50], xs[100], ths[300];
+    double t[50];
+    real yy[100], uu[50], xs[100], ths[300];
     size_t done = 0;
     int rc, k;
     for (k = 0; k < 50; ++k) {
-        t[k] = (real)(0.02 * k);
+        t[k] = 0.02 * k;
         yy[2 * k] = 1;
         yy[2 * k + 1] = 5;
         uu[k] = 1;
@@ -231,8 +233,51 @@ static void test_divergence_is_caught(void) {
     for (k = 0; k < 2; ++k) CHECK(isfinite(adaptid_x_hat(&o)[k]));
 }
 
+/* time is double in either build: a run that starts after days of uptime keeps its steps */
+static void test_long_uptime(void) {
+    adaptid_config c = paper_config();
+    adaptid_observer o;
+    double t0 = 1e6, x[2] = {1, 5};
+    int k;
+    real th[6];
+    CHECK(adaptid_init(&o, &c, work_a, sizeof work_a) == ADAPTID_OK);
+    for (k = 0; k <= 2000; ++k) {
+        double t = t0 + 0.01 * k;
+        real y[2] = {(real)x[0], (real)x[1]}, u[1] = {(real)(sin(0.01 * k) + sin(0.05 * k))};
+        CHECK(adaptid_step(&o, t, y, NULL, u, NULL) == ADAPTID_OK);
+    }
+    adaptid_theta(&o, th);
+    for (k = 0; k < 6; ++k) CHECK(isfinite(th[k]));
+    {
+        double st[16];
+        adaptid_get_state(&o, st);
+        CHECK(st[1] == t0 + 0.01 * 2000); /* the time survives the state exactly */
+    }
+}
+
+/* init refuses what would make every later step wrong */
+static void test_init_checks(void) {
+    adaptid_config c = paper_config();
+    adaptid_observer o;
+    static real Lnan[4] = {-10, 0, 0, -10}, Kneg[6] = {40, 40, -1, 40, 40, 1};
+    Lnan[1] = (real)NAN;
+    c.L = Lnan;
+    CHECK(adaptid_init(&o, &c, work_a, sizeof work_a) == ADAPTID_ERR_ARGUMENT);
+    c = paper_config();
+    c.kappa = (real)NAN;
+    CHECK(adaptid_init(&o, &c, work_a, sizeof work_a) == ADAPTID_ERR_ARGUMENT);
+    c = paper_config();
+    c.K = Kneg;
+    CHECK(adaptid_init(&o, &c, work_a, sizeof work_a) == ADAPTID_ERR_ARGUMENT);
+    c = paper_config();
+    c.limit = (real)INFINITY; /* treated as "no limit": infinities still count as divergence */
+    CHECK(adaptid_init(&o, &c, work_a, sizeof work_a) == ADAPTID_OK);
+}
+
 int main(void) {
     test_codes();
+    test_long_uptime();
+    test_init_checks();
     test_paper_noise_free(ADAPTID_RK4, 0.0, RECOVERY_TOL);
     test_paper_noise_free(ADAPTID_EULER, 0.05, 0.5); /* NOTES §2: Euler's bias */
     test_projection_and_copy();

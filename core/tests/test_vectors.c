@@ -47,6 +47,19 @@ static real *read_reals(FILE *f, const char *label, size_t count) {
     return v;
 }
 
+static double *read_doubles(FILE *f, const char *label, size_t count) {
+    size_t i, declared;
+    double *v;
+    if (!read_label(f, label) || fscanf(f, "%zu", &declared) != 1 || declared != count) return NULL;
+    v = (double *)malloc((count ? count : 1) * sizeof(double));
+    for (i = 0; i < count; ++i)
+        if (fscanf(f, "%lf", &v[i]) != 1) {
+            free(v);
+            return NULL;
+        }
+    return v;
+}
+
 static int *read_ints(FILE *f, const char *label, size_t count) {
     size_t i, declared;
     int *v;
@@ -80,7 +93,8 @@ static int run_case(const char *path, double *worst) {
     adaptid_config c;
     adaptid_observer o;
     real *AH = NULL, *L = NULL, *Bb = NULL, *P = NULL, *G = NULL, *K = NULL, *x0 = NULL, *Pt = NULL, *Q = NULL;
-    real *t = NULL, *y = NULL, *yf = NULL, *u = NULL, *ex = NULL, *eth = NULL, *eerr = NULL, *efl = NULL;
+    double *t = NULL;
+    real *y = NULL, *yf = NULL, *u = NULL, *ex = NULL, *eth = NULL, *eerr = NULL, *efl = NULL;
     real *ox = NULL, *oth = NULL, *oerr = NULL;
     unsigned char *ofl = NULL;
     int *row = NULL, *col = NULL;
@@ -111,7 +125,7 @@ static int run_case(const char *path, double *worst) {
     x0 = read_reals(f, "x0_hat", (size_t)n);
     Pt = read_reals(f, "P_tilde", (size_t)n * n);
     Q = read_reals(f, "Q", (size_t)n * n);
-    t = read_reals(f, "t", N);
+    t = read_doubles(f, "t", N);
     y = read_reals(f, "y", N * p);
     yf = read_reals(f, "y_f", N * p);
     u = read_reals(f, "u", N * m);

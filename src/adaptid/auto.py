@@ -5,7 +5,7 @@ estimates.json "picked", printed by ``adaptid fit``):
 
 * the prefilter (``method = "auto"``, the default): none when the
   measurements show no noise; otherwise a zero-phase Butterworth of order 4 at
-  twice the input's band (the frequency below which 99 % of the input's power
+  1.5 times the input's band (the frequency below which 99 % of the input's power
   lies), on y and u, capped at 0.4 x Nyquist. The noise is estimated from the
   fourth differences of y (white noise grows by sqrt(70) there, a smooth
   signal shrinks like (h w)^4);
@@ -33,6 +33,7 @@ from .errors import AdaptidError
 from .prefilter import PrefilterSpec
 
 NOISE_FLOOR = 1e-4  # relative noise below which the measurements count as clean
+CUTOFF_FACTOR = 1.5  # prefilter cutoff = this x the input's band (the states have no power above it)
 
 
 def noise_estimate(y: np.ndarray) -> np.ndarray:
@@ -64,7 +65,7 @@ def resolve(config: Config, rec: Recording) -> tuple[Config, dict]:
         sd = np.maximum(np.std(y, axis=0), 1e-300)
         ratio = float(np.max(noise_estimate(y) / sd))
         if ratio > NOISE_FLOOR and not ob.noise_free:
-            fc = min(2.0 * input_band_hz(t, u), 0.4 * 0.5 / h)
+            fc = min(CUTOFF_FACTOR * input_band_hz(t, u), 0.4 * 0.5 / h)
             # zero-order-hold inputs stay raw (input_hold = "zoh" holds them between samples)
             inputs = pre.inputs and ob.input_hold != "zoh"
             pre = PrefilterSpec("butterworth", cutoff_hz=float(fc), order=4, inputs=inputs, trim=pre.trim)

@@ -390,11 +390,12 @@ def blowup(spec: EngineSpec, x: np.ndarray, theta: np.ndarray) -> str | None:
     """The first estimate that is non-finite or beyond spec.limit, as 'name = value'; else None."""
     lim = spec.limit
     for i, v in enumerate(x):
-        if not abs(v) <= lim:
+        if not (np.isfinite(v) and abs(v) <= lim):
             return f"x^_{i + 1} = {v:.3g}"
     absolute = spec.theta0 + theta
-    if not np.all(np.abs(absolute) <= lim):
-        k = int(np.argmax(~(np.abs(absolute) <= lim)))
+    ok = np.isfinite(absolute) & (np.abs(absolute) <= lim)
+    if not np.all(ok):
+        k = int(np.argmax(~ok))
         return f"{spec.model.parameter_names()[k]} = {absolute[k]:.3g}"
     return None
 

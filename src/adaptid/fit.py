@@ -184,7 +184,7 @@ def make_spec(config: Config, d: Design, gram: np.ndarray | None = None, scale: 
         projection=ob.projection,
         x0_hat=ob.x0_hat,
         input_hold=ob.input_hold,
-        limit=1e12 * max(1.0, scale, float(np.abs(config.model.A).max()), float(np.abs(config.model.B).max())),
+        limit=min(1e300, 1e12 * max(1.0, scale, float(np.abs(config.model.A).max()), float(np.abs(config.model.B).max()))),
     )
 
 

@@ -98,7 +98,7 @@ typedef struct {
     const int *row;            /* q: row of Theta of each entry, nondecreasing, < p */
     const int *col;            /* q: column of Theta = [A B]: < p for A, n .. n+m-1 for B */
     const adaptid_real *x0_hat;  /* n: initial state estimate */
-    const adaptid_real *P_tilde; /* n x n or NULL: with Q, checked against Eq. (3)/(18) */
+    const adaptid_real *P_tilde; /* n x n or NULL: with Q, A_H is checked against Eq. (3)/(18) */
     const adaptid_real *Q;       /* n x n or NULL */
 } adaptid_config;
 
@@ -115,23 +115,27 @@ typedef struct {
 /* Bytes of workspace that adaptid_init needs for cfg (0 if cfg is invalid). */
 size_t adaptid_workspace_size(const adaptid_config *cfg);
 
-/* Set up obs in the caller's workspace (aligned to sizeof(double)) and reset it. */
+/* Set up obs in the caller's workspace (aligned to sizeof(double)) and reset it.
+ * Checks that every number in cfg is finite, that K is positive definite, and,
+ * when P_tilde and Q are given, Theorem 2.6 (A_H Hurwitz); without them the
+ * caller vouches for A_H. */
 int adaptid_init(adaptid_observer *obs, const adaptid_config *cfg, void *work, size_t work_size);
 
 /* Back to no sample seen, x^ = x0_hat, theta = 0. */
 void adaptid_reset(adaptid_observer *obs);
 
-/* Feed one sample: y (p), y_f (p), u (m). The first sample after a reset only
- * starts the observer. flags (may be NULL) receives ADAPTID_FLAG_* bits.
+/* Feed one sample at time t (double in either build, so that long runs keep their
+ * time resolution): y (p), y_f (p; NULL: y_f = y), u (m). The first sample after a
+ * reset only starts the observer. flags (may be NULL) receives ADAPTID_FLAG_* bits.
  * On an error the state is unchanged. */
-int adaptid_step(adaptid_observer *obs, adaptid_real t, const adaptid_real *y, const adaptid_real *y_f,
+int adaptid_step(adaptid_observer *obs, double t, const adaptid_real *y, const adaptid_real *y_f,
                  const adaptid_real *u, unsigned *flags);
 
-/* Feed N samples: t (N), y (N x p), y_f (N x p), u (N x m). Writes, for each
+/* Feed N samples: t (N), y (N x p), y_f (N x p, or NULL for y_f = y), u (N x m). Writes, for each
  * sample, x^ (N x n), theta (N x q), e = s - C x^ (N x p) and flags (N); any
  * output pointer may be NULL. *done (may be NULL) receives the number of
  * samples processed; on an error it is the index of the failing sample. */
-int adaptid_run(adaptid_observer *obs, size_t N, const adaptid_real *t, const adaptid_real *y, const adaptid_real *y_f,
+int adaptid_run(adaptid_observer *obs, size_t N, const double *t, const adaptid_real *y, const adaptid_real *y_f,
                 const adaptid_real *u, adaptid_real *x_hat, adaptid_real *theta, adaptid_real *error,
                 unsigned char *flags, size_t *done);
 
@@ -139,11 +143,11 @@ int adaptid_run(adaptid_observer *obs, size_t N, const adaptid_real *t, const ad
 const adaptid_real *adaptid_x_hat(const adaptid_observer *obs);
 void adaptid_theta(const adaptid_observer *obs, adaptid_real *theta);
 
-/* The complete state as reals: [started, t, x^ (n), theta (q), y^_f (p), s (p), u (m)]
- * of the last sample; adaptid_state_size() = 2 + n + q + 2p + m. */
+/* The complete state, in double in either build: [started, t, x^ (n), theta (q),
+ * y^_f (p), s (p), u (m)] of the last sample; adaptid_state_size() = 2 + n + q + 2p + m. */
 size_t adaptid_state_size(const adaptid_observer *obs);
-void adaptid_get_state(const adaptid_observer *obs, adaptid_real *state);
-int adaptid_set_state(adaptid_observer *obs, const adaptid_real *state);
+void adaptid_get_state(const adaptid_observer *obs, double *state);
+int adaptid_set_state(adaptid_observer *obs, const double *state);
 
 /* dst becomes an independent copy of src in dst_work (same size as src's). */
 int adaptid_copy(adaptid_observer *dst, void *dst_work, size_t dst_work_size, const adaptid_observer *src);
