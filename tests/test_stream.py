@@ -115,3 +115,42 @@ def test_a_gap_longer_than_the_stable_step_is_held_across():
     rows = np.loadtxt(io.StringIO(out), delimiter=",", skiprows=1)
     np.testing.assert_array_equal(rows[250, 1:], rows[249, 1:])  # held at the gap
     assert np.all(np.isfinite(rows)) and not np.array_equal(rows[-1, 1:], rows[250, 1:])  # and going on after it
+
+
+def test_ctrl_c_saves_a_state_that_resumes_exactly(tmp_path):
+    """Ctrl-C while the stream waits for input: exit 130 with the state saved, the
+    estimates written so far matching it; resuming with the whole log fed again
+    gives, line for line, what one uninterrupted stream writes."""
+    import os
+    import signal
+    import time
+
+    from test_cli import to_toml
+
+    cfg_path = tmp_path / "s.toml"
+    cfg_path.write_text(to_toml(full_state_config(robust=True)), encoding="utf-8")
+    sim = paper_simulation(duration=40.0, noise=0.1, seed=4)
+    lines = csv_lines(sim)
+    text = "\n".join(["t,u,x1,x2"] + lines) + "\n"
+    whole = run_cli(["stream", str(cfg_path), "--every", "3"], text)
+    assert whole.returncode == 0
+    state = tmp_path / "state.json"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "adaptid.cli", "stream", str(cfg_path), "--every", "3", "--save", str(state)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    proc.stdin.write("\n".join(["t,u,x1,x2"] + lines[:1200]) + "\n")
+    proc.stdin.flush()
+    first = [proc.stdout.readline()]
+    while len(first) < 1 + 1200 // 3:  # every estimate of the lines sent has come out
+        first.append(proc.stdout.readline())
+    time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == f"adaptid: error: stream interrupted; state saved to {state}"
+    rest = run_cli(["stream", str(cfg_path), "--every", "3", "--resume", str(state)], text)
+    assert rest.returncode == 0, rest.stderr
+    assert "1200 lines up to the resumed time" in rest.stderr
+    combined = first + out.splitlines(keepends=True) + rest.stdout.splitlines(keepends=True)[1:]
+    assert "".join(combined) == whole.stdout

@@ -199,18 +199,40 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 def cmd_stream(args: argparse.Namespace) -> int:
+    import signal
+
     from .config import load
     from .errors import DivergenceError
-    from .stream import run_stream
+    from .stream import StreamControl, run_stream
 
     cfg = load(args.config)
+    control = StreamControl()
+
+    def on_sigint(signum, frame):  # noqa: ARG001
+        if control.idle:  # waiting for input: nothing is half done
+            raise KeyboardInterrupt
+        control.stop = True  # finish the block in hand, write its estimates, then stop
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
     try:
-        stats = run_stream(cfg, sys.stdin.buffer, sys.stdout, sys.stderr, every=args.every, resume=args.resume, save=args.save)
+        stats = run_stream(
+            cfg, sys.stdin.buffer, sys.stdout, sys.stderr, every=args.every, resume=args.resume, save=args.save,
+            control=control,
+        )
     except DivergenceError as e:
-        print(f"adaptid: error: {e}", file=sys.stderr)
+        print(f"adaptid: error: {e}" + (f"; state saved to {args.save}" if args.save else ""), file=sys.stderr)
         return 3
     except KeyboardInterrupt:
-        print("adaptid: stream interrupted" + (f"; state saved to {args.save}" if args.save else ""), file=sys.stderr)
+        print("adaptid: error: stream interrupted" + (f"; state saved to {args.save}" if args.save else ""), file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if stats.interrupted:
+        print(
+            f"adaptid: error: stream interrupted after {stats.accepted} samples"
+            + (f"; state saved to {args.save}" if args.save else ""),
+            file=sys.stderr,
+        )
         return 130
     print(
         f"adaptid: stream: {stats.accepted} samples, {stats.skipped} lines skipped, {stats.written} estimates written",

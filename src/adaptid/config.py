@@ -19,6 +19,8 @@ from .model import ModelStructure
 from .prefilter import PrefilterSpec
 from .signals import make_components
 
+MAX_VALUE = 1e150  # configuration numbers beyond this overflow in the observer's products
+
 _SCHEMA: dict[str, set[str]] = {
     "": {"model", "observer", "prefilter", "averaging", "passes", "data", "truth", "simulation", "ls", "rls", "ukf"},
     "model": {"n", "m", "p", "A", "B", "unknown_A", "unknown_B", "sigma_A"},
@@ -187,6 +189,8 @@ class _Table:
         v = float(v)
         if not np.isfinite(v):
             raise ConfigError(f"{self._key(key)} must be finite, got {v}")
+        if abs(v) > MAX_VALUE:
+            raise ConfigError(f"{self._key(key)} = {v:g} is beyond {MAX_VALUE:.0e}, where the observer overflows")
         if positive and v <= 0:
             raise ConfigError(f"{self._key(key)} must be > 0, got {v:g}")
         if nonneg and v < 0:
@@ -224,6 +228,8 @@ class _Table:
             raise ConfigError(f"{self._key(key)} must be a number, a list or a matrix with rows of equal length") from None
         if not np.all(np.isfinite(arr)):
             raise ConfigError(f"{self._key(key)} contains a value that is not finite")
+        if np.any(np.abs(arr) > MAX_VALUE):
+            raise ConfigError(f"{self._key(key)} contains a value beyond {MAX_VALUE:.0e}, where the observer overflows")
         return v
 
     def names(self, key: str) -> tuple[str, ...]:
@@ -264,7 +270,7 @@ def load(path: str | Path) -> Config:
     except OSError as e:
         raise ConfigError(f"{name}: cannot read ({e.strerror})") from None
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
         raise ConfigError(f"{name}: not UTF-8 text (byte {e.start})") from None
     try:

@@ -131,6 +131,8 @@ def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
         for c, w in zip(cols, wanted):
             cell = row[c].strip()
             try:
+                if "_" in cell or not cell.isascii():
+                    raise ValueError  # float() would take 1_0 and non-ASCII digits; the stream does not
                 v = float(cell)
             except ValueError:
                 raise DataError(f"{name}: line {ln}, column {w!r}: not a number: {cell!r}") from None

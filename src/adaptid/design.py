@@ -25,6 +25,7 @@ one engine serves both sections (docs/theory.md).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -206,7 +207,8 @@ def design(
     # Eq. (3) / Eq. (18): P A_H + A_H^T P = -Q.  scipy solves a X + X a^T = q.
     import scipy.linalg  # imported on use (slow to import)
 
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # an ill-conditioned solve is judged below, not warned about
         try:
             P_tilde = scipy.linalg.solve_continuous_lyapunov(AH.T, -Qm)
         except (np.linalg.LinAlgError, ValueError):

@@ -575,14 +575,16 @@ class Observer:
         if self._prefilter is not None and state.prefilter is not None:
             self._prefilter.set_state(state.prefilter)
 
-    def save_state(self, path) -> None:
+    def save_state(self, path, extra: dict | None = None) -> None:
         """Write the complete state to a file (JSON; floats round-trip exactly),
-        written to a temporary name and renamed, so a crash leaves the old file."""
+        written to a temporary name and renamed, so a crash leaves the old file.
+        ``extra``: small JSON-able values that travel with the state."""
         import json
         import os
 
         st = self.get_state()
         data = {
+            "extra": extra or {},
             "adaptid_observer_state": 1,
             "fingerprint": self.spec.fingerprint(),
             "t": st.t,
@@ -597,10 +599,13 @@ class Observer:
                 json.dump(data, f)
             os.replace(tmp, path)
         except OSError as e:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
             raise DataError(f"{path}: cannot write the observer state ({e.strerror})") from None
 
-    def load_state(self, path) -> None:
-        """Resume from a file written by :meth:`save_state` for the same configuration."""
+    def load_state(self, path) -> dict:
+        """Resume from a file written by :meth:`save_state` for the same configuration;
+        returns the ``extra`` values saved with it."""
         import json
 
         try:
@@ -608,8 +613,10 @@ class Observer:
                 data = json.load(f)
         except FileNotFoundError:
             raise DataError(f"{path}: no such state file") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise DataError(f"{path}: not an observer state file ({e})") from None
+        except IsADirectoryError:
+            raise DataError(f"{path}: is a directory, not a state file") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+            raise DataError(f"{path}: not an observer state file ({type(e).__name__})") from None
         if not isinstance(data, dict) or data.get("adaptid_observer_state") != 1:
             raise DataError(f"{path}: not an observer state file")
         if data.get("fingerprint") != self.spec.fingerprint():
@@ -629,9 +636,17 @@ class Observer:
         except (KeyError, TypeError, ValueError) as e:
             raise DataError(f"{path}: damaged observer state file ({e})") from None
         mdl = self.spec.model
-        if state.x_hat.shape != (mdl.n,) or state.theta.shape != (mdl.q,):
-            raise DataError(f"{path}: damaged observer state file (sizes)")
-        self.set_state(state)
+        sizes = state.x_hat.shape == (mdl.n,) and state.theta.shape == (mdl.q,)
+        if state.last is not None:
+            sizes &= [a.shape for a in state.last] == [(mdl.p,), (mdl.p,), (mdl.m,)]
+        if not sizes:
+            raise DataError(f"{path}: damaged observer state file (array sizes)")
+        try:
+            self.set_state(state)
+        except DataError as e:
+            raise DataError(f"{path}: {e}") from None
+        extra = data.get("extra", {})
+        return extra if isinstance(extra, dict) else {}
 
     @property
     def theta(self) -> np.ndarray:
@@ -697,7 +712,12 @@ class Observer:
                 y_f[k], u[k] = self._prefilter.step(float(t[k]), y[k], u[k])
         else:
             y_f = y
-        xs, ths, errs, act, clip = self._core.run(t, y, y_f, u)
+        try:
+            xs, ths, errs, act, clip = self._core.run(t, y, y_f, u)
+        except RunStopped as e:
+            if e.arrays is not None:
+                e.partial = (e.arrays[0], self.spec.theta0 + e.arrays[1])  # up to the failing sample
+            raise
         return xs, self.spec.theta0 + ths, errs, act, clip
 
     # -- whole record ----------------------------------------------------------

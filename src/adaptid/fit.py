@@ -23,7 +23,7 @@ from .data import Recording
 from .design import Condition, Design, design
 from .batch import Run, run_many
 from .engine import EngineSpec, Observer, ObserverResult, Truth, lyapunov
-from .errors import ConfigError, DesignError, DivergenceError, RunStopped
+from .errors import ConfigError, DataError, DesignError, DivergenceError, RunStopped
 from .gains import gain_matrix, gram_matrix, whitening_condition
 
 
@@ -223,8 +223,35 @@ def _check_sizes(config: Config, rec: Recording) -> None:
         )
 
 
+GAP_FACTOR = 20.0  # a sample interval this many times the median is a gap in the record
+
+
+def check_gaps(rec: Recording) -> None:
+    """Refuse a record with a gap: integrating (and prefiltering) across it would be garbage."""
+    dt = np.diff(rec.t)
+    med = float(np.median(dt))
+    k = int(np.argmax(dt))
+    if dt[k] > GAP_FACTOR * med:
+        raise DataError(
+            f"{rec.source}: a gap of {dt[k]:g} s between data rows {k + 1} and {k + 2} (t = {rec.t[k]:g} to "
+            f"{rec.t[k + 1]:g}), {dt[k] / med:.0f} times the median sample interval: fit the parts on either side "
+            "separately"
+        )
+
+
 def _plan(config: Config, rec: Recording, x_true: np.ndarray | None = None) -> _Plan:
+    try:
+        return _plan_inner(config, rec, x_true)
+    except DataError as e:
+        raise DataError(str(e) if str(e).startswith(rec.source) else f"{rec.source}: {e}") from None
+    except (ConfigError, DesignError) as e:
+        msg = str(e)
+        raise type(e)(msg if msg.startswith(config.source) else f"{config.source}: {msg}") from None
+
+
+def _plan_inner(config: Config, rec: Recording, x_true: np.ndarray | None = None) -> _Plan:
     _check_sizes(config, rec)
+    check_gaps(rec)
     config, picked = auto.resolve(config, rec)
     d = make_design(config)
     pre = pf.prepare(config.prefilter, rec.t, rec.y, rec.u)
@@ -243,9 +270,13 @@ def _plan(config: Config, rec: Recording, x_true: np.ndarray | None = None) -> _
 
 
 def _stopped(plan: _Plan, e: RunStopped) -> RunStopped:
-    """The same stop, with the diagnosis of the sampling condition and the partial fit."""
+    """The same stop, with the data row, the diagnosis of the sampling condition and the partial fit."""
     hint = f"; {plan.sampling.detail}" if isinstance(e, DivergenceError) and not plan.sampling.holds else ""
-    message = f"{e}{hint}"
+    rows = np.nonzero(plan.prefiltered.keep)[0]
+    where = ""
+    if isinstance(e, DivergenceError):  # the row matters for a blow-up, not for Ctrl-C
+        where = f"{plan.recording.source}: data row {rows[min(e.index, len(rows) - 1)] + 1}: "
+    message = f"{where}{e}{hint}"
     partial = None
     if isinstance(e.partial, ObserverResult) and e.partial.samples >= 2:
         kind = "diverged" if isinstance(e, DivergenceError) else "interrupted"

@@ -2,22 +2,30 @@
 standard input and writes the estimates to standard output.
 
 The first line is the header (the column names of [data]); every further
-line is one sample. A line that cannot be used (wrong number of fields, a
-cell that is not a number, a value that is not finite, a time that does not
-increase) is reported on standard error with its line number and skipped; the
-stream goes on. Lines are read and checked in blocks and each block runs
-through the compiled core in one call, so the per-line cost stays small;
-lines are processed as soon as they arrive (whatever a read of the pipe
-returns), so a slow logger's samples come out without waiting for a block.
+line is one sample. A line that cannot be used is reported on standard error
+with its line number and skipped, and the stream goes on:
 
-A gap between samples longer than the integrator's stable step (RK4:
-2.78 / the observer's fastest mode) is not integrated across: the estimates
-are held and the observer goes on from the sample after the gap (reported on
-standard error).
+* a wrong number of fields, a cell that is not a number, a value that is not
+  finite or beyond 1e150 (where the observer's products overflow);
+* a time that does not increase;
+* a time that jumps ahead of the next line's (a single outlier, such as a
+  corrupted time stamp, is dropped instead of holding the stream at its time).
+
+Lines are read and checked in blocks as they arrive (whatever one read of the
+pipe returns, so a slow logger's samples come out at once) and each block runs
+through the compiled core in one call.
+
+A gap between samples longer than the integrator's stable step (RK4: 2.78 /
+the observer's fastest mode) is not integrated across: the estimates are held
+and the observer goes on from the sample after the gap (reported on standard
+error). When the estimates diverge the stream writes the estimates up to the
+sample before, reports the line and stops (DivergenceError).
 
 Output: a header ``t,x_hat1..,<unknowns>`` then one line every ``every``
 accepted samples with the current t, x^ and the unknown entries (12
-significant digits).
+significant digits). A :class:`StreamControl` lets a signal handler stop the
+stream after a block whose estimates have all been written, so that a saved
+state and the written output always agree.
 """
 
 from __future__ import annotations
@@ -31,8 +39,21 @@ from typing import BinaryIO, TextIO
 import numpy as np
 
 from .config import Config
-from .errors import DataError
+from .data import MAX_VALUE
+from .errors import DataError, DivergenceError
 from .fit import longest_stable_step, make_observer
+
+BOM = b"\xef\xbb\xbf"
+
+
+@dataclass
+class StreamControl:
+    """Shared with a signal handler: ``stop`` asks the stream to end after the block in
+    hand; ``idle`` is true while it waits for input (nothing half done: a handler may
+    then raise KeyboardInterrupt)."""
+
+    stop: bool = False
+    idle: bool = False
 
 
 @dataclass
@@ -41,6 +62,8 @@ class StreamStats:
     accepted: int = 0
     skipped: int = 0
     written: int = 0
+    already: int = 0  # lines at or before a resumed state's time, passed over quietly
+    interrupted: bool = False
 
 
 class Stream:
@@ -60,20 +83,23 @@ class Stream:
         self.cols: np.ndarray | None = None  # positions of time, inputs, outputs in a line
         self.nfields = 0
         self.last_t = -np.inf
-        self._since = 0
-        self._skipped: list[tuple[int, str]] = []
-        self.gaps: list[tuple[int, float]] = []
+        self.resume_t = -np.inf  # lines at or before this time were processed before a resume
+        self.since = 0  # accepted samples since the last written estimate (the phase of --every)
+        self._notes: list[tuple[int, str]] = []
         mdl = config.model
         self._m, self._p = mdl.m, mdl.p
 
     # -- header ---------------------------------------------------------------
     def header(self, line: bytes, lineno: int) -> None:
         spec = self.config.data
-        names = [c.strip() for c in line.decode("utf-8", errors="replace").strip().split(",")]
+        text = line[len(BOM) :] if line.startswith(BOM) else line
+        names = [c.strip().strip('"') for c in text.decode("utf-8", errors="replace").strip().split(",")]
         wanted = (spec.time,) + spec.inputs + spec.outputs
         missing = [w for w in wanted if w not in names]
         if missing:
-            raise DataError(f"<stdin>: line {lineno}: the header lacks column {missing[0]!r} (it has: {', '.join(names)})")
+            shown = ", ".join(names)
+            shown = shown if len(shown) <= 200 else shown[:200] + "..."
+            raise DataError(f"<stdin>: line {lineno}: the header lacks column {missing[0]!r} (it has: {shown})")
         self.cols = np.array([names.index(w) for w in wanted])
         self.nfields = len(names)
         mdl = self.config.model
@@ -82,16 +108,13 @@ class Stream:
 
     def _skip(self, lineno: int, why: str) -> None:
         self.stats.skipped += 1
-        self._skipped.append((lineno, why, "; skipped"))
-
-    def _note(self, lineno: int, what: str) -> None:
-        self._skipped.append((lineno, what, ""))
+        self._notes.append((lineno, f"{why}; skipped"))
 
     def _report(self) -> None:
-        """The skipped lines (and gaps) of a block, in line order, on standard error."""
-        for lineno, why, tail in sorted(self._skipped):
-            self.err.write(f"adaptid: <stdin> line {lineno}: {why}{tail}\n")
-        self._skipped.clear()
+        """The notes of a block (skipped lines, gaps), in line order, on standard error."""
+        for lineno, what in sorted(self._notes):
+            self.err.write(f"adaptid: <stdin> line {lineno}: {what}\n")
+        self._notes.clear()
         self.err.flush()
 
     # -- one block --------------------------------------------------------------
@@ -111,89 +134,109 @@ class Stream:
             if vals.shape != (len(lines), self.nfields):
                 raise ValueError("lines were skipped")
         except ValueError:
-            vals, good_rows, ok = self._parse_line_by_line(lines, first_lineno)
+            vals, rows, ok = self._parse_line_by_line(lines, first_lineno)
         else:
-            good_rows = np.arange(len(lines))
+            rows = np.arange(len(lines))
             ok = np.ones(len(lines), dtype=bool)
-        if len(good_rows) == 0:
-            return
-        self._accept(vals, good_rows, ok, first_lineno)
+        if len(rows):
+            self._accept(vals, first_lineno + rows, ok)
 
     def _parse_line_by_line(self, lines: list[bytes], first_lineno: int):
         """The slow path for a block with a bad line: find and report each."""
-        good_rows: list[int] = []
-        counts = [ln.count(b",") + 1 for ln in lines]
-        for i, c in enumerate(counts):
-            if c != self.nfields:
-                if lines[i].strip() and not lines[i].lstrip().startswith(b"#"):
-                    self._skip(first_lineno + i, f"{c} fields, the header has {self.nfields}")
-            else:
-                good_rows.append(i)
-        if not good_rows:
-            return np.empty((0, self.nfields)), np.array(good_rows, dtype=int), np.zeros(0, dtype=bool)
-        rows = [lines[i] for i in good_rows]
-        try:
-            vals = np.array(b",".join(r.rstrip(b"\r\n") for r in rows).split(b","), dtype=float).reshape(len(rows), self.nfields)
-            ok = np.ones(len(rows), dtype=bool)
-        except ValueError:  # some cell is not a number: find which lines
-            vals = np.empty((len(rows), self.nfields))
-            ok = np.ones(len(rows), dtype=bool)
-            for j, r in enumerate(rows):
-                try:
-                    vals[j] = np.array(r.rstrip(b"\r\n").split(b","), dtype=float)
-                except ValueError:
-                    ok[j] = False
-                    bad = next((c for c in r.rstrip(b"\r\n").split(b",") if not _is_float(c)), b"")
-                    self._skip(first_lineno + good_rows[j], f"not a number: {bad.decode('utf-8', 'replace').strip()!r}")
-        return vals, np.array(good_rows, dtype=int), ok
+        rows: list[int] = []
+        vals: list[np.ndarray] = []
+        for i, raw in enumerate(lines):
+            line = raw.rstrip(b"\r\n")
+            if not line.strip() or line.lstrip().startswith(b"#"):
+                continue
+            cells = line.split(b",")
+            if len(cells) != self.nfields:
+                self._skip(first_lineno + i, f"{len(cells)} fields, the header has {self.nfields}")
+                continue
+            try:
+                vals.append(np.array([float(c.strip().strip(b'"')) for c in cells]))
+            except ValueError:
+                bad = next((c for c in cells if not _is_float(c.strip().strip(b'"'))), b"")
+                self._skip(first_lineno + i, f"not a number: {bad.decode('utf-8', 'replace').strip()[:40]!r}")
+                continue
+            rows.append(i)
+        if not rows:
+            return np.empty((0, self.nfields)), np.array([], dtype=int), np.zeros(0, dtype=bool)
+        return np.array(vals), np.array(rows, dtype=int), np.ones(len(rows), dtype=bool)
 
-    def _accept(self, vals: np.ndarray, good_rows: np.ndarray, ok: np.ndarray, first_lineno: int) -> None:
-        """Check finiteness and increasing times, run the accepted samples, write the estimates."""
+    def _accept(self, vals: np.ndarray, lineno: np.ndarray, ok: np.ndarray) -> None:
+        """Check values and times, run the accepted samples, write the estimates."""
         sel = vals[:, self.cols]
         finite = np.all(np.isfinite(sel), axis=1)
         for j in np.nonzero(ok & ~finite)[0]:
-            self._skip(first_lineno + good_rows[j], "a value is not finite")
+            self._skip(int(lineno[j]), "a value is not finite")
         ok &= finite
+        big = np.any(np.abs(sel[:, 1:]) > MAX_VALUE, axis=1) & ok
+        for j in np.nonzero(big)[0]:
+            self._skip(int(lineno[j]), f"a value is beyond {MAX_VALUE:.0e}, where the observer overflows")
+        ok &= ~big
         t = sel[:, 0]
+        # after a resume, lines up to the state's time were processed before: pass over them quietly
+        old = ok & (t <= self.resume_t)
+        self.stats.already += int(old.sum())
+        ok &= ~old
         # a sample is accepted if its time exceeds every accepted time before it; rejected
         # ones never raise that maximum, so it is the running maximum of the valid times
         prev = np.maximum.accumulate(np.concatenate([[self.last_t], np.where(ok, t, -np.inf)]))[:-1]
         inc = t > prev
         for j in np.nonzero(ok & ~inc)[0]:
-            self._skip(first_lineno + good_rows[j], f"time {t[j]:g} does not increase (after {prev[j]:g})")
+            self._skip(int(lineno[j]), f"time {t[j]:g} does not increase (after {prev[j]:g})")
         ok &= inc
+        # a time that jumps ahead of the next valid line's is an outlier, not a gap
+        idx = np.nonzero(ok)[0]
+        if len(idx) > 1:
+            ahead = t[idx[:-1]] > t[idx[1:]]
+            for j in idx[:-1][ahead]:
+                self._skip(int(lineno[j]), f"time {t[j]:g} jumps ahead of the next line's; dropped as an outlier")
+            ok[idx[:-1][ahead]] = False
         if not ok.any():
             return
-        lines_ok = np.asarray(good_rows)[ok] + first_lineno
-        sel = sel[ok]
+        self._run(sel[ok], lineno[ok])
+
+    def _run(self, sel: np.ndarray, lineno: np.ndarray) -> None:
+        mdl = self.config.model
         t = sel[:, 0]
         u = sel[:, 1 : 1 + self._m]
         y = sel[:, 1 + self._m : 1 + self._m + self._p]
-        # a gap longer than the integrator's stable step is held across, not integrated
         h = np.diff(np.concatenate([[self.last_t], t]))
-        gaps = np.nonzero(h > self.h_max)[0] if np.isfinite(self.last_t) else np.nonzero(h[1:] > self.h_max)[0] + 1
-        xs = np.empty((len(t), self.config.model.n))
-        ths = np.empty((len(t), self.config.model.q))
+        gaps = list(np.nonzero(h > self.h_max)[0]) if np.isfinite(self.last_t) else list(np.nonzero(h[1:] > self.h_max)[0] + 1)
+        xs = np.empty((len(t), mdl.n))
+        ths = np.empty((len(t), mdl.q))
         start = 0
-        for g in list(gaps) + [len(t)]:
-            if g > start:
-                xs[start:g], ths[start:g], _, _, _ = self.obs.feed(t[start:g], y[start:g], u[start:g])
-            if g < len(t):
-                gap = t[g] - (t[g - 1] if g > 0 else self.last_t)
-                self.gaps.append((int(lines_ok[g]), float(gap)))
-                self.obs.hold(t[g], y[g], u[g])
-                xs[g] = self.obs.x_hat
-                ths[g] = self.obs.theta
-            start = g + 1
-        for lineno, gap in self.gaps:
-            self._note(lineno, f"a gap of {gap:g} s, longer than the stable step {self.h_max:.3g} s: the estimates are held across it")
-        self.gaps.clear()
+        try:
+            for g in gaps + [len(t)]:
+                if g > start:
+                    xs[start:g], ths[start:g], _, _, _ = self.obs.feed(t[start:g], y[start:g], u[start:g])
+                if g < len(t):
+                    gap = t[g] - (t[g - 1] if g > 0 else self.last_t)
+                    self._notes.append(
+                        (int(lineno[g]), f"a gap of {gap:g} s, longer than the stable step {self.h_max:.3g} s: "
+                         "the estimates are held across it")
+                    )
+                    self.obs.hold(t[g], y[g], u[g])
+                    xs[g] = self.obs.x_hat
+                    ths[g] = self.obs.theta
+                start = g + 1
+        except DivergenceError as e:
+            k = start + max(e.index, 0)  # the failing sample of this block
+            if e.partial is not None:
+                xs[start:k], ths[start:k] = e.partial
+            self._write(t[:k], xs[:k], ths[:k])
+            raise DivergenceError(f"<stdin> line {int(lineno[k])}: {e}", e.index, e.t, what=e.what) from None
+        self._write(t, xs, ths)
+
+    def _write(self, t: np.ndarray, xs: np.ndarray, ths: np.ndarray) -> None:
+        if len(t) == 0:
+            return
         self.last_t = float(t[-1])
         self.stats.accepted += len(t)
-        # every-th accepted sample since the start
-        idx = np.arange(len(t))
-        pick = (self._since + idx + 1) % self.every == 0
-        self._since = (self._since + len(t)) % self.every
+        pick = (self.since + np.arange(len(t)) + 1) % self.every == 0  # every-th accepted sample
+        self.since = (self.since + len(t)) % self.every
         if pick.any():
             block = np.column_stack([t[pick], xs[pick], ths[pick]])
             fmt = ",".join(["%.12g"] * block.shape[1])
@@ -210,7 +253,7 @@ def _is_float(b: bytes) -> bool:
         return False
 
 
-def _chunks(inp: BinaryIO, size: int = 1 << 16):
+def _chunks(inp: BinaryIO, control: StreamControl, size: int = 1 << 16):
     """Bytes as they arrive: os.read on a pipe returns what is there (at most
     size), so a slow producer's lines are processed as soon as they come."""
     try:
@@ -218,7 +261,11 @@ def _chunks(inp: BinaryIO, size: int = 1 << 16):
     except (AttributeError, OSError, ValueError):
         fd = None
     while True:
-        data = os.read(fd, size) if fd is not None else inp.read(size)
+        control.idle = True
+        try:
+            data = os.read(fd, size) if fd is not None else inp.read(size)
+        finally:
+            control.idle = False
         if not data:
             return
         yield data
@@ -232,30 +279,45 @@ def run_stream(
     every: int = 1,
     resume: str | None = None,
     save: str | None = None,
+    control: StreamControl | None = None,
 ) -> StreamStats:
-    """Read ``inp`` to the end; returns the counts of lines, accepted, skipped and written.
+    """Read ``inp`` to the end (or until ``control.stop``, checked between blocks);
+    returns the counts of lines, accepted, skipped and written.
 
-    ``resume``: start from an observer state file; ``save``: write the state to
-    this file when the stream ends, is interrupted or stops on a divergence.
+    ``resume``: start from an observer state file (lines up to its time are
+    passed over quietly, so the whole log can be fed again); ``save``: write
+    the state to this file when the stream ends, is interrupted or stops on a
+    divergence. The phase of ``every`` travels with the state.
     """
     s = Stream(config, out, err, every=every)
+    if save is not None:
+        _check_writable(save)
     if resume is not None:
-        s.obs.load_state(resume)
+        extra = s.obs.load_state(resume)
         t0 = s.obs.get_state().t
-        s.last_t = -np.inf if t0 is None else t0
+        s.last_t = s.resume_t = -np.inf if t0 is None else t0
+        s.since = int(extra.get("every_phase", 0)) % every if extra.get("every") == every else 0
     try:
-        _read(s, inp)
+        _read(s, inp, control or StreamControl())
     finally:
         if save is not None:
-            s.obs.save_state(save)
+            s.obs.save_state(save, extra={"every": every, "every_phase": s.since})
     return s.stats
 
 
-def _read(s: Stream, inp: BinaryIO) -> None:
+def _check_writable(path: str) -> None:
+    d = os.path.dirname(os.path.abspath(path)) or "."
+    if os.path.isdir(path):
+        raise DataError(f"{path}: is a directory; --save needs a file name")
+    if not os.path.isdir(d) or not os.access(d, os.W_OK):
+        raise DataError(f"{path}: cannot write the state file there")
+
+
+def _read(s: Stream, inp: BinaryIO, control: StreamControl) -> None:
     lineno = 0
     header_seen = False
     rest = b""
-    for data in _chunks(inp):
+    for data in _chunks(inp, control):
         parts = (rest + data).split(b"\n")
         rest = parts.pop()  # an unfinished line waits for the next chunk
         if not header_seen:
@@ -268,6 +330,9 @@ def _read(s: Stream, inp: BinaryIO) -> None:
         if parts:
             s.lines(parts, lineno + 1)
             lineno += len(parts)
+        if control.stop:
+            s.stats.interrupted = True
+            return
     if rest.strip():
         lineno += 1
         if not header_seen:
@@ -277,3 +342,5 @@ def _read(s: Stream, inp: BinaryIO) -> None:
             s.lines([rest], lineno)
     if not header_seen:
         raise DataError("<stdin>: no header line (the column names of [data])")
+    if s.stats.already:
+        s.err.write(f"adaptid: <stdin>: {s.stats.already} lines up to the resumed time t = {s.resume_t:g} passed over\n")
