@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .engine import EngineSpec, Observer, ObserverResult
-from .errors import DataError
+from .errors import ConfigError, DataError
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +58,8 @@ def run_many(
         r = runs[i]
         return obs.run(r.t, r.y, r.u, y_f=r.y_f, theta_start=r.theta_start, x_start=r.x_start)
 
+    if workers is not None and (not isinstance(workers, (int, np.integer)) or workers < 1):
+        raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
     workers = workers or os.cpu_count() or 1
     if workers == 1 or len(runs) == 1:
         return [one(i) for i in range(len(runs))]

@@ -7,6 +7,7 @@ with exit status 2 and no traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -83,15 +84,22 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         tname, unames, ynames = "t", [f"u{i + 1}" for i in range(mdl.m)], [f"y{i + 1}" for i in range(mdl.p)]
     header = [tname] + unames + ynames + [f"x{i + 1}_true" for i in range(mdl.n)]
     out = Path(args.out)
+    if str(args.out).strip() == "":
+        raise ConfigError("--out: empty file name")
+    if out.is_symlink():
+        out = out.resolve()  # write the file the link points to, keep the link
     if out.is_dir():
         raise ConfigError(f"{out}: is a directory; --out needs a file name")
+    if out.exists() and not out.is_file():
+        raise ConfigError(f"{out}: is not a regular file; --out needs a file name")
     tmp = out.with_name(f".{out.name}.tmp")
     try:
         write_csv(tmp, header, np.hstack([sim.t[:, None], sim.u, sim.y, sim.x]))
         tmp.replace(out)
     except OSError as e:
-        tmp.unlink(missing_ok=True)
         raise AdaptidError(f"{out}: cannot write ({e.strerror})") from None
+    finally:
+        tmp.unlink(missing_ok=True)  # gone after the rename; left only by a failure or Ctrl-C
     print(f"wrote {out}: {len(sim.t)} samples over {sim.t[-1] - sim.t[0]:g} s (seed {cfg.simulation.seed if args.seed is None else args.seed})")
     return 0
 
@@ -153,6 +161,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
         print(f"adaptid: error: {message}", file=sys.stderr)
         return 3 if isinstance(e, DivergenceError) else 130
     _write_fit(args.out, fr, str(args.data), not args.no_plots)
+    for c in fr.design.conditions if fr.design is not None else ():
+        if not c.holds and not c.required:  # advisory conditions that fail: say so, the fit still ran
+            print(f"adaptid: warning: {c.name} does not hold: {c.detail}", file=sys.stderr)
     mdl = cfg.model
     print(f"fit {args.data} ({fr.method}): {fr.samples} samples over {fr.duration:g} s; estimates in {args.out}/estimates.json")
     if fr.picked and fr.method == "adaptive":
@@ -190,7 +201,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         header = ["seed"] + [f"{n}_final" for n in names] + [f"{n}_avg" for n in names] + ["max_abs_error_final", "max_abs_error_avg"]
         cols = np.column_stack([mc.seeds, mc.theta_final, mc.theta_avg, mc.error_final, mc.error_avg])
         write_csv(tmp / "runs.csv", header, cols)
-        write_json(tmp / "montecarlo.json", to_jsonable({"config": str(args.config), "seconds": elapsed, **summ}))
+        write_json(tmp / "montecarlo.json", to_jsonable({"adaptid_version": __version__, "config": str(args.config), "seconds": elapsed, **summ}))
     ef, ea = summ["max_abs_error_final"], summ["max_abs_error_average"]
     print(f"{args.runs} runs (seeds {args.seed} .. {args.seed + args.runs - 1}) in {elapsed:.2f} s; results in {args.out}/")
     print(f"  max abs error, final:    median {ef['median']:.3g}  [p05 {ef['p05']:.3g}, p95 {ef['p95']:.3g}]")
@@ -328,6 +339,12 @@ def main(argv: list[str] | None = None) -> int:
     except AdaptidError as e:
         print(f"adaptid: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader of our output went away (`| head`): stop quietly, as cat does
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except OSError:
+            pass
+        return 141
     except OSError as e:  # a file-system problem not caught where the file was named
         where = f"{e.filename}: " if e.filename else ""
         print(f"adaptid: error: {where}{e.strerror or e}", file=sys.stderr)

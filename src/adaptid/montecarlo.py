@@ -60,6 +60,9 @@ class MonteCarloResult:
         }
 
 
+CHUNK = 256  # runs simulated and fitted together
+
+
 def montecarlo(config: Config, runs: int, *, seed0: int = 0, workers: int | None = None, backend: str = "c") -> MonteCarloResult:
     """Simulate and fit ``runs`` seeds, seed0 .. seed0 + runs - 1."""
     if config.simulation is None or not config.has_truth:
@@ -68,17 +71,23 @@ def montecarlo(config: Config, runs: int, *, seed0: int = 0, workers: int | None
         raise ConfigError(f"--runs must be >= 1, got {runs}")
     if seed0 < 0:
         raise ConfigError(f"--seed must be >= 0, got {seed0}")
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
     mdl = config.model
     seeds = np.arange(seed0, seed0 + runs)
-    recs = []
-    for s in seeds:
-        sim = run_simulation(config.simulation, config.truth_A, config.truth_B, mdl.p, seed=int(s))
-        recs.append(Recording(sim.t, sim.u, sim.y, source=f"simulation seed {s}"))
-    fits = fit_many(config, recs, workers=workers, backend=backend)
+    theta_final, theta_avg = [], []
+    for chunk in np.array_split(seeds, -(-runs // CHUNK)):  # bounded memory: only the estimates are kept
+        recs = []
+        for s in chunk:
+            sim = run_simulation(config.simulation, config.truth_A, config.truth_B, mdl.p, seed=int(s))
+            recs.append(Recording(sim.t, sim.u, sim.y, source=f"simulation seed {s}"))
+        for f in fit_many(config, recs, workers=workers, backend=backend):
+            theta_final.append(mdl.theta_of(f.A_hat, f.B_hat))
+            theta_avg.append(mdl.theta_of(f.A_hat_avg, f.B_hat_avg))
     return MonteCarloResult(
         names=mdl.parameter_names(),
         truth=mdl.theta_of(config.truth_A, config.truth_B),
         seeds=seeds,
-        theta_final=np.array([mdl.theta_of(f.A_hat, f.B_hat) for f in fits]),
-        theta_avg=np.array([mdl.theta_of(f.A_hat_avg, f.B_hat_avg) for f in fits]),
+        theta_final=np.array(theta_final),
+        theta_avg=np.array(theta_avg),
     )

@@ -10,7 +10,10 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import tempfile
+import threading
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -22,40 +25,123 @@ from .errors import AdaptidError
 from .fit import FitResult
 
 
+# Files adaptid writes into an output folder. When a new result is moved into
+# a folder that holds an older adaptid result (its estimates.json says so), the
+# older result's files that the new one does not have are removed, so that the
+# folder never mixes two runs.
+MARKS = ("estimates.json", "montecarlo.json")  # written last: their presence marks a complete result
+KNOWN_OUTPUTS = (*MARKS, "trajectories.csv", "runs.csv", "report.html")
+KNOWN_SUFFIXES = (".png",)
+
+
+@contextmanager
+def _sigint_deferred():
+    """Hold Ctrl-C while the result is moved into place (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+    try:
+        old = signal.signal(signal.SIGINT, lambda s, f: pending.append(s))
+    except (ValueError, TypeError):  # not in the main interpreter
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+        if pending and callable(old):
+            old(signal.SIGINT, None)
+        elif pending:
+            raise KeyboardInterrupt
+
+
+def _is_adaptid_result(path: Path) -> bool:
+    try:
+        with open(path, encoding="utf-8") as f:
+            return "adaptid_version" in json.load(f)
+    except (OSError, ValueError, TypeError):
+        return False
+
+
 class OutputDir:
-    """Context manager: ``with OutputDir(path) as tmp: write files into tmp``."""
+    """Context manager: ``with OutputDir(path) as tmp: write files into tmp``.
+
+    On success every file is moved into ``path``, estimates.json last (its
+    presence marks a complete result; an older one is removed first). On any
+    error no new file is left, and a folder created here is removed again.
+    """
 
     def __init__(self, path: str | Path) -> None:
+        if str(path).strip() == "":
+            raise AdaptidError("--out: empty folder name")
         self.path = Path(path)
         self.tmp: Path | None = None
+        self.created: list[Path] = []
 
     def __enter__(self) -> Path:
         p = self.path
         if p.exists() and not p.is_dir():
             raise AdaptidError(f"{p}: exists and is not a directory")
         try:
+            missing = [q for q in (p, *p.parents) if not q.exists()]
             p.mkdir(parents=True, exist_ok=True)
+            self.created = missing  # deepest first
             self.tmp = Path(tempfile.mkdtemp(prefix=".adaptid-tmp-", dir=p))
         except OSError as e:
+            self._remove_created()
             raise AdaptidError(f"{p}: cannot write the output folder ({e.strerror})") from None
         return self.tmp
 
+    def _remove_created(self) -> None:
+        for q in self.created:
+            try:
+                q.rmdir()  # only if empty
+            except OSError:
+                break
+
+    def _move_into_place(self) -> None:
+        assert self.tmp is not None
+        names = sorted(f.relative_to(self.tmp) for f in self.tmp.rglob("*") if f.is_file())
+        names.sort(key=lambda n: n.name in MARKS)  # the mark of a complete result: last
+        for name in names:
+            if (self.path / name).is_dir():
+                raise AdaptidError(f"{self.path / name}: is a directory; cannot write the result there")
+        new = set(names)
+        stale: list[Path] = []
+        if any(_is_adaptid_result(self.path / k) for k in MARKS):
+            stale = [
+                f.relative_to(self.path)
+                for f in self.path.iterdir()
+                if f.is_file() and (f.name in KNOWN_OUTPUTS or f.suffix in KNOWN_SUFFIXES) and f.relative_to(self.path) not in new
+            ]
+        with _sigint_deferred():
+            for k in MARKS:  # no old mark over a half-moved result
+                (self.path / k).unlink(missing_ok=True)
+            for name in stale:
+                (self.path / name).unlink(missing_ok=True)
+            for name in names:
+                dest = self.path / name
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(self.tmp / name, dest)
+
     def __exit__(self, exc_type, exc, tb) -> bool:
         assert self.tmp is not None
+        ok = False
         try:
             if exc_type is None:
-                names = sorted(f.relative_to(self.tmp) for f in self.tmp.rglob("*") if f.is_file())
-                # estimates.json is the mark of a complete result: move it last
-                names.sort(key=lambda n: n.name == "estimates.json")
-                for name in names:
-                    if (self.path / name).is_dir():
-                        raise AdaptidError(f"{self.path / name}: is a directory; cannot write the result there")
-                for name in names:
-                    dest = self.path / name
-                    dest.parent.mkdir(parents=True, exist_ok=True)
-                    os.replace(self.tmp / name, dest)
+                try:
+                    self._move_into_place()
+                except OSError as e:
+                    raise AdaptidError(f"{self.path}: cannot write the result ({e.strerror})") from None
+                ok = True
+            elif issubclass(exc_type, OSError) and not issubclass(exc_type, BrokenPipeError):
+                where = getattr(exc, "filename", None) or self.path
+                raise AdaptidError(f"{where}: cannot write the result ({exc.strerror or exc})") from None
         finally:
             shutil.rmtree(self.tmp, ignore_errors=True)
+            if not ok:
+                self._remove_created()
         return False
 
 

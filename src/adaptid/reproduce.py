@@ -25,6 +25,7 @@ import numpy as np
 
 from . import config as cfgmod
 from .config import Config
+from . import __version__
 from .data import Recording, write_csv
 from .fit import FitResult, fit
 from .output import OutputDir, estimates_dict, to_jsonable, trajectory_table, write_json
@@ -93,6 +94,7 @@ def run_example(name: str, out: Path, plots: bool = True) -> list[Variant]:
     paper = PAPER_REPORTED[name]
     with OutputDir(out) as tmp:
         data = {
+            "adaptid_version": __version__,
             "example": name,
             "duration": runs[0].fit.duration,
             "note": "The paper states no duration; 200 s chosen. 'noisy' is the paper's setting.",
