@@ -681,3 +681,16 @@ def test_fit_sampling_condition_reported(tmp_path, good_csv, cfg_path, capsys):
     cond = {c["name"]: c for c in est["design"]["conditions"]}["sample time short enough (sampled data)"]
     assert cond["holds"] and "h = 0.02 s" in cond["detail"]
     assert np.array(est["design"]["P"]).shape == (2, 2) and np.array(est["design"]["P_tilde"]).shape == (2, 2)
+
+
+def test_defaults_example_fits_with_every_choice_from_the_data(tmp_path, capsys):
+    """examples/defaults.toml (only [model] and [data] for the fit): simulate, fit, and
+    the fit says what it picked; 200 s with the paper's noise gives a small error."""
+    rec = tmp_path / "rec.csv"
+    assert run_main(["simulate", EXAMPLES / "defaults.toml", "--out", rec], capsys)[0] == 0
+    code, out, err = run_main(["fit", EXAMPLES / "defaults.toml", "--data", rec, "--out", tmp_path / "o", "--no-plots"], capsys)
+    assert code == 0, err
+    assert "picked from the data: prefilter butterworth" in out and "regressor_gain = whiten" in out
+    est = json.loads((tmp_path / "o" / "estimates.json").read_text())
+    assert est["picked"]["regressor_gain"] == "whiten" and len(est["passes"]) == 2
+    assert est["truth"]["max_abs_error"]["average"] < 0.05

@@ -280,16 +280,13 @@ def _stopped(plan: _Plan, e: RunStopped) -> RunStopped:
     partial = None
     if isinstance(e.partial, ObserverResult) and e.partial.samples >= 2:
         kind = "diverged" if isinstance(e, DivergenceError) else "interrupted"
-        partial = _finish(plan, e.partial, stopped={"reason": kind, "t": e.t, "sample": e.index + 1, "message": message})
+        partial = _with_V(plan, _finish(plan, e.partial, stopped={"reason": kind, "t": e.t, "sample": e.index + 1, "message": message}))
     return type(e)(message, e.index, e.t, partial=partial, what=e.what)
 
 
 def _finish(plan: _Plan, res: ObserverResult, stopped: dict | None = None, averaging=None) -> FitResult:
     mdl = plan.config.model
     pre = plan.prefiltered
-    if plan.truth is not None and res.V is None:
-        tr = plan.truth if plan.truth.x is None else replace(plan.truth, x=plan.truth.x[: res.samples])
-        res = replace(res, V=lyapunov(plan.spec, res.t, res.x_hat, res.theta - plan.spec.theta0, res.error, tr))
     mask = (averaging or plan.config.averaging).mask(res.t)
     th_avg = _time_average(res.t[mask], res.theta[mask])
     A_avg, B_avg = mdl.matrices_of(th_avg)
@@ -310,6 +307,15 @@ def _finish(plan: _Plan, res: ObserverResult, stopped: dict | None = None, avera
         stopped=stopped,
         picked=plan.picked,
     )
+
+
+def _with_V(plan: _Plan, fr: FitResult) -> FitResult:
+    """V(t) of Eq. (8) / Eq. (23) when the truth is known (evaluated once, for the result returned)."""
+    res = fr.result
+    if plan.truth is None or res.V is not None:
+        return fr
+    tr = plan.truth if plan.truth.x is None else replace(plan.truth, x=plan.truth.x[: res.samples])
+    return replace(fr, result=replace(res, V=lyapunov(plan.spec, res.t, res.x_hat, res.theta - plan.spec.theta0, res.error, tr)))
 
 
 def _one_pass(plan: _Plan, backend: str, start: FitResult | None = None) -> FitResult:
@@ -356,7 +362,7 @@ def fit(
         report.append(_pass_entry(k, change, fr))
         if change < config.passes.tolerance:
             break
-    return replace(fr, passes=tuple(report))
+    return replace(_with_V(plan, fr), passes=tuple(report))
 
 
 def _relative_change(a: FitResult, b: FitResult) -> float:
@@ -454,7 +460,7 @@ def fit_many(
             if change >= config.passes.tolerance:
                 still.append(i)
         todo = still
-    return [replace(fits[i], passes=tuple(reports[i])) for i in range(len(plans))]
+    return [replace(_with_V(plans[i], fits[i]), passes=tuple(reports[i])) for i in range(len(plans))]
 
 
 def _time_average(t: np.ndarray, v: np.ndarray) -> np.ndarray:
