@@ -216,12 +216,16 @@ def main() -> int:
         rel = np.abs(th_c_short - th_np).max() / np.abs(th_np).max()
         assert rel < 1e-12, f"{name}: C and NumPy differ by {rel:.2e}"
         ratios[p] = ns_np / ns_c
+        if p == 2:
+            rate_full = 1e9 / ns_c
         alone = f"{core_alone:.0f} ns" if p == 2 else "—"
         pl = f"{plain:.0f} ns" if p == 2 else "—"
         cp = f"{core_alone / plain:.2f}" if p == 2 else "—"
         out(f"| {name} | {ns_c:.0f} ns ({1e3 / ns_c:.1f} M samples/s) | {ns_np / 1e3:.1f} µs | {ns_np / ns_c:.0f}x | {alone} | {pl} | {cp} |")
     out()
-    out(f"C and NumPy agree to {1e-12:.0e} relative on the same data (checked in this run).")
+    out(f"C and NumPy agree to {1e-12:.0e} relative on the same data (checked in this run). The C core alone and")
+    out("the plain C loop (benchmarks/bench_core.c) run the full-state step with u2 off, the plain loop having none;")
+    out("their ratio compares like with like.")
     out()
     out("## Time per sample against n (all states measured, every entry of A and B unknown, m = max(1, n/8))")
     out()
@@ -248,7 +252,8 @@ def main() -> int:
     out("## Monte Carlo throughput (adaptid.batch.run_many)")
     out()
     out(f"{runs} runs x {N} samples of the paper's full-state example on {cores} cores: {sec:.2f} s "
-        f"({runs * N / sec / 1e6:.1f} M samples/s).")
+        f"({runs * N / sec / 1e6:.1f} M samples/s), the records simulated beforehand (the observer runs only; "
+        "`adaptid montecarlo` also simulates every seed).")
     out()
     Ns = 200_000 if args.quick else 1_000_000
     out("## Streaming through a pipe (`cat rec.csv | adaptid stream CONFIG`)")
@@ -257,14 +262,27 @@ def main() -> int:
     out()
     out("| estimates written | samples per second |")
     out("|---|---|")
+    stream = {}
     for every in (1, 100):
-        out(f"| every {every} sample{'s' if every > 1 else ''} | {stream_throughput(Ns, every) / 1e3:.0f} k |")
+        stream[every] = stream_throughput(Ns, every)
+        out(f"| every {every} sample{'s' if every > 1 else ''} | {stream[every] / 1e3:.0f} k |")
     out()
     out(f"Machine: {machine()}.")
     out()
-    out("Targets: >= 300x the NumPy reference; >= 10 M samples/s single-threaded on the full-state example; "
-        "no faster than n² growth from n = 32 to 128; 1,000 x 10,000 Monte Carlo in <= 2 s on 2 cores; "
-        ">= 200,000 samples/s through a pipe.")
+    targets = [
+        (">= 300x the NumPy reference (full state)", f"{ratios[2]:.0f}x", ratios[2] >= 300),
+        (">= 300x the NumPy reference (partial state)", f"{ratios[1]:.0f}x", ratios[1] >= 300),
+        (">= 10 M samples/s single-threaded, full state", f"{rate_full / 1e6:.1f} M/s", rate_full >= 10e6),
+        ("growth no faster than n² from n = 32 to 128 (16x)", f"{per[128] / per[32]:.1f}x", per[128] / per[32] <= 16.0),
+        ("1,000 x 10,000 Monte Carlo in <= 2 s on 2 cores", f"{sec:.2f} s on {cores} cores", sec <= 2.0),
+        (">= 200,000 samples/s through a pipe, every estimate written", f"{stream[1] / 1e3:.0f} k/s", stream[1] >= 200e3),
+    ]
+    out("## Targets")
+    out()
+    out("| target | measured | |")
+    out("|---|---|---|")
+    for what, got, ok in targets:
+        out(f"| {what} | {got} | {'met' if ok else 'NOT MET'} |")
     if args.write:
         header = [
             "# Performance",

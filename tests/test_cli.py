@@ -692,5 +692,7 @@ def test_defaults_example_fits_with_every_choice_from_the_data(tmp_path, capsys)
     assert code == 0, err
     assert "picked from the data: prefilter butterworth" in out and "regressor_gain = whiten" in out
     est = json.loads((tmp_path / "o" / "estimates.json").read_text())
-    assert est["picked"]["regressor_gain"] == "whiten" and len(est["passes"]) == 2
+    assert est["picked"]["regressor_gain"] == "whiten" and 2 <= len(est["passes"]) <= 4
+    assert sum(p["selected"] for p in est["passes"]) == 1
+    assert all(p["fit_percent"][0] > 90 for p in est["passes"])
     assert est["truth"]["max_abs_error"]["average"] < 0.05

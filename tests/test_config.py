@@ -212,7 +212,7 @@ Q = 20.0
     assert cfg.model.p == 2  # default p = n
     assert cfg.observer.robust is False  # u2 is off unless asked for
     assert cfg.observer.gamma_A == "auto"  # chosen from the data at fit time
-    assert cfg.prefilter.method == "auto" and cfg.passes.count == 2
+    assert cfg.prefilter.method == "auto" and cfg.passes.count == 4 and cfg.passes.select == "output-error"
     assert cfg.source == str(p)
 
 

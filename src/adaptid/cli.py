@@ -169,7 +169,13 @@ def cmd_fit(args: argparse.Namespace) -> int:
     if fr.picked and fr.method == "adaptive":
         print("  picked from the data: " + _picked_text(fr.picked))
     if len(fr.passes) > 1:
-        print("  passes: " + ", ".join(f"{p['pass']}" + ("" if p["change"] is None else f" (change {p['change']:.2g})") for p in fr.passes))
+        def one(p):
+            parts = [] if p["change"] is None else [f"change {p['change']:.2g}"]
+            if p.get("fit_percent"):
+                parts.append("fit " + "/".join(f"{v:.1f}" for v in p["fit_percent"]) + " %")
+            return f"{p['pass']}" + (f" ({', '.join(parts)})" if parts else "") + (" <- returned" if p.get("selected") else "")
+
+        print("  passes: " + "; ".join(one(p) for p in fr.passes))
     names = mdl.parameter_names()
     fin = mdl.theta_of(fr.A_hat, fr.B_hat)
     avg = mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg)

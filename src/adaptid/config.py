@@ -31,7 +31,7 @@ _SCHEMA: dict[str, set[str]] = {
     "observer.projection": {"enabled", "theta_max", "epsilon"},
     "prefilter": {"method", "cutoff_hz", "order", "window", "inputs", "trim"},
     "averaging": {"fraction", "seconds"},
-    "passes": {"count", "tolerance"},
+    "passes": {"count", "tolerance", "gain_factor", "select"},
     "ls": {"window", "order"},
     "rls": {"forgetting", "filter_hz", "damping"},
     "ukf": {"measurement_noise", "parameter_noise", "state_noise", "alpha", "beta", "kappa"},
@@ -79,11 +79,18 @@ class AveragingSpec:
 
 @dataclass(frozen=True)
 class PassesSpec:
-    """Passes over the record: at most ``count``; stop early when the averaged
-    estimates change by less than ``tolerance`` (relative) from one pass to the next."""
+    """Passes over the record (fit.py). Pass 1 runs from the configured initial
+    values; every later pass starts from the averaged estimates of the one
+    before, pass k >= 3 with the adaptation gain K times ``gain_factor``^(k-2).
+    At most ``count`` passes; they stop early when the averaged estimates change
+    by less than ``tolerance`` (relative). ``select``: "output-error" returns
+    the pass whose averaged model, simulated over the record, fits the
+    filtered measurements best (validate.py); "last" returns the last pass."""
 
-    count: int = 2
+    count: int = 4
     tolerance: float = 1e-3
+    gain_factor: float = 0.25
+    select: str = "output-error"
 
 
 @dataclass(frozen=True)
@@ -398,7 +405,15 @@ def parse(data: dict, source: str = "<config>") -> Config:
     passes = PassesSpec()
     pst = top.table("passes")
     if pst is not None:
-        passes = PassesSpec(count=pst.integer("count", default=2, minimum=1), tolerance=pst.number("tolerance", 1e-3, positive=True))
+        gf = pst.number("gain_factor", 0.25, positive=True)
+        if gf > 1.0:
+            raise ConfigError(f"passes.gain_factor must be in (0, 1], got {gf:g}")
+        passes = PassesSpec(
+            count=pst.integer("count", default=4, minimum=1),
+            tolerance=pst.number("tolerance", 1e-3, positive=True),
+            gain_factor=gf,
+            select=pst.string("select", "output-error", ("output-error", "last")),
+        )
     method_options = {}
     for key in ("ls", "rls", "ukf"):
         tb = top.table(key)

@@ -25,6 +25,7 @@ from .batch import Run, run_many
 from .engine import EngineSpec, Observer, ObserverResult, Truth, lyapunov
 from .errors import ConfigError, DataError, DesignError, DivergenceError, RunStopped
 from .gains import gain_matrix, gram_matrix, whitening_condition
+from .validate import ModelSimulation, simulate_model
 
 
 @dataclass(frozen=True, eq=False)
@@ -318,20 +319,73 @@ def _with_V(plan: _Plan, fr: FitResult) -> FitResult:
     return replace(fr, result=replace(res, V=lyapunov(plan.spec, res.t, res.x_hat, res.theta - plan.spec.theta0, res.error, tr)))
 
 
-def _one_pass(plan: _Plan, backend: str, start: FitResult | None = None) -> FitResult:
-    """One pass over the record; a later pass starts from the estimates the last one ended
-    with (x^ from the first filtered measurements) and averages over the whole pass."""
+def _pass_spec(plan: _Plan, k: int) -> EngineSpec:
+    """The observer of pass k (1-based): the adaptation gain K times gain_factor^(k-2) from pass 3 on."""
+    f = plan.config.passes.gain_factor ** max(0, k - 2)
+    return plan.spec if f == 1.0 else replace(plan.spec, K=plan.spec.K.scaled(f))
+
+
+def _next_start(plan: _Plan, prev: FitResult, sim: ModelSimulation | None) -> tuple[np.ndarray, np.ndarray]:
+    """Where the pass after ``prev`` starts: theta at prev's averaged estimates; x^ at the initial
+    state of prev's simulated model (validate.py) when it is known, else the first filtered
+    measurement and zeros."""
+    mdl = plan.config.model
+    theta0 = mdl.theta_of(prev.A_hat_avg, prev.B_hat_avg) - plan.spec.theta0
+    if sim is not None and sim.stable:
+        return theta0, sim.x0.copy()
+    return theta0, np.concatenate([plan.prefiltered.y_f[0], np.zeros(mdl.n - mdl.p)])
+
+
+def _one_pass(plan: _Plan, backend: str, k: int = 1, start: tuple | None = None) -> FitResult:
+    """Pass k over the record; a later pass starts at ``start`` = (theta, x^) (_next_start)
+    and averages over the whole pass."""
     pre = plan.prefiltered
-    obs = Observer(plan.spec, backend=backend)
-    theta0 = x0 = None
-    if start is not None:
-        theta0 = plan.config.model.theta_of(start.A_hat, start.B_hat) - plan.spec.theta0
-        x0 = np.concatenate([pre.y_f[0], np.zeros(plan.config.model.n - plan.config.model.p)])
+    obs = Observer(_pass_spec(plan, k), backend=backend)
+    theta0, x0 = start if start is not None else (None, None)
     try:
         res = obs.run(pre.t, pre.y, pre.u, y_f=pre.y_f, theta_start=theta0, x_start=x0)
     except RunStopped as e:
         raise _stopped(plan, e) from None
     return _finish(plan, res, averaging=None if start is None else AveragingSpec(fraction=1.0))
+
+
+def _simulated(plan: _Plan, fr: FitResult) -> ModelSimulation:
+    """fr's averaged model simulated over the filtered record (validate.py)."""
+    pre = plan.prefiltered
+    return simulate_model(fr.A_hat_avg, fr.B_hat_avg, pre.t, pre.u, pre.y_f)
+
+
+class _Passes:
+    """The passes of one fit: their results, the simulation of each averaged model, the report,
+    and the choice of the pass returned (PassesSpec)."""
+
+    def __init__(self, plan: _Plan) -> None:
+        self.plan = plan
+        self.fits: list[FitResult] = []
+        self.sims: list[ModelSimulation | None] = []
+        self.report: list[dict] = []
+        self.done = False
+
+    def add(self, fr: FitResult) -> None:
+        ps = self.plan.config.passes
+        k = len(self.fits) + 1
+        change = None if not self.fits else _relative_change(self.fits[-1], fr)
+        score = ps.count > 1 and (ps.select == "output-error" or k < ps.count)
+        sim = _simulated(self.plan, fr) if score else None
+        self.fits.append(fr)
+        self.sims.append(sim)
+        self.report.append(_pass_entry(k, change, fr, sim, self.plan.prefiltered.y_f))
+        self.done = k >= ps.count or (change is not None and change < ps.tolerance)
+
+    def start(self) -> tuple[np.ndarray, np.ndarray]:
+        return _next_start(self.plan, self.fits[-1], self.sims[-1])
+
+    def result(self) -> FitResult:
+        i = len(self.fits) - 1
+        if self.plan.config.passes.select == "output-error" and len(self.fits) > 1:
+            i = int(np.argmin([s.score(self.plan.prefiltered.y_f) for s in self.sims]))
+        report = tuple({**e, "selected": j == i} for j, e in enumerate(self.report))
+        return replace(_with_V(self.plan, self.fits[i]), passes=report)
 
 
 def fit(
@@ -343,26 +397,24 @@ def fit(
 ) -> FitResult:
     """Run the configured observer (or a baseline method) over a recording.
 
-    Up to ``config.passes.count`` passes: each later pass starts from the
-    estimates of the one before, and the fit stops when the averaged estimates
-    change by less than ``config.passes.tolerance``. ``x_true`` (N, n), when
-    known (simulation), lets V(t) of Eq. (23) be evaluated for p < n.
-    ``backend``: "c" (compiled core) or "numpy". ``method``: "adaptive" (the
-    observer) or a baseline, "ls", "rls" or "ukf" (baselines.py).
+    Up to ``config.passes.count`` passes (PassesSpec): each later pass starts
+    from the averaged estimates of the one before, from the third on with the
+    gain lowered by ``gain_factor`` per pass, and they stop when the averaged
+    estimates change by less than ``tolerance``. The pass returned is the one
+    whose averaged model, simulated over the record, fits the filtered
+    measurements best (``select = "output-error"``) or the last. ``x_true``
+    (N, n), when known (simulation), lets V(t) of Eq. (23) be evaluated for
+    p < n. ``backend``: "c" (compiled core) or "numpy". ``method``: "adaptive"
+    (the observer) or a baseline, "ls", "rls" or "ukf" (baselines.py).
     """
     if method != "adaptive":
         return _fit_baseline(config, rec, method)
     plan = _plan(config, rec, x_true)
-    fr = _one_pass(plan, backend)
-    report = [_pass_entry(1, None, fr)]
-    for k in range(2, config.passes.count + 1):
-        prev = fr
-        fr = _one_pass(plan, backend, start=prev)
-        change = _relative_change(prev, fr)
-        report.append(_pass_entry(k, change, fr))
-        if change < config.passes.tolerance:
-            break
-    return replace(_with_V(plan, fr), passes=tuple(report))
+    passes = _Passes(plan)
+    passes.add(_one_pass(plan, backend))
+    while not passes.done:
+        passes.add(_one_pass(plan, backend, len(passes.fits) + 1, start=passes.start()))
+    return passes.result()
 
 
 def _relative_change(a: FitResult, b: FitResult) -> float:
@@ -372,8 +424,11 @@ def _relative_change(a: FitResult, b: FitResult) -> float:
     return float(np.abs(tb - ta).max() / max(np.abs(tb).max(), 1e-300))
 
 
-def _pass_entry(k: int, change: float | None, fr: FitResult) -> dict:
-    e = {"pass": k, "change": change}
+def _pass_entry(k: int, change: float | None, fr: FitResult, sim: ModelSimulation | None, y_f: np.ndarray) -> dict:
+    e: dict = {"pass": k, "change": change}
+    if sim is not None:
+        e["output_error"] = sim.score(y_f)  # mean squared output error / variance (validate.py)
+        e["fit_percent"] = [float(v) for v in sim.fit_percent(y_f)] if sim.stable else None
     err = fr.errors()
     if err is not None:
         e["error"] = err["average"]
@@ -429,38 +484,30 @@ def fit_many(
     auto_chosen = any(p.picked for p in plans)
     if not whiten and not auto_chosen:
         plans = [replace(p, spec=plans[0].spec) for p in plans]  # one configuration: one set-up core, copied per run
-    def batch(todo: list[int], starts: dict[int, FitResult]) -> dict[int, FitResult]:
-        runs = []
+    passes = [_Passes(p) for p in plans]
+    spec_of: dict[tuple[int, int], EngineSpec] = {}
+    todo = list(range(len(plans)))
+    k = 1
+    while todo:
+        runs, specs = [], []
         for i in todo:
-            p, st = plans[i], starts.get(i)
-            th0 = x0 = None
-            if st is not None:
-                th0 = p.config.model.theta_of(st.A_hat, st.B_hat) - p.spec.theta0
-                x0 = np.concatenate([p.prefiltered.y_f[0], np.zeros(p.config.model.n - p.config.model.p)])
+            p = plans[i]
+            th0, x0 = passes[i].start() if k > 1 else (None, None)
             runs.append(Run(p.prefiltered.t, p.prefiltered.y, p.prefiltered.u, p.prefiltered.y_f, th0, x0))
+            key = (id(p.spec), k)
+            if key not in spec_of:  # one spec per configuration and pass: one set-up core, copied per run
+                spec_of[key] = _pass_spec(p, k)
+            specs.append(spec_of[key])
         try:
-            results = run_many([plans[i].spec for i in todo], runs, workers=workers, backend=backend)
+            results = run_many(specs, runs, workers=workers, backend=backend)
         except RunStopped as e:
             raise type(e)(f"{e}", e.index, e.t, what=e.what) from None
-        avg = None if not starts else AveragingSpec(fraction=1.0)
-        return {i: _finish(plans[i], r, averaging=avg) for i, r in zip(todo, results)}
-
-    fits = batch(list(range(len(plans))), {})
-    reports = {i: [_pass_entry(1, None, f)] for i, f in fits.items()}
-    todo = list(fits)
-    for k in range(2, config.passes.count + 1):
-        if not todo:
-            break
-        new = batch(todo, {i: fits[i] for i in todo})
-        still = []
-        for i, f in new.items():
-            change = _relative_change(fits[i], f)
-            reports[i].append(_pass_entry(k, change, f))
-            fits[i] = f
-            if change >= config.passes.tolerance:
-                still.append(i)
-        todo = still
-    return [replace(_with_V(plans[i], fits[i]), passes=tuple(reports[i])) for i in range(len(plans))]
+        avg = None if k == 1 else AveragingSpec(fraction=1.0)
+        for i, r in zip(todo, results):
+            passes[i].add(_finish(plans[i], r, averaging=avg))
+        todo = [i for i in todo if not passes[i].done]
+        k += 1
+    return [ps.result() for ps in passes]
 
 
 def _time_average(t: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -164,6 +164,17 @@ class GainMatrix:
     def shape(self) -> tuple[int, int]:
         return (self.q, self.q)
 
+    def scaled(self, f: float) -> "GainMatrix":
+        """f K, in the same storage (f > 0)."""
+        return GainMatrix(
+            self.q,
+            self.kind,
+            diag=None if self.diag is None else self.diag * f,
+            blocks=tuple(b * f for b in self.blocks),
+            starts=self.starts,
+            full=None if self.full is None else self.full * f,
+        )
+
     def is_positive_definite(self) -> bool:
         if self.kind == "diagonal":
             return bool(np.all(self.diag > 0) and np.all(np.isfinite(self.diag)))

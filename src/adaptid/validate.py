@@ -1,0 +1,187 @@
+"""The identified model against the data: simulation, output error, fit %.
+
+The model x' = A x + B u, y = C x (C = [I_p 0]) is simulated over a record
+with u linear between samples (exact discretization of the first-order hold,
+through the matrix exponential of an augmented system), from the initial
+state that fits the record best in least squares. This is what MATLAB's
+``compare`` does; the fit % of each output is
+
+    fit = 100 (1 - ||y - y_sim|| / ||y - mean(y)||).
+
+The passes of a fit are ranked by the same simulation (fit.py): the output
+error of the simulated model is the criterion of maximum likelihood for white
+measurement noise, which the observer's own error signal is not.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+GROWTH_LIMIT = 1e6  # a mode that grows by more than this over the record counts as unstable
+
+
+@dataclass(frozen=True, eq=False)
+class ModelSimulation:
+    """The model simulated over a record: outputs (N, p), states (N, n), the initial state."""
+
+    t: np.ndarray
+    y: np.ndarray
+    x: np.ndarray
+    x0: np.ndarray
+    stable: bool  # False: a mode grew beyond GROWTH_LIMIT over the record; y and x are NaN
+
+    def fit_percent(self, y_measured: np.ndarray) -> np.ndarray:
+        """Per output: 100 (1 - ||y - y_sim|| / ||y - mean(y)||) (MATLAB's compare)."""
+        return fit_percent(y_measured, self.y)
+
+    def score(self, y_measured: np.ndarray) -> float:
+        """Mean over the outputs of the squared output error relative to each output's variance."""
+        if not self.stable:
+            return float("inf")
+        sd = np.maximum(np.std(y_measured, axis=0), 1e-300)
+        return float(np.mean(((y_measured - self.y) / sd) ** 2))
+
+
+def fit_percent(y: np.ndarray, y_sim: np.ndarray) -> np.ndarray:
+    y = np.asarray(y, dtype=float)
+    num = np.linalg.norm(y - y_sim, axis=0)
+    den = np.maximum(np.linalg.norm(y - y.mean(axis=0), axis=0), 1e-300)
+    return 100.0 * (1.0 - num / den)
+
+
+def _discretize(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """x[k+1] = F x[k] + G0 u[k] + G1 (u[k+1] - u[k]) for u linear over the interval h."""
+    from scipy.linalg import expm
+
+    n, m = B.shape
+    Z = np.zeros((n + 2 * m, n + 2 * m))
+    Z[:n, :n] = A * h
+    Z[:n, n : n + m] = B * h
+    Z[n : n + m, n + m :] = np.eye(m)
+    E = expm(Z)
+    return E[:n, :n], E[:n, n : n + m], E[:n, n + m :]
+
+
+CHUNK = 65536  # samples per block of the free-response sums (bounded memory on long records)
+
+
+def _steps(A, B, t):
+    """The discretization of every interval: (F, G0, G1) per interval, or one for a uniform grid."""
+    dt = np.diff(t)
+    h = float(np.median(dt))
+    if np.all(np.abs(dt - h) <= 1e-9 * max(h, 1e-300)):
+        return _discretize(A, B, h), None
+    cache: dict[float, tuple] = {}
+    steps = []
+    for d in dt:
+        key = float(d)
+        if key not in cache:
+            cache[key] = _discretize(A, B, key)
+        steps.append(cache[key])
+    return None, steps
+
+
+def _simulate(A, B, t, u, y, x0):
+    """States (N, n) and x0; x0 fitted to y (N, p) in least squares when None. None when a mode grows
+    beyond GROWTH_LIMIT over the record."""
+    n = A.shape[0]
+    N = len(t)
+    uniform, steps = _steps(A, B, t)
+    if uniform is not None:
+        F, G0, G1 = uniform
+        lam, V = np.linalg.eig(F)
+        if np.any(np.abs(lam) ** (N - 1) > GROWTH_LIMIT):
+            return None
+        if np.linalg.cond(V) < 1e8:  # modal form: one first-order recursion per mode (scipy's lfilter)
+            return _simulate_modal(lam, V, G0, G1, u, y, x0)
+        steps = [uniform] * (N - 1)
+    # general path: a loop over the intervals (non-uniform samples, or a defective F)
+    forced = np.zeros((N, n))
+    for k, (F, G0, G1) in enumerate(steps):
+        forced[k + 1] = F @ forced[k] + G0 @ u[k] + G1 @ (u[k + 1] - u[k])
+    if x0 is None:
+        p = y.shape[1]
+        M = np.zeros((n, n))
+        b = np.zeros(n)
+        Phi = np.eye(n)
+        for k in range(N):
+            if k:
+                Phi = steps[k - 1][0] @ Phi
+                if np.abs(Phi).max() > GROWTH_LIMIT or not np.isfinite(Phi).all():
+                    return None
+            Pp = Phi[:p]
+            M += Pp.T @ Pp
+            b += Pp.T @ (y[k] - forced[k, :p])
+        x0 = np.linalg.lstsq(M, b, rcond=None)[0]
+    x = np.empty((N, n))
+    x[0] = x0
+    for k, (F, G0, G1) in enumerate(steps):
+        x[k + 1] = F @ x[k] + G0 @ u[k] + G1 @ (u[k + 1] - u[k])
+    return x, x0
+
+
+def _simulate_modal(lam, V, G0, G1, u, y, x0):
+    from scipy.signal import lfilter
+
+    N, n = len(u), len(lam)
+    Vi = np.linalg.inv(V)
+    w = (u[:-1] @ G0.T + np.diff(u, axis=0) @ G1.T) @ Vi.T  # modal forcing (N-1, n)
+    z = np.zeros((N, n), dtype=complex)
+    for i in range(n):  # z[k+1] = lam_i z[k] + w[k], z[0] = 0
+        z[1:, i] = lfilter([1.0], [1.0, -lam[i]], w[:, i])
+    forced = (z @ V.T).real
+    loglam = np.log(lam.astype(complex))
+
+    def powers(k):  # lam_i^k, (c, n)
+        return np.exp(k[:, None] * loglam[None, :])
+
+    if x0 is None:  # normal equations of min sum_k |y_k - forced_k - C e^(A t_k) x0|^2, in blocks
+        p = y.shape[1]
+        M = np.zeros((n, n))
+        b = np.zeros(n)
+        for a in range(0, N, CHUNK):
+            k = np.arange(a, min(a + CHUNK, N))
+            Pp = ((V[:p][None, :, :] * powers(k)[:, None, :]) @ Vi).real.reshape(-1, n)  # rows of C e^(A t_k)
+            M += Pp.T @ Pp
+            b += Pp.T @ (y[k] - forced[k, :p]).reshape(-1)
+        x0 = np.linalg.lstsq(M, b, rcond=None)[0]
+    c0 = Vi @ x0
+    free = np.empty((N, n))
+    for a in range(0, N, CHUNK):
+        k = np.arange(a, min(a + CHUNK, N))
+        free[k] = ((powers(k) * c0[None, :]) @ V.T).real
+    return forced + free, np.asarray(x0, dtype=float)
+
+
+def simulate_model(
+    A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, y: np.ndarray | None = None, x0: np.ndarray | None = None
+) -> ModelSimulation:
+    """Simulate x' = A x + B u over the samples t (u (N, m) linear between them).
+
+    The initial state is ``x0`` when given, else the least-squares fit to the
+    measured outputs ``y`` (N, p), the first p states.
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    t = np.asarray(t, dtype=float)
+    u = np.asarray(u, dtype=float).reshape(len(t), -1)
+    n = A.shape[0]
+    if y is not None:
+        y = np.asarray(y, dtype=float).reshape(len(t), -1)
+    elif x0 is None:
+        raise ValueError("simulate_model needs x0 or the measured outputs y")
+    p = n if y is None else y.shape[1]
+    r = None
+    if np.isfinite(A).all() and np.isfinite(B).all() and len(t) >= 2:
+        with np.errstate(all="ignore"):
+            r = _simulate(A, B, t, u, y, None if x0 is None else np.asarray(x0, dtype=float))
+    if r is None or not np.isfinite(r[0]).all():
+        nan = np.full((len(t), n), np.nan)
+        return ModelSimulation(t, nan[:, :p], nan, np.full(n, np.nan), False)
+    x, x0 = r
+    return ModelSimulation(t, x[:, :p], x, x0, True)
+
+
+__all__ = ["ModelSimulation", "fit_percent", "simulate_model"]
