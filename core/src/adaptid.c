@@ -60,6 +60,8 @@ KERNEL_INLINE real dot(const real *RESTRICT a, const real *RESTRICT b, const int
 typedef struct {
     /* constants */
     real *A_H;  /* n x n */
+    real *ahd;  /* n: the diagonal of A_H, used when A_H is diagonal (ah_diag) */
+    int ah_diag; /* A_H has no off-diagonal entry (A_H = -a I, the usual design): x^' skips the n x n product */
     real *G;    /* n x p: P~^-1 C^T */
     real *P;    /* p x p */
     real *T0;   /* n x r: T at theta = 0 */
@@ -73,7 +75,7 @@ typedef struct {
     double *tprev;
     real *started;
     /* scratch */
-    real *kx, *kT;        /* 4 n; 4 p r: RK4 stages */
+    real *kx, *kT;        /* 4 n; 2 p r: RK4 stages (theta: sum and current stage) */
     real *xt, *Tt;        /* n; n x r */
     real *mid, *pack;     /* 2r; 2 x 2r */
     real *e, *Pe, *gq, *dq; /* p; p; q; q */
@@ -136,6 +138,7 @@ static size_t layout(int n, int m, int p, int q, size_t kb, unsigned char *base,
         off = ALIGN_UP(off + (size_t)(count) * sizeof(type));          \
     } while (0)
     TAKE(real, A_H, N * N);
+    TAKE(real, ahd, N);
     TAKE(real, G, N * Pn);
     TAKE(real, P, Pn * Pn);
     TAKE(real, T0, N * r);
@@ -150,7 +153,7 @@ static size_t layout(int n, int m, int p, int q, size_t kb, unsigned char *base,
     TAKE(double, tprev, 1);
     TAKE(real, started, 1);
     TAKE(real, kx, 4 * N);
-    TAKE(real, kT, 4 * Pn * r);
+    TAKE(real, kT, 2 * Pn * r);
     TAKE(real, xt, N);
     TAKE(real, Tt, N * r);
     TAKE(real, mid, 2 * r);
@@ -291,6 +294,13 @@ int adaptid_init(adaptid_observer *obs, const adaptid_config *cfg, void *work, s
     layout(n, m, p, q, kb, (unsigned char *)work, &w);
     memcpy(work, &w, sizeof(ws_t));
     memcpy(w.A_H, cfg->A_H, (size_t)n * n * sizeof(real));
+    w.ah_diag = 1;
+    for (i = 0; i < n; ++i) {
+        w.ahd[i] = cfg->A_H[i * n + i];
+        for (j = 0; j < n; ++j)
+            if (j != i && cfg->A_H[i * n + j] != 0) w.ah_diag = 0;
+    }
+    ((ws_t *)work)->ah_diag = w.ah_diag; /* the copy of w in the workspace holds the flag */
     memcpy(w.G, cfg->G_u2, (size_t)n * p * sizeof(real));
     memcpy(w.P, cfg->P, (size_t)p * p * sizeof(real));
     memcpy(w.x0, cfg->x0_hat, (size_t)n * sizeof(real));
@@ -394,7 +404,10 @@ KERNEL_INLINE int derivative(const adaptid_observer *o, ws_t *w, const int n, co
 
     for (i = 0; i < p; ++i) e[i] = phia[i] - x[i]; /* NOTES §1: measurement minus estimate */
     /* x^' = A_H x^ + [A^_0 - L | B^] [y^_f; u] */
-    for (i = 0; i < n; ++i) dx[i] = dot(A + i * n, x, n) + dot(T + i * r, phif, r);
+    if (w->ah_diag)
+        for (i = 0; i < n; ++i) dx[i] = w->ahd[i] * x[i] + dot(T + i * r, phif, r);
+    else
+        for (i = 0; i < n; ++i) dx[i] = dot(A + i * n, x, n) + dot(T + i * r, phif, r);
     if (o->u2 != ADAPTID_U2_OFF) { /* -u2 = +kappa_eff P~^-1 C^T e */
         real kap = o->kappa;
         if (o->u2 == ADAPTID_U2_ADAPTIVE) { /* sigma~* = sigma_bar_P~ (||A^_0 - L||_F + 2) */
@@ -447,7 +460,9 @@ KERNEL_INLINE int step_rk4(const adaptid_observer *o, ws_t *w, const int n, cons
     const int pr = p * (p + m), r = p + m, s2 = 2 * r;
     real *RESTRICT x = w->x, *RESTRICT T = w->T, *RESTRICT xt = w->xt, *RESTRICT Tt = w->Tt, *RESTRICT mid = w->mid;
     real *k1x = w->kx, *k2x = w->kx + n, *k3x = w->kx + 2 * n, *k4x = w->kx + 3 * n;
-    real *k1T = w->kT, *k2T = w->kT + pr, *k3T = w->kT + 2 * pr, *k4T = w->kT + 3 * pr;
+    /* theta's stages share two buffers (a small working set for large q): acc gathers
+     * k1 + 2 k2 + 2 k3 in the order of the classical formula, kT holds the current stage */
+    real *RESTRICT acc = w->kT, *RESTRICT kT = w->kT + pr;
     const real hh = R(0.5) * h, h6 = h / R(6.0);
     int i, act;
     for (i = 0; i < s2; ++i) mid[i] = R(0.5) * (a[i] + b[i]);
@@ -462,18 +477,24 @@ KERNEL_INLINE int step_rk4(const adaptid_observer *o, ws_t *w, const int n, cons
         }
         b = bh;
     }
-    act = derivative(o, w, n, p, m, x, T, a, k1x, k1T);
+    act = derivative(o, w, n, p, m, x, T, a, k1x, acc);
     for (i = 0; i < n; ++i) xt[i] = x[i] + hh * k1x[i];
-    for (i = 0; i < pr; ++i) Tt[i] = T[i] + hh * k1T[i];
-    act |= derivative(o, w, n, p, m, xt, Tt, mid, k2x, k2T);
+    for (i = 0; i < pr; ++i) Tt[i] = T[i] + hh * acc[i];
+    act |= derivative(o, w, n, p, m, xt, Tt, mid, k2x, kT);
     for (i = 0; i < n; ++i) xt[i] = x[i] + hh * k2x[i];
-    for (i = 0; i < pr; ++i) Tt[i] = T[i] + hh * k2T[i];
-    act |= derivative(o, w, n, p, m, xt, Tt, mid, k3x, k3T);
+    for (i = 0; i < pr; ++i) {
+        acc[i] = acc[i] + R(2.0) * kT[i];
+        Tt[i] = T[i] + hh * kT[i];
+    }
+    act |= derivative(o, w, n, p, m, xt, Tt, mid, k3x, kT);
     for (i = 0; i < n; ++i) xt[i] = x[i] + h * k3x[i];
-    for (i = 0; i < pr; ++i) Tt[i] = T[i] + h * k3T[i];
-    act |= derivative(o, w, n, p, m, xt, Tt, b, k4x, k4T);
+    for (i = 0; i < pr; ++i) {
+        acc[i] = acc[i] + R(2.0) * kT[i];
+        Tt[i] = T[i] + h * kT[i];
+    }
+    act |= derivative(o, w, n, p, m, xt, Tt, b, k4x, kT);
     for (i = 0; i < n; ++i) x[i] = x[i] + h6 * (k1x[i] + R(2.0) * k2x[i] + R(2.0) * k3x[i] + k4x[i]);
-    for (i = 0; i < pr; ++i) T[i] = T[i] + h6 * (k1T[i] + R(2.0) * k2T[i] + R(2.0) * k3T[i] + k4T[i]);
+    for (i = 0; i < pr; ++i) T[i] = T[i] + h6 * (acc[i] + kT[i]);
     return act;
 }
 

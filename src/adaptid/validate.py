@@ -133,25 +133,23 @@ def _simulate_modal(lam, V, G0, G1, u, y, x0):
         z[1:, i] = lfilter([1.0], [1.0, -lam[i]], w[:, i])
     forced = (z @ V.T).real
     loglam = np.log(lam.astype(complex))
-
-    def powers(k):  # lam_i^k, (c, n)
-        return np.exp(k[:, None] * loglam[None, :])
-
-    if x0 is None:  # normal equations of min sum_k |y_k - forced_k - C e^(A t_k) x0|^2, in blocks
+    pw = [np.exp(np.arange(a, min(a + CHUNK, N))[:, None] * loglam[None, :]) for a in range(0, N, CHUNK)]  # lam^k
+    if x0 is None:
+        # min sum_k |y_k - forced_k - Phi_k x0|^2 with Phi_k = C e^(A t_k) = V_p D^k V^-1 (real):
+        # sum_k Phi_k^T Phi_k = V^-H [(V_p^H V_p) o S] V^-1, S_ij = sum_k (conj(lam_i) lam_j)^k (geometric),
+        # sum_k Phi_k^T r_k = V^-H sum_k conj(D)^k V_p^H r_k
         p = y.shape[1]
-        M = np.zeros((n, n))
-        b = np.zeros(n)
-        for a in range(0, N, CHUNK):
-            k = np.arange(a, min(a + CHUNK, N))
-            Pp = ((V[:p][None, :, :] * powers(k)[:, None, :]) @ Vi).real.reshape(-1, n)  # rows of C e^(A t_k)
-            M += Pp.T @ Pp
-            b += Pp.T @ (y[k] - forced[k, :p]).reshape(-1)
+        Vp = V[:p]
+        r = np.conj(lam)[:, None] * lam[None, :]
+        with np.errstate(all="ignore"):
+            S = np.where(np.abs(1.0 - r) > 1e-12, (1.0 - np.exp(N * np.log(r))) / (1.0 - r), N)
+        M = (Vi.conj().T @ ((Vp.conj().T @ Vp) * S) @ Vi).real
+        c = (y - forced[:, :p]) @ Vp.conj()  # rows: V_p^H r_k
+        g = sum((np.conj(w) * c[a : a + len(w)]).sum(axis=0) for a, w in zip(range(0, N, CHUNK), pw))
+        b = (Vi.conj().T @ g).real
         x0 = np.linalg.lstsq(M, b, rcond=None)[0]
     c0 = Vi @ x0
-    free = np.empty((N, n))
-    for a in range(0, N, CHUNK):
-        k = np.arange(a, min(a + CHUNK, N))
-        free[k] = ((powers(k) * c0[None, :]) @ V.T).real
+    free = np.concatenate([((w * c0[None, :]) @ V.T).real for w in pw])
     return forced + free, np.asarray(x0, dtype=float)
 
 
