@@ -291,8 +291,8 @@ int adaptid_init(adaptid_observer *obs, const adaptid_config *cfg, void *work, s
         (cfg->projection && (!isfinite(cfg->theta_max) || !isfinite(cfg->epsilon))))
         return ADAPTID_ERR_ARGUMENT;
     memset(work, 0, need);
+    memset(&w, 0, sizeof(ws_t));
     layout(n, m, p, q, kb, (unsigned char *)work, &w);
-    memcpy(work, &w, sizeof(ws_t));
     memcpy(w.A_H, cfg->A_H, (size_t)n * n * sizeof(real));
     w.ah_diag = 1;
     for (i = 0; i < n; ++i) {
@@ -300,7 +300,7 @@ int adaptid_init(adaptid_observer *obs, const adaptid_config *cfg, void *work, s
         for (j = 0; j < n; ++j)
             if (j != i && cfg->A_H[i * n + j] != 0) w.ah_diag = 0;
     }
-    ((ws_t *)work)->ah_diag = w.ah_diag; /* the copy of w in the workspace holds the flag */
+    memcpy(work, &w, sizeof(ws_t)); /* the header: pointers and flags, all set */
     memcpy(w.G, cfg->G_u2, (size_t)n * p * sizeof(real));
     memcpy(w.P, cfg->P, (size_t)p * p * sizeof(real));
     memcpy(w.x0, cfg->x0_hat, (size_t)n * sizeof(real));
@@ -756,6 +756,7 @@ int adaptid_copy(adaptid_observer *dst, void *dst_work, size_t dst_work_size, co
     if (!dst || !dst_work || !src || !src->work) return ADAPTID_ERR_ARGUMENT;
     if (((size_t)dst_work) % sizeof(double) != 0 || dst_work_size < src->work_size) return ADAPTID_ERR_WORKSPACE;
     memcpy(dst_work, src->work, src->work_size);
+    memcpy(&w, src->work, sizeof(ws_t)); /* flags as in the source; pointers rebased below */
     *dst = *src;
     dst->work = (unsigned char *)dst_work;
     layout(src->n, src->m, src->p, src->q, src->gain_len, dst->work, &w); /* pointers for the new base */
