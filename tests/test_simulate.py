@@ -116,3 +116,30 @@ def test_partial_measurement_and_bad_input():
         make_components([{"type": "sine", "omega": 1.0, "channel": 2}], 1, 0, 1)
     with pytest.raises(ConfigError, match="unknown key 'freq'"):
         make_components([{"type": "sine", "freq": 1.0}], 1, 0, 1)
+
+
+def test_measurement_noise_only_equals_simulate_with_that_seed():
+    from adaptid.simulate import measurement_noise_only
+
+    t = np.arange(0, 50.0 + 1e-9, 0.02)
+    comps = make_components([{"type": "sine", "omega": 1.0}, {"type": "prbs", "amplitude": 0.5, "hold": 0.3}], 1, 0, 50)
+    clean = simulate(A, B, comps, t, [1.0, 5.0], p=1)
+    for seed in (0, 11):
+        ref = simulate(A, B, comps, t, [1.0, 5.0], p=1, measurement_noise=0.2, seed=seed)
+        got = measurement_noise_only(clean, 0.2, seed)
+        np.testing.assert_array_equal(got.y, ref.y)
+        np.testing.assert_array_equal(got.x, ref.x)
+
+
+def test_modal_recursion_matches_the_loop():
+    # a uniform grid takes the modal path (one transition matrix); the same data on a grid
+    # with one interval perturbed takes the loop; away from the perturbation they agree
+    from adaptid.simulate import _recursion
+
+    rng = np.random.default_rng(3)
+    Phi = scipy.linalg.expm(np.array([[-1.0, 1.0], [-4.0, -2.0]]) * 0.02)
+    F = rng.standard_normal((5000, 2))
+    x0 = np.array([1.0, -2.0])
+    modal = _recursion(Phi[None], np.zeros(5000, dtype=int), F, x0)
+    loop = _recursion(np.stack([Phi, Phi]), np.r_[np.zeros(4999, dtype=int), 1], F, x0)
+    np.testing.assert_allclose(modal, loop, rtol=1e-10, atol=1e-10)

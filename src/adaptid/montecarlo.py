@@ -8,7 +8,7 @@ estimates of every run and their errors against the truth.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -16,7 +16,7 @@ from .config import Config
 from .data import Recording
 from .errors import ConfigError
 from .fit import fit_many
-from .simulate import run_simulation
+from .simulate import measurement_noise_only, run_simulation
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,11 +75,20 @@ def montecarlo(config: Config, runs: int, *, seed0: int = 0, workers: int | None
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     mdl = config.model
     seeds = np.arange(seed0, seed0 + runs)
+    sim_spec = config.simulation
+    clean = None
+    if not np.any(np.asarray(sim_spec.process_noise, dtype=float)):
+        # without process noise the states are the same for every seed: simulate them
+        # once and add each seed's measurement noise (the same numbers simulate draws)
+        clean = run_simulation(replace(sim_spec, measurement_noise=0.0), config.truth_A, config.truth_B, mdl.p)
     theta_final, theta_avg = [], []
     for chunk in np.array_split(seeds, -(-runs // CHUNK)):  # bounded memory: only the estimates are kept
         recs = []
         for s in chunk:
-            sim = run_simulation(config.simulation, config.truth_A, config.truth_B, mdl.p, seed=int(s))
+            if clean is not None:
+                sim = measurement_noise_only(clean, sim_spec.measurement_noise, int(s))
+            else:
+                sim = run_simulation(sim_spec, config.truth_A, config.truth_B, mdl.p, seed=int(s))
             recs.append(Recording(sim.t, sim.u, sim.y, source=f"simulation seed {s}"))
         for f in fit_many(config, recs, workers=workers, backend=backend):
             theta_final.append(mdl.theta_of(f.A_hat, f.B_hat))

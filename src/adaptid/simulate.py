@@ -132,7 +132,7 @@ def simulate(
     import scipy.linalg  # imported on use (slow to import)
 
     dim = n + nz + 2 * n
-    keys = np.array([float(f"{x:.13g}") for x in tau]) if len(np.unique(tau)) > 1 else np.full(len(tau), float(f"{tau[0]:.13g}"))
+    keys = _round_relative(tau, 13)
     uniq, inverse = np.unique(keys, return_inverse=True)
     Phis = np.empty((len(uniq), n, n))
     F = np.empty((len(a), n))
@@ -150,14 +150,8 @@ def simulate(
             F[sel] = Z[sel] @ E[:n, n : n + nz].T + C0[sel] @ E[:n, n + nz : n + nz + n].T + DC[sel] @ E[:n, n + nz + n :].T
         sample_at = np.isin(b, t)
         X = np.empty((N, n))
-        x = x0.copy()
-        X[0] = x
-        row = 1
-        for j in range(len(a)):
-            x = Phis[inverse[j]] @ x + F[j]
-            if sample_at[j]:
-                X[row] = x
-                row += 1
+        X[0] = x0
+        X[1:] = _recursion(Phis, inverse, F, x0)[sample_at]
     if not np.all(np.isfinite(X)):
         k = int(np.argmax(~np.all(np.isfinite(X), axis=1)))
         raise ConfigError(
@@ -166,6 +160,53 @@ def simulate(
     U = evaluate(components, t, m)
     Y = X[:, :p] + V
     return SimulationResult(t=t, u=U, x=X, y=Y)
+
+
+def _round_relative(v: np.ndarray, digits: int) -> np.ndarray:
+    """v (> 0) rounded to ``digits`` significant digits (equal interval lengths share one exponential)."""
+    if np.ptp(v) == 0.0:
+        return v.copy()
+    e = 10.0 ** (np.floor(np.log10(v)) - (digits - 1))
+    return np.round(v / e) * e
+
+
+def _recursion(Phis: np.ndarray, which: np.ndarray, F: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """x_(j+1) = Phis[which[j]] x_j + F[j] from x0; returns x_1 .. x_J (J, n).
+
+    With one transition matrix (a uniform grid without switch times inside) and a
+    well-conditioned eigenbasis, each mode is a first-order recursion run by
+    scipy's lfilter; otherwise a loop."""
+    J, n = F.shape
+    if len(Phis) == 1:
+        lam, V = np.linalg.eig(Phis[0])
+        if np.linalg.cond(V) < 1e6 and np.all(np.abs(lam) <= 1.0 + 1e-6):
+            from scipy.signal import lfilter
+
+            Vi = np.linalg.inv(V)
+            w = F @ Vi.T
+            z = np.empty((J, n), dtype=complex)
+            z0 = Vi @ x0
+            for i in range(n):  # z_(j+1) = lam z_j + w_j, z_0 given
+                z[:, i] = lfilter([1.0], [1.0, -lam[i]], w[:, i], zi=[lam[i] * z0[i]])[0]
+            return (z @ V.T).real
+    out = np.empty((J, n))
+    x = np.asarray(x0, dtype=float).copy()
+    for j in range(J):
+        x = Phis[which[j]] @ x + F[j]
+        out[j] = x
+    return out
+
+
+def measurement_noise_only(clean: SimulationResult, sv, seed: int) -> SimulationResult:
+    """``clean`` (a simulation without noise) with the measurement noise that
+    :func:`simulate` draws for ``seed`` when there is no process noise: the same
+    random numbers, so the result equals simulate(..., seed=seed)."""
+    N, n = clean.x.shape
+    p = clean.y.shape[1]
+    rng = np.random.default_rng(seed)
+    rng.standard_normal((N, n))  # the draw of w, zero here
+    V = rng.standard_normal((N, p)) * _noise_std("simulation.measurement_noise", sv, p)
+    return replace(clean, y=clean.x[:, :p] + V)
 
 
 def _snap(c: PiecewiseConstant, t: np.ndarray) -> PiecewiseConstant:
