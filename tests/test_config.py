@@ -747,11 +747,16 @@ def test_data_missing_outputs():
         parse_config(without(full_state_config(), "data.outputs"))
 
 
-@pytest.mark.parametrize("value", [[], [""], 3, ["x1", 2]])
+@pytest.mark.parametrize("value", [[], [""], -1, ["x1", 2.5], ["x1", True], 3.0])
 def test_data_outputs_bad_names(value):
     d = with_(full_state_config(), "data.outputs", value)
-    with pytest.raises(ConfigError, match=esc("data.outputs must be a column name or a non-empty list of column names")):
+    with pytest.raises(ConfigError, match=esc("data.outputs must be a column (a name, or a 0-based index) or a non-empty list of columns")):
         parse_config(d)
+
+
+def test_data_columns_by_index():
+    d = with_(full_state_config(), "data.outputs", ["x1", 2])
+    assert parse_config(d).data.outputs == ("x1", 2)
 
 
 def test_data_time_default():
@@ -950,7 +955,7 @@ def test_review_config_cases():
         parse_config(with_(full_state_config(), "model.unknown_A", [["1", 0], [0, 1]]))
     with pytest.raises(ConfigError, match=esc("model.A must be a number or a (nested) list of numbers")):
         parse_config(with_(full_state_config(), "model.A", [["0", 0.0], [0.0, 0.0]]))
-    with pytest.raises(ConfigError, match=esc("data.time must be one column name")):
+    with pytest.raises(ConfigError, match=esc("data.time must be one column (a name, or a 0-based index)")):
         parse_config(with_(full_state_config(), "data.time", ["t", "u"]))
     with pytest.raises(ConfigError, match=esc("prefilter.window does not apply to method 'butterworth'")):
         parse_config(with_(full_state_config(), "prefilter", {"method": "butterworth", "cutoff_hz": 2.0, "window": 11}))

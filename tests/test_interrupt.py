@@ -16,7 +16,7 @@ CHILD = textwrap.dedent(
     """
     import os, signal, sys, threading, json
     import numpy as np
-    import adaptid, adaptid.data
+    import adaptid, adaptid.readers
     from adaptid.cli import main
 
     n, m, N = 128, 1, 150_000
@@ -56,7 +56,7 @@ CHILD = textwrap.dedent(
             f.write('[observer]\\nA_H = -10.0\\nQ = 20.0\\ngamma_A = 1.0\\ngamma_B = 1.0\\nrobust = false\\n')
             f.write('[prefilter]\\nmethod = "none"\\n')
             f.write('[data]\\ntime = "t"\\ninputs = %s\\noutputs = %s\\n' % (json.dumps(cfg["data"]["inputs"]), json.dumps(cfg["data"]["outputs"])))
-        adaptid.data.read_csv = lambda path, spec: rec
+        adaptid.readers.read_recording = lambda path, spec: rec
         sys.exit(main(["fit", path, "--data", "long.csv", "--out", out, "--no-plots"]))
     """
 )

@@ -94,7 +94,7 @@ def test_stream_command_through_a_pipe(tmp_path):
     assert err[-1].startswith(f"adaptid: stream: {len(sim.t)} samples, 1 lines skipped")
     # errors before any sample are one line, exit 2
     r = run_cli(["stream", str(cfg)], "a,b,c\n1,2,3\n")
-    assert r.returncode == 2 and r.stderr.strip().startswith("adaptid: error: <stdin>: line 1: the header lacks column 't'")
+    assert r.returncode == 2 and r.stderr.strip().startswith("adaptid: error: <stdin>: line 1: missing column 't'")
     r = run_cli(["stream", str(cfg)], "")
     assert r.returncode == 2 and "no header line" in r.stderr
     zp = tmp_path / "zp.toml"

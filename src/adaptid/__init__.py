@@ -17,11 +17,12 @@ __version__ = "0.1.0"
 
 from .batch import Run, run_many
 from .config import Config, load as load_config, parse as parse_config
-from .data import Recording, read_csv
+from .data import Recording
 from .design import Condition, Design, design
 from .engine import EngineSpec, Observer, ObserverResult, ObserverState, StepOutput, Truth
 from .errors import AdaptidError, ConfigError, DataError, DesignError, DivergenceError
-from .fit import FitResult, fit, fit_many, make_observer
+from .fit import FitResult, fit, fit_many, fit_segments, make_observer
+from .readers import from_table, read_csv, read_recording, split
 from .gains import gain_matrix, gram_matrix
 from .model import ModelStructure
 from .prefilter import PrefilterSpec
@@ -30,6 +31,7 @@ from .simulate import SimulationResult, simulate
 __all__ = [
     "AdaptidError", "Condition", "Config", "ConfigError", "DataError", "Design", "DesignError", "DivergenceError",
     "EngineSpec", "FitResult", "ModelStructure", "Observer", "ObserverResult", "ObserverState", "PrefilterSpec",
-    "Recording", "Run", "SimulationResult", "StepOutput", "Truth", "design", "fit", "fit_many", "gain_matrix",
-    "gram_matrix", "load_config", "make_observer", "parse_config", "read_csv", "run_many", "simulate",
+    "Recording", "Run", "SimulationResult", "StepOutput", "Truth", "design", "fit", "fit_many", "fit_segments",
+    "from_table", "gain_matrix", "gram_matrix", "load_config", "make_observer", "parse_config", "read_csv", "read_recording",
+    "run_many", "simulate", "split",
 ]

@@ -76,13 +76,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.config}: no [simulation] table")
     if args.seed is not None and args.seed < 0:
         raise ConfigError(f"--seed must be an integer >= 0, got {args.seed}")
-    sim = run_simulation(cfg.simulation, cfg.truth_A, cfg.truth_B, cfg.model.p, seed=args.seed)
+    sim = run_simulation(cfg.simulation, cfg.truth_A, cfg.truth_B, cfg.model.p, seed=args.seed, bias=cfg.model.bias)
     mdl = cfg.model
-    if cfg.data is not None:
+    named = cfg.data is not None and all(isinstance(c, str) for c in (cfg.data.time,) + cfg.data.inputs + cfg.data.outputs)
+    if named:
         tname, unames, ynames = cfg.data.time, list(cfg.data.inputs), list(cfg.data.outputs)
-    else:
-        tname, unames, ynames = "t", [f"u{i + 1}" for i in range(mdl.m)], [f"y{i + 1}" for i in range(mdl.p)]
+    else:  # no [data], or columns given by index: default names in that order
+        tname, unames, ynames = "t", [f"u{i + 1}" for i in range(mdl.inputs)], [f"y{i + 1}" for i in range(mdl.p)]
     header = [tname] + unames + ynames + [f"x{i + 1}_true" for i in range(mdl.n)]
+    u = sim.u[:, : mdl.inputs]  # without the constant input of a bias column
     out = Path(args.out)
     if str(args.out).strip() == "":
         raise ConfigError("--out: empty file name")
@@ -94,7 +96,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise ConfigError(f"{out}: is not a regular file; --out needs a file name")
     tmp = out.with_name(f".{out.name}.tmp")
     try:
-        write_csv(tmp, header, np.hstack([sim.t[:, None], sim.u, sim.y, sim.x]))
+        write_csv(tmp, header, np.hstack([sim.t[:, None], u, sim.y, sim.x]))
         tmp.replace(out)
     except OSError as e:
         raise AdaptidError(f"{out}: cannot write ({e.strerror})") from None
@@ -104,8 +106,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_fit(out: str, fr, data: str, plots: bool) -> None:
-    """estimates.json, trajectories.csv and figures of a fit, all or nothing."""
+def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = ()) -> None:
+    """estimates.json, trajectories.csv, figures and report.html of a fit, all or nothing."""
     from .data import write_csv
     from .output import OutputDir, estimates_dict, trajectory_table, write_json
 
@@ -114,13 +116,20 @@ def _write_fit(out: str, fr, data: str, plots: bool) -> None:
         header, cols = trajectory_table(fr)
         write_csv(tmp / "trajectories.csv", header, cols)
         if plots:
-            from .plots import plot_parameters, plot_states
+            from .plots import plot_diagnostics, plot_parameters, plot_states, plot_validation
+            from .report import render
 
             res = fr.result
             y = fr.prefiltered.y[: res.samples]
             plot_states(tmp / "states.png", res.t, res.x_hat, y, reference_label="measured", title="measured (solid) and estimated (dotted) states")
             truth = cfg.model.theta_of(cfg.truth_A, cfg.truth_B) if cfg.has_truth else None
             plot_parameters(tmp / "parameters.png", res.t, res.theta, cfg.model.parameter_names(), truth=truth, average_from=fr.average_from)
+            if res.samples >= 2:
+                plot_diagnostics(tmp / "diagnostics.png", res.t, res.error, res.V, fr.excitation())
+            v = fr.validation
+            if v is not None and v.simulation.stable:
+                plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}")
+            (tmp / "report.html").write_text(render(fr, data, tmp, list(warnings)), encoding="utf-8")
         write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data}))
 
 
@@ -143,16 +152,22 @@ def _picked_text(picked: dict) -> str:
 
 def cmd_fit(args: argparse.Namespace) -> int:
     from .config import load
-    from .data import read_csv
     from .errors import ConfigError, DivergenceError, RunStopped
-    from .fit import fit
+    from .fit import fit_segments, with_bias_input
+    from .readers import detrend, read_recording, split
+    from .validate import validate
 
     cfg = load(args.config)
     if cfg.data is None:
-        raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs column names)")
-    rec = read_csv(args.data, cfg.data)
+        raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs columns)")
+    rec = read_recording(args.data, cfg.data)
+    segments, val = split(rec, cfg.data)
+    if args.validate is not None:
+        if val is not None:
+            raise ConfigError(f"{args.config}: data.validation and --validate both name validation data; give one")
+        val = detrend(read_recording(args.validate, cfg.data), cfg.data.detrend)
     try:
-        fr = fit(cfg, rec, method=args.method)
+        fr = fit_segments(cfg, segments, method=args.method)
     except RunStopped as e:
         message = str(e)
         if e.partial is not None:
@@ -160,12 +175,25 @@ def cmd_fit(args: argparse.Namespace) -> int:
             message += f"; the results up to t = {e.partial.result.t[-1]:g} s are in {args.out}/, marked incomplete"
         print(f"adaptid: error: {message}", file=sys.stderr)
         return 3 if isinstance(e, DivergenceError) else 130
-    _write_fit(args.out, fr, str(args.data), not args.no_plots)
+    if val is not None:
+        from dataclasses import replace
+
+        vr = with_bias_input(cfg, val)
+        fr = replace(fr, validation=validate(fr.A_hat_avg, fr.B_hat_avg, vr.t, vr.u, vr.y, source=val.source))
+    warnings = []
     for c in fr.design.conditions if fr.design is not None else ():
         if not c.holds and not c.required:  # advisory conditions that fail: say so, the fit still ran
-            print(f"adaptid: warning: {c.name} does not hold: {c.detail}", file=sys.stderr)
+            warnings.append(f"{c.name} does not hold: {c.detail}")
+    exc_warning = fr.excitation().warning()
+    if exc_warning:
+        warnings.append(exc_warning)
+    _write_fit(args.out, fr, str(args.data), not args.no_plots, warnings)
+    for w in warnings:
+        print(f"adaptid: warning: {w}", file=sys.stderr)
     mdl = cfg.model
-    print(f"fit {args.data} ({fr.method}): {fr.samples} samples over {fr.duration:g} s; estimates in {args.out}/estimates.json")
+    what = f"{len(fr.segments) + 1} segments, the last" if fr.segments else "one record"
+    print(f"fit {args.data} ({fr.method}, {what}): {fr.samples} samples over {fr.duration:g} s; estimates in {args.out}/estimates.json"
+          + ("" if args.no_plots else f", report in {args.out}/report.html"))
     if fr.picked and fr.method == "adaptive":
         print("  picked from the data: " + _picked_text(fr.picked))
     if len(fr.passes) > 1:
@@ -186,6 +214,66 @@ def cmd_fit(args: argparse.Namespace) -> int:
     err = fr.errors()
     if err is not None:
         print(f"  max abs error vs [truth]: final {err['final']:.3g}, average {err['average']:.3g}")
+    if fr.validation is not None:
+        _print_validation(fr.validation)
+    return 0
+
+
+def _print_validation(v) -> None:
+    fits = ", ".join(f"y{i + 1} {f:.1f} %" for i, f in enumerate(v.fit_percent))
+    print(f"  validation on {v.source} ({len(v.y)} samples): fit {fits}" + ("" if v.simulation.stable else " (the model is unstable)"))
+    for i, r in enumerate(v.residuals):
+        print(f"    residual y{i + 1}: bias {r.bias:.3g}, std {r.std:.3g}, {100 * r.whiteness_outside:.0f} % of autocorrelations outside the 95 % band"
+              f" ({'white' if r.white else 'not white'}; Ljung-Box p = {r.ljung_box_p:.2g})")
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from .config import load
+    from .errors import ConfigError, DataError
+    from .fit import with_bias_input
+    from .output import OutputDir, to_jsonable, write_json
+    from .readers import read_recording, split
+    from .validate import validate
+
+    cfg = load(args.config)
+    if cfg.data is None:
+        raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs columns)")
+    est = Path(args.estimates)
+    if est.is_dir():
+        est = est / "estimates.json"
+    try:
+        doc = json.loads(est.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DataError(f"{est}: no such file (give the estimates.json of a fit, or its folder)") from None
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise DataError(f"{est}: not a readable estimates.json ({e})") from None
+    key = "" if args.final else "_avg"
+    try:
+        A = np.array(doc[f"A_hat{key}"], dtype=float)
+        B = np.array(doc[f"B_hat{key}"], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        raise DataError(f"{est}: no A_hat{key} / B_hat{key} matrices (is it the estimates.json of a fit?)") from None
+    mdl = cfg.model
+    if A.shape != (mdl.n, mdl.n) or B.shape != (mdl.n, mdl.m):
+        raise DataError(f"{est}: A_hat{key} is {'x'.join(map(str, A.shape))} and B_hat{key} {'x'.join(map(str, B.shape))}; the configuration needs {mdl.n}x{mdl.n} and {mdl.n}x{mdl.m}")
+    rec = read_recording(args.data, cfg.data)
+    segments, val = split(rec, cfg.data)
+    part = val if val is not None else (segments[0] if len(segments) == 1 else rec)
+    part = with_bias_input(cfg, part)
+    v = validate(A, B, part.t, part.u, part.y, source=part.source)
+    print(f"validate {est} ({'final' if args.final else 'averaged'} estimates) on {args.data}")
+    _print_validation(v)
+    if args.out is not None:
+        with OutputDir(args.out) as tmp:
+            if not args.no_plots and v.simulation.stable:
+                from .plots import plot_validation
+
+                plot_validation(tmp / "validation.png", part.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {part.source}")
+            write_json(tmp / "validation.json", to_jsonable({"adaptid_version": __version__, "estimates": str(est), "which": "final" if args.final else "average", **v.as_dict()}))
+        print(f"  written to {args.out}/ (validation.json{'' if args.no_plots else ', validation.png'})")
     return 0
 
 
@@ -298,11 +386,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: simulation.seed)")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("fit", help="run the adaptive observer on a CSV recording")
-    p.add_argument("config", help="configuration file (TOML) with [data] column names")
-    p.add_argument("--data", required=True, help="CSV file with a header row")
-    p.add_argument("--out", required=True, help="output folder (estimates.json, trajectories.csv, figures)")
-    p.add_argument("--no-plots", action="store_true", help="do not write figures")
+    p = sub.add_parser("fit", help="run the adaptive observer on a recording (CSV, Parquet or .mat)")
+    p.add_argument("config", help="configuration file (TOML) with [data] columns")
+    p.add_argument("--data", required=True, help="the recording: CSV with a header row, Parquet (.parquet) or MATLAB v5 (.mat)")
+    p.add_argument("--out", required=True, help="output folder (estimates.json, trajectories.csv, figures, report.html)")
+    p.add_argument("--validate", default=None, metavar="FILE", help="a second recording to validate the identified model on (fit %%, residuals)")
+    p.add_argument("--no-plots", action="store_true", help="do not write figures or the report")
     p.add_argument(
         "--method",
         choices=["adaptive", "ls", "rls", "ukf"],
@@ -310,6 +399,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="the adaptive observer (default) or a baseline: least squares, recursive least squares, unscented Kalman filter",
     )
     p.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser("validate", help="simulate identified estimates on a recording: fit %% per output and residual statistics")
+    p.add_argument("config", help="configuration file (TOML) with [data] columns (data.validation selects the range)")
+    p.add_argument("--estimates", required=True, help="estimates.json of a fit, or its folder")
+    p.add_argument("--data", required=True, help="the recording to validate on (CSV, Parquet or .mat)")
+    p.add_argument("--final", action="store_true", help="use the final estimates (default: the time-averaged ones)")
+    p.add_argument("--out", default=None, help="output folder (validation.json, validation.png)")
+    p.add_argument("--no-plots", action="store_true", help="do not write the figure")
+    p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("montecarlo", help="simulate and fit the [truth] system over many noise seeds, on all cores")
     p.add_argument("config", help="configuration file (TOML) with [truth] and [simulation]")

@@ -23,7 +23,7 @@ MAX_VALUE = 1e150  # configuration numbers beyond this overflow in the observer'
 
 _SCHEMA: dict[str, set[str]] = {
     "": {"model", "observer", "prefilter", "averaging", "passes", "data", "truth", "simulation", "ls", "rls", "ukf"},
-    "model": {"n", "m", "p", "A", "B", "unknown_A", "unknown_B", "sigma_A"},
+    "model": {"n", "m", "p", "A", "B", "unknown_A", "unknown_B", "sigma_A", "bias"},
     "observer": {
         "A_H", "L1", "Q", "gamma_A", "gamma_B", "robust", "noise_free", "integrator", "input_hold", "coupling",
         "regressor_gain", "adaptation_signal", "x0_hat", "projection",
@@ -35,7 +35,7 @@ _SCHEMA: dict[str, set[str]] = {
     "ls": {"window", "order"},
     "rls": {"forgetting", "filter_hz", "damping"},
     "ukf": {"measurement_noise", "parameter_noise", "state_noise", "alpha", "beta", "kappa"},
-    "data": {"time", "inputs", "outputs"},
+    "data": {"time", "inputs", "outputs", "scale", "variable", "segments", "validation", "detrend"},
     "truth": {"A", "B"},
     "simulation": {"duration", "rate_hz", "x0", "process_noise", "measurement_noise", "seed", "input"},
 }
@@ -93,13 +93,30 @@ class PassesSpec:
     select: str = "output-error"
 
 
+Column = str | int  # a column name, or its 0-based index
+
+
 @dataclass(frozen=True)
 class DataSpec:
-    """Column names of a CSV recording: outputs are the p measured states in order."""
+    """Where the samples are in a recording (readers.py): outputs are the p measured states in order.
 
-    time: str
-    inputs: tuple[str, ...]
-    outputs: tuple[str, ...]
+    Columns are names or 0-based indices; ``scale`` multiplies a column by a factor (keys as the
+    columns are written, indices as strings); ``variable`` is the matrix of a .mat file whose
+    columns the indices select; ``segments`` are [start, end] time ranges fitted one after the
+    other with the estimates carried; ``validation`` a [start, end] range held out of the fit
+    and used to validate it; ``detrend`` "none", "mean" or "linear" (per segment)."""
+
+    time: Column
+    inputs: tuple[Column, ...]
+    outputs: tuple[Column, ...]
+    scale: tuple[tuple[str, float], ...] = ()
+    variable: str | None = None
+    segments: tuple[tuple[float, float], ...] = ()
+    validation: tuple[float, float] | None = None
+    detrend: str = "none"
+
+    def factor(self, col: Column) -> float:
+        return dict(self.scale).get(str(col), 1.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,6 +155,21 @@ class Config:
     @property
     def has_truth(self) -> bool:
         return self.truth_A is not None
+
+    def with_truth(self, system) -> "Config":
+        """This configuration with the truth taken from a python-control ``StateSpace``
+        (or anything with ``A`` and ``B``); a B without the bias column of a biased
+        model gets a zero one."""
+        from dataclasses import replace
+
+        A = np.asarray(system.A, dtype=float)
+        B = np.asarray(system.B, dtype=float)
+        n, m = self.model.n, self.model.m
+        if self.model.bias and B.shape == (n, m - 1):
+            B = np.hstack([B, np.zeros((n, 1))])
+        if A.shape != (n, n) or B.shape != (n, m):
+            raise ConfigError(f"the truth system is {A.shape[0]}x{B.shape[1] if B.ndim == 2 else 0} (states x inputs); the model has n = {n}, m = {m}")
+        return replace(self, truth_A=A, truth_B=B)
 
 
 # ---------------------------------------------------------------------------
@@ -239,6 +271,25 @@ class _Table:
             raise ConfigError(f"{self._key(key)} contains a value beyond {MAX_VALUE:.0e}, where the observer overflows")
         return v
 
+    def columns(self, key: str) -> tuple[Column, ...]:
+        if key not in self.data:
+            raise ConfigError(f"missing key {self._key(key)}")
+        v = self.data[key]
+        if isinstance(v, (str, int)) and not isinstance(v, bool):
+            v = [v]
+        ok = lambda c: (isinstance(c, str) and c) or (isinstance(c, int) and not isinstance(c, bool) and c >= 0)  # noqa: E731
+        if not isinstance(v, list) or not v or not all(ok(c) for c in v):
+            raise ConfigError(f"{self._key(key)} must be a column (a name, or a 0-based index) or a non-empty list of columns")
+        return tuple(v)
+
+    def range(self, key: str, value: Any) -> tuple[float, float]:
+        if not (isinstance(value, list) and len(value) == 2 and _is_numeric(value) and all(np.isfinite(value))):
+            raise ConfigError(f"{self._key(key)} must be a [start, end] pair of times, got {value!r}")
+        a, b = float(value[0]), float(value[1])
+        if not b > a:
+            raise ConfigError(f"{self._key(key)}: the end {b:g} must be after the start {a:g}")
+        return a, b
+
     def names(self, key: str) -> tuple[str, ...]:
         if key not in self.data:
             raise ConfigError(f"missing key {self._key(key)}")
@@ -305,6 +356,8 @@ def parse(data: dict, source: str = "<config>") -> Config:
     uA = mt.raw("unknown_A", "all")
     uB = mt.raw("unknown_B", "all")
     model = ModelStructure(n, m, p, A, B, uA, uB)
+    if mt.boolean("bias", False):
+        model = model.with_bias()  # B gains a column for the constant input 1 (flight-test trim terms)
     sigma_A = mt.number("sigma_A", nonneg=True)
 
     ot = top.table("observer") or _Table({}, "observer")
@@ -437,29 +490,55 @@ def parse(data: dict, source: str = "<config>") -> Config:
     data = None
     dt_ = top.table("data")
     if dt_ is not None:
-        if dt_.has("time") and not (isinstance(dt_.raw("time"), str) and dt_.raw("time")):
-            raise ConfigError(f"data.time must be one column name, got {dt_.raw('time')!r}")
+        tcol = dt_.raw("time", "t")
+        if not ((isinstance(tcol, str) and tcol) or (isinstance(tcol, int) and not isinstance(tcol, bool) and tcol >= 0)):
+            raise ConfigError(f"data.time must be one column (a name, or a 0-based index), got {tcol!r}")
+        scale = dt_.raw("scale", {})
+        if not isinstance(scale, dict):
+            raise ConfigError("data.scale must be a table of column = factor")
+        for k, v in scale.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v == 0:
+                raise ConfigError(f"data.scale.{k} must be a finite, non-zero number, got {v!r}")
+        segs = dt_.raw("segments", [])
+        if not isinstance(segs, list):
+            raise ConfigError("data.segments must be a list of [start, end] time ranges")
+        segments = tuple(dt_.range(f"segments[{i}]", s_) for i, s_ in enumerate(segs))
+        for i in range(1, len(segments)):
+            if segments[i][0] < segments[i - 1][1]:
+                raise ConfigError(f"data.segments[{i}] starts at {segments[i][0]:g}, before the segment before it ends ({segments[i - 1][1]:g})")
+        val = dt_.raw("validation")
+        variable = dt_.string("variable", None)
         data = DataSpec(
-            time=dt_.raw("time", "t"),
-            inputs=dt_.names("inputs"),
-            outputs=dt_.names("outputs"),
+            time=tcol,
+            inputs=dt_.columns("inputs"),
+            outputs=dt_.columns("outputs"),
+            scale=tuple((str(k), float(v)) for k, v in scale.items()),
+            variable=variable,
+            segments=segments,
+            validation=None if val is None else dt_.range("validation", val),
+            detrend=dt_.string("detrend", "none", ("none", "mean", "linear")),
         )
         if len(data.inputs) != m:
             raise ConfigError(f"data.inputs names {len(data.inputs)} columns, but model.m = {m}")
         if len(data.outputs) != p:
             raise ConfigError(f"data.outputs names {len(data.outputs)} columns, but model.p = {p} (the measured states in order)")
         cols = (data.time,) + data.inputs + data.outputs
-        dup = sorted({c for c in cols if cols.count(c) > 1})
+        dup = sorted({str(c) for c in cols if cols.count(c) > 1})
         if dup:
             raise ConfigError(f"data: column {dup[0]!r} is named more than once")
+        stray = sorted(set(dict(data.scale)) - {str(c) for c in cols})
+        if stray:
+            raise ConfigError(f"data.scale.{stray[0]}: not one of the columns in data.time, data.inputs, data.outputs")
 
     truth_A = truth_B = None
     tt = top.table("truth")
     if tt is not None:
-        for key, shape in (("A", (n, n)), ("B", (n, m))):
+        for key, shape in (("A", (n, n)), ("B", (n, model.m))):
             if not tt.has(key):
                 raise ConfigError(f"missing key truth.{key}")
             arr = np.asarray(tt.numeric(key), dtype=float)
+            if key == "B" and model.bias and arr.shape == (n, m):
+                arr = np.hstack([arr, np.zeros((n, 1))])  # a truth without its bias column: no bias
             if arr.shape != shape:
                 raise ConfigError(f"truth.{key} must be {shape[0]}x{shape[1]}, got shape {'x'.join(map(str, arr.shape))}")
             if key == "A":

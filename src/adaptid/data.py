@@ -1,4 +1,4 @@
-"""Recordings: one container with one axis convention, and CSV input/output.
+"""Recordings: one container with one axis convention, and CSV output (readers.py reads them).
 
 A :class:`Recording` holds N samples: times t (N,), inputs u (N, m) and the
 measured first p states y (N, p); axis 0 is time. It is checked when it is
@@ -7,15 +7,11 @@ made, with messages that name the problem and the sample.
 
 from __future__ import annotations
 
-import csv
-import io
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .config import DataSpec
 from .errors import DataError
 
 MAX_VALUE = 1e150  # |u|, |y| beyond this overflow in the observer's products (squares near 1e300)
@@ -74,85 +70,6 @@ class Recording:
     @property
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0])
-
-
-def read_csv(path: str | Path, spec: DataSpec) -> Recording:
-    """Read a CSV file with a header row; columns chosen by name (spec)."""
-    name = str(path)
-    p = Path(path)
-    if p.is_dir():
-        raise DataError(f"{name}: is a directory, not a CSV file")
-    try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise DataError(f"{name}: no such file") from None
-    except OSError as e:
-        raise DataError(f"{name}: cannot read ({e.strerror})") from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        raise DataError(f"{name}: not UTF-8 text (byte {e.start})") from None
-    reader = csv.reader(io.StringIO(text), strict=True)
-    try:
-        return _parse_csv(name, reader, spec)
-    except csv.Error as e:
-        raise DataError(f"{name}: line {reader.line_num}: malformed CSV ({e})") from None
-
-
-def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
-    header = None
-    line = 0
-    for row in reader:
-        line = reader.line_num
-        if not row or not any(c.strip() for c in row) or row[0].lstrip().startswith("#"):
-            continue
-        header = [c.strip() for c in row]
-        break
-    if header is None:
-        raise DataError(f"{name}: empty file (no header row)")
-    wanted = (spec.time,) + spec.inputs + spec.outputs
-    missing = [c for c in wanted if c not in header]
-    if missing:
-        raise DataError(
-            f"{name}: line {line}: missing column {missing[0]!r} (the header has: {', '.join(header)})"
-        )
-    dups = sorted({c for c in header if header.count(c) > 1 and c in wanted})
-    if dups:
-        raise DataError(f"{name}: line {line}: column {dups[0]!r} appears more than once in the header")
-    cols = [header.index(c) for c in wanted]
-    rows: list[list[float]] = []
-    for row in reader:
-        ln = reader.line_num
-        if not row or not any(c.strip() for c in row) or row[0].lstrip().startswith("#"):
-            continue
-        if len(row) != len(header):
-            raise DataError(f"{name}: line {ln}: {len(row)} fields, the header has {len(header)}")
-        vals = []
-        for c, w in zip(cols, wanted):
-            cell = row[c].strip()
-            try:
-                if "_" in cell or not cell.isascii():
-                    raise ValueError  # float() would take 1_0 and non-ASCII digits; the stream does not
-                v = float(cell)
-            except ValueError:
-                raise DataError(f"{name}: line {ln}, column {w!r}: not a number: {cell!r}") from None
-            if not math.isfinite(v):
-                raise DataError(f"{name}: line {ln}, column {w!r}: value is not finite: {cell!r}")
-            if abs(v) > MAX_VALUE and w != spec.time:
-                raise DataError(f"{name}: line {ln}, column {w!r}: {cell} is beyond {MAX_VALUE:.0e}, where the observer overflows")
-            vals.append(v)
-        rows.append(vals)
-    if not rows:
-        raise DataError(f"{name}: no data rows after the header")
-    arr = np.array(rows)
-    t = arr[:, 0]
-    dt = np.diff(t)
-    if len(t) >= 2 and not np.all(dt > 0):
-        k = int(np.argmax(~(dt > 0)))
-        what = "repeats" if dt[k] == 0 else "decreases"
-        raise DataError(f"{name}: column {spec.time!r}: time {what} at data row {k + 2} (t = {t[k + 1]:g} after {t[k]:g})")
-    m, p = len(spec.inputs), len(spec.outputs)
-    return Recording(t=t, u=arr[:, 1 : 1 + m], y=arr[:, 1 + m : 1 + m + p], source=name)
 
 
 def write_csv(path: str | Path, header: list[str], columns: np.ndarray) -> None:

@@ -25,7 +25,7 @@ from .batch import Run, run_many
 from .engine import EngineSpec, Observer, ObserverResult, Truth, lyapunov
 from .errors import ConfigError, DataError, DesignError, DivergenceError, RunStopped
 from .gains import gain_matrix, gram_matrix, whitening_condition
-from .validate import ModelSimulation, simulate_model
+from .validate import ModelSimulation, Validation, simulate_model
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,6 +48,27 @@ class FitResult:
     method: str = "adaptive"  # or a baseline: "ls", "rls", "ukf"
     picked: dict = field(default_factory=dict)  # the choices made from the data (auto.py)
     passes: tuple = ()  # per pass: {"pass", "change", and "error" when the truth is known}
+    segments: tuple = ()  # the FitResults of the segments before this one (fit_segments)
+    validation: Validation | None = None  # the model against held-out data (validate.py)
+
+    def to_statespace(self, averaged: bool = True):
+        """The identified model as a python-control ``StateSpace``: x' = A x + B u,
+        y = [I_p 0] x (the averaged estimates by default, else the final ones)."""
+        import control
+
+        mdl = self.config.model
+        A, B = (self.A_hat_avg, self.B_hat_avg) if averaged else (self.A_hat, self.B_hat)
+        C = np.eye(mdl.p, mdl.n)
+        return control.ss(A, B, C, np.zeros((mdl.p, mdl.m)))
+
+    def excitation(self, window: float | None = None):
+        """The excitation of the regressor the estimates came from (excitation.py)."""
+        from .excitation import excitation
+
+        pre = self.prefiltered
+        s = pre.y_f if self.spec is not None and self.spec.adaptation == "filtered" else pre.y
+        k = self.result.samples
+        return excitation(self.config.model, pre.t[:k], np.hstack([s, pre.u])[:k], window)
 
     @property
     def complete(self) -> bool:
@@ -216,6 +237,15 @@ class _Plan:
     picked: dict
 
 
+def with_bias_input(config: Config, rec: Recording) -> Recording:
+    """``rec`` with the constant input 1 appended when the model has a bias column
+    (ModelStructure.with_bias) and the recording holds only the measured inputs."""
+    mdl = config.model
+    if mdl.bias and rec.u.shape[1] == mdl.m - 1:
+        return replace(rec, u=np.hstack([rec.u, np.ones((rec.samples, 1))]))
+    return rec
+
+
 def _check_sizes(config: Config, rec: Recording) -> None:
     mdl = config.model
     if rec.u.shape[1] != mdl.m or rec.y.shape[1] != mdl.p:
@@ -256,6 +286,10 @@ def _plan_inner(config: Config, rec: Recording, x_true: np.ndarray | None = None
     config, picked = auto.resolve(config, rec)
     d = make_design(config)
     pre = pf.prepare(config.prefilter, rec.t, rec.y, rec.u)
+    if config.model.bias:  # the constant input stays exactly 1 through any prefilter
+        u = pre.u.copy()
+        u[:, -1] = 1.0
+        pre = replace(pre, u=u)
     sec = config.averaging.seconds
     if sec is not None and sec > pre.t[-1] - pre.t[0]:
         raise ConfigError(f"averaging.seconds = {sec:g} is longer than the record ({pre.t[-1] - pre.t[0]:g} s used)")
@@ -407,6 +441,7 @@ def fit(
     p < n. ``backend``: "c" (compiled core) or "numpy". ``method``: "adaptive"
     (the observer) or a baseline, "ls", "rls" or "ukf" (baselines.py).
     """
+    rec = with_bias_input(config, rec)
     if method != "adaptive":
         return _fit_baseline(config, rec, method)
     plan = _plan(config, rec, x_true)
@@ -415,6 +450,30 @@ def fit(
     while not passes.done:
         passes.add(_one_pass(plan, backend, len(passes.fits) + 1, start=passes.start()))
     return passes.result()
+
+
+def fit_segments(config: Config, segments: Sequence[Recording], backend: str = "c", method: str = "adaptive") -> FitResult:
+    """Fit several segments (manoeuvres) one after the other, the estimates carried.
+
+    Segment j + 1 starts from the averaged estimates of segment j (as the initial
+    values of the unknown entries, [model] A and B) and from its own initial state:
+    x^(0) = [first measurement; 0] (observer.x0_hat, when given, is the initial state
+    of the first segment only). Each segment runs its passes. The result is the last
+    segment's, with the earlier ones in ``segments``."""
+    if len(segments) == 0:
+        raise DataError("no segments to fit")
+    if method != "adaptive" and len(segments) > 1:
+        raise ConfigError(f"data.segments: the {method} baseline fits one record; give one segment or use the adaptive method")
+    done: list[FitResult] = []
+    cfg = config
+    for rec in segments:
+        if done:
+            prev = done[-1]
+            mdl = replace(config.model, A=prev.A_hat_avg, B=prev.B_hat_avg)
+            x0 = np.concatenate([rec.y[0], np.zeros(mdl.n - mdl.p)])
+            cfg = replace(config, model=mdl, observer=replace(config.observer, x0_hat=x0))
+        done.append(fit(cfg, rec, backend=backend, method=method))
+    return replace(done[-1], segments=tuple(done[:-1]))
 
 
 def _relative_change(a: FitResult, b: FitResult) -> float:
@@ -479,6 +538,7 @@ def fit_many(
 ) -> list[FitResult]:
     """:func:`fit` for many recordings (seeds, manoeuvres), the passes included; the
     observer runs spread over all cores (batch.run_many). Result i belongs to recordings[i]."""
+    recordings = [with_bias_input(config, r) for r in recordings]
     plans = [_plan(config, r, None if x_true is None else x_true[i]) for i, r in enumerate(recordings)]
     whiten = isinstance(plans[0].config.observer.regressor_gain, str) and plans[0].config.observer.regressor_gain == "whiten"
     auto_chosen = any(p.picked for p in plans)

@@ -54,6 +54,7 @@ class ModelStructure:
     B: np.ndarray
     unknown_A: np.ndarray
     unknown_B: np.ndarray
+    bias: bool = False  # the last column of B multiplies the constant input 1 (with_bias)
     # derived, filled in __post_init__: for each entry k of theta, its row i_k
     # and its column c_k in Theta = [A B] (c_k < n: A[i, c]; else B[i, c - n])
     rows: np.ndarray = field(init=False, repr=False)
@@ -166,9 +167,37 @@ class ModelStructure:
         return Theta[..., : self.n].copy(), Theta[..., self.n :].copy()
 
     def parameter_names(self) -> list[str]:
-        """Names of the entries of theta, 1-based: ``A[1,1]``, ``B[1,1]``, ``A[2,1]``, ..."""
+        """Names of the entries of theta, 1-based: ``A[1,1]``, ``B[1,1]``, ``A[2,1]``, ...;
+        the bias column of B (with_bias) is ``bias[i]``."""
         n = self.n
-        return [f"A[{i + 1},{c + 1}]" if c < n else f"B[{i + 1},{c - n + 1}]" for i, c in zip(self.rows, self.cols)]
+
+        def name(i: int, c: int) -> str:
+            if c < n:
+                return f"A[{i + 1},{c + 1}]"
+            if self.bias and c == n + self.m - 1:
+                return f"bias[{i + 1}]"
+            return f"B[{i + 1},{c - n + 1}]"
+
+        return [name(i, c) for i, c in zip(self.rows, self.cols)]
+
+    def with_bias(self) -> "ModelStructure":
+        """The model with a constant input: x' = A x + B u + b, b = B[:, m] times u_(m+1) = 1.
+
+        b is unknown in every row that may hold unknowns (all rows for p = n, the
+        top p rows for p < n, Assumption 3.1), with initial value 0; a recording gets
+        its column of ones from :func:`adaptid.fit.with_bias_input`."""
+        if self.bias:
+            return self
+        ub = (np.arange(self.n) < self.p)[:, None]
+        return ModelStructure(
+            self.n, self.m + 1, self.p, self.A, np.hstack([self.B, np.zeros((self.n, 1))]),
+            self.unknown_A, np.hstack([self.unknown_B, ub]), bias=True,
+        )
+
+    @property
+    def inputs(self) -> int:
+        """Measured inputs: m without the bias column."""
+        return self.m - 1 if self.bias else self.m
 
 
 def _matrix(name: str, value: object, shape: tuple[int, int]) -> np.ndarray:

@@ -80,7 +80,7 @@ def montecarlo(config: Config, runs: int, *, seed0: int = 0, workers: int | None
     if not np.any(np.asarray(sim_spec.process_noise, dtype=float)):
         # without process noise the states are the same for every seed: simulate them
         # once and add each seed's measurement noise (the same numbers simulate draws)
-        clean = run_simulation(replace(sim_spec, measurement_noise=0.0), config.truth_A, config.truth_B, mdl.p)
+        clean = run_simulation(replace(sim_spec, measurement_noise=0.0), config.truth_A, config.truth_B, mdl.p, bias=mdl.bias)
     theta_final, theta_avg = [], []
     for chunk in np.array_split(seeds, -(-runs // CHUNK)):  # bounded memory: only the estimates are kept
         recs = []
@@ -88,7 +88,7 @@ def montecarlo(config: Config, runs: int, *, seed0: int = 0, workers: int | None
             if clean is not None:
                 sim = measurement_noise_only(clean, sim_spec.measurement_noise, int(s))
             else:
-                sim = run_simulation(sim_spec, config.truth_A, config.truth_B, mdl.p, seed=int(s))
+                sim = run_simulation(sim_spec, config.truth_A, config.truth_B, mdl.p, seed=int(s), bias=mdl.bias)
             recs.append(Recording(sim.t, sim.u, sim.y, source=f"simulation seed {s}"))
         for f in fit_many(config, recs, workers=workers, backend=backend):
             theta_final.append(mdl.theta_of(f.A_hat, f.B_hat))

@@ -29,7 +29,7 @@ from .fit import FitResult
 # a folder that holds an older adaptid result (its estimates.json says so), the
 # older result's files that the new one does not have are removed, so that the
 # folder never mixes two runs.
-MARKS = ("estimates.json", "montecarlo.json")  # written last: their presence marks a complete result
+MARKS = ("estimates.json", "montecarlo.json", "validation.json")  # written last: their presence marks a complete result
 KNOWN_OUTPUTS = (*MARKS, "trajectories.csv", "runs.csv", "report.html")
 KNOWN_SUFFIXES = (".png",)
 
@@ -211,7 +211,25 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
         "picked": fr.picked,
         "passes": list(fr.passes),
         "regressor": {"gram_condition": fr.regressor_condition},
+        "excitation": fr.excitation().as_dict() if fr.result.samples >= 2 else None,
     }
+    if mdl.bias:
+        out["bias_hat"] = fr.B_hat[:, -1]
+        out["bias_hat_avg"] = fr.B_hat_avg[:, -1]
+    if fr.validation is not None:
+        out["validation"] = fr.validation.as_dict()
+    if fr.segments:
+        out["segments"] = [
+            {
+                "data": s.recording.source,
+                "samples": s.samples,
+                "duration": s.duration,
+                "A_hat_avg": s.A_hat_avg,
+                "B_hat_avg": s.B_hat_avg,
+                "passes": list(s.passes),
+            }
+            for s in fr.segments
+        ] + [{"data": fr.recording.source, "samples": fr.samples, "duration": fr.duration, "A_hat_avg": fr.A_hat_avg, "B_hat_avg": fr.B_hat_avg, "passes": list(fr.passes)}]
     if fr.spec is not None:
         out["design"] = design_dict(fr.design)
         out["regressor"]["signal"] = fr.spec.adaptation

@@ -102,3 +102,56 @@ def plot_parameters(
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_diagnostics(path: Path, t: np.ndarray, error: np.ndarray, V: np.ndarray | None, exc) -> None:
+    """The error signal e(t), V(t) of Eq. (8) / (23) when known, and the excitation level
+    (smallest eigenvalue and condition number of the windowed Gram matrix, excitation.py)."""
+    plt = _plt()
+    rows = 3 if V is not None else 2
+    fig, axes = plt.subplots(rows, 1, figsize=(8, 2.3 * rows))
+    ax = axes[0]
+    for i in range(error.shape[1]):
+        ax.plot(t, error[:, i], lw=0.7, label=f"$e_{i + 1}$")
+    ax.set_ylabel("error signal")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    if V is not None:
+        ax = axes[1]
+        ax.semilogy(t, np.maximum(V, 1e-300), lw=1.0)
+        ax.set_ylabel("V(t)")
+        ax.grid(alpha=0.3)
+    ax = axes[-1]
+    ax.semilogy(exc.t, np.maximum(exc.alpha, 1e-300), "o-", ms=3, lw=1.0, label=r"$\lambda_{min}$ of the window Gram matrix")
+    ax.set_ylabel(r"$\lambda_{min}$")
+    ax.set_xlabel(f"t [s] (windows of {exc.window:.3g} s)")
+    ax.grid(alpha=0.3)
+    ax2 = ax.twinx()
+    ax2.semilogy(exc.t, exc.kappa, "s--", ms=3, lw=0.8, color="tab:red", label=r"condition number $\kappa$")
+    ax2.set_ylabel(r"$\kappa$", color="tab:red")
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_validation(path: Path, t: np.ndarray, y: np.ndarray, y_sim: np.ndarray, fit: np.ndarray, title: str = "") -> None:
+    """Measured outputs and the identified model's simulated outputs, with the fit % of each."""
+    plt = _plt()
+    p = y.shape[1]
+    fig, axes = plt.subplots(p, 1, figsize=(8, 2.2 * p), sharex=True, squeeze=False)
+    for i in range(p):
+        ax = axes[i][0]
+        ax.plot(t, y[:, i], "-", lw=0.8, color="0.4", label=f"measured $y_{i + 1}$")
+        ax.plot(t, y_sim[:, i], "-", lw=1.2, label=f"model (fit {fit[i]:.1f} %)")
+        ax.set_ylabel(f"$y_{i + 1}$")
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1][0].set_xlabel("t [s]")
+    if title:
+        axes[0][0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -83,7 +83,7 @@ def variants(name: str) -> list[tuple[str, Config]]:
 
 
 def run_variant(name: str, cfg: Config) -> Variant:
-    sim = run_simulation(cfg.simulation, cfg.truth_A, cfg.truth_B, cfg.model.p)
+    sim = run_simulation(cfg.simulation, cfg.truth_A, cfg.truth_B, cfg.model.p, bias=cfg.model.bias)
     rec = Recording(sim.t, sim.u, sim.y, source="simulation")
     return Variant(name, cfg, sim, fit(cfg, rec, x_true=sim.x))
 

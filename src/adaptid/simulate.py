@@ -218,11 +218,14 @@ def _snap(c: PiecewiseConstant, t: np.ndarray) -> PiecewiseConstant:
     return replace(c, times=np.where(np.abs(near - c.times) <= tol, near, c.times))
 
 
-def run_simulation(sim: "SimulationSpec", A, B, p: int, *, seed: int | None = None) -> SimulationResult:
-    """Simulate a [simulation] table of a configuration (config.SimulationSpec)."""
+def run_simulation(sim: "SimulationSpec", A, B, p: int, *, seed: int | None = None, bias: bool = False) -> SimulationResult:
+    """Simulate a [simulation] table of a configuration (config.SimulationSpec); with
+    ``bias`` the last column of B multiplies the constant input 1 (ModelStructure.with_bias)."""
     t = sim.times
     m = np.asarray(B).shape[1]
-    comps = make_components(list(sim.inputs), m, float(t[0]), float(t[-1]))
+    comps = make_components(list(sim.inputs), m - 1 if bias else m, float(t[0]), float(t[-1]))
+    if bias:
+        comps.append(PiecewiseConstant(m - 1, np.array([float(t[0])]), np.array([1.0]), 0.0))
     return simulate(
         A,
         B,

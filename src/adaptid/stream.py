@@ -42,6 +42,7 @@ from .config import Config
 from .data import MAX_VALUE
 from .errors import DataError, DivergenceError
 from .fit import longest_stable_step, make_observer
+from .readers import column_indices, scale_factors
 
 BOM = b"\xef\xbb\xbf"
 
@@ -94,13 +95,8 @@ class Stream:
         spec = self.config.data
         text = line[len(BOM) :] if line.startswith(BOM) else line
         names = [c.strip().strip('"') for c in text.decode("utf-8", errors="replace").strip().split(",")]
-        wanted = (spec.time,) + spec.inputs + spec.outputs
-        missing = [w for w in wanted if w not in names]
-        if missing:
-            shown = ", ".join(names)
-            shown = shown if len(shown) <= 200 else shown[:200] + "..."
-            raise DataError(f"<stdin>: line {lineno}: the header lacks column {missing[0]!r} (it has: {shown})")
-        self.cols = np.array([names.index(w) for w in wanted])
+        self.cols = np.array(column_indices(names, spec, f"<stdin>: line {lineno}"))
+        self.scale = scale_factors(spec)
         self.nfields = len(names)
         mdl = self.config.model
         params = [n.replace("[", "").replace("]", "").replace(",", "_") for n in mdl.parameter_names()]
@@ -166,7 +162,7 @@ class Stream:
 
     def _accept(self, vals: np.ndarray, lineno: np.ndarray, ok: np.ndarray) -> None:
         """Check values and times, run the accepted samples, write the estimates."""
-        sel = vals[:, self.cols]
+        sel = vals[:, self.cols] * self.scale
         finite = np.all(np.isfinite(sel), axis=1)
         for j in np.nonzero(ok & ~finite)[0]:
             self._skip(int(lineno[j]), "a value is not finite")
@@ -201,8 +197,11 @@ class Stream:
     def _run(self, sel: np.ndarray, lineno: np.ndarray) -> None:
         mdl = self.config.model
         t = sel[:, 0]
-        u = sel[:, 1 : 1 + self._m]
-        y = sel[:, 1 + self._m : 1 + self._m + self._p]
+        mi = mdl.inputs  # measured inputs; a bias column gets the constant 1
+        u = sel[:, 1 : 1 + mi]
+        if mdl.bias:
+            u = np.hstack([u, np.ones((len(t), 1))])
+        y = sel[:, 1 + mi : 1 + mi + self._p]
         h = np.diff(np.concatenate([[self.last_t], t]))
         gaps = list(np.nonzero(h > self.h_max)[0]) if np.isfinite(self.last_t) else list(np.nonzero(h[1:] > self.h_max)[0] + 1)
         xs = np.empty((len(t), mdl.n))

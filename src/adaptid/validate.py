@@ -1,4 +1,4 @@
-"""The identified model against the data: simulation, output error, fit %.
+"""The identified model against the data: simulation, output error, fit %, residuals.
 
 The model x' = A x + B u, y = C x (C = [I_p 0]) is simulated over a record
 with u linear between samples (exact discretization of the first-order hold,
@@ -182,4 +182,72 @@ def simulate_model(
     return ModelSimulation(t, x[:, :p], x, x0, True)
 
 
-__all__ = ["ModelSimulation", "fit_percent", "simulate_model"]
+WHITENESS_LAGS = 25  # lags of the residual autocorrelation tested for whiteness
+
+
+@dataclass(frozen=True, eq=False)
+class Residuals:
+    """Statistics of the residual e = y - y_sim of one output."""
+
+    bias: float  # mean of e
+    std: float  # standard deviation of e
+    whiteness_outside: float  # fraction of the autocorrelations at lags 1..L outside +-1.96/sqrt(N)
+    ljung_box_p: float  # p-value of the Ljung-Box test over L lags (small: e is not white)
+
+    @property
+    def white(self) -> bool:
+        """The Ljung-Box test does not reject whiteness at the 5 % level."""
+        return self.ljung_box_p > 0.05
+
+
+def residual_statistics(e: np.ndarray, lags: int = WHITENESS_LAGS) -> Residuals:
+    """Bias, spread and whiteness of a residual sequence e (N,)."""
+    from scipy.stats import chi2
+
+    e = np.asarray(e, dtype=float)
+    N = len(e)
+    L = max(1, min(lags, N // 4))
+    d = e - e.mean()
+    c0 = float(d @ d)
+    if c0 <= 0.0:
+        return Residuals(float(e.mean()), 0.0, 0.0, 1.0)
+    r = np.array([float(d[:-k] @ d[k:]) / c0 for k in range(1, L + 1)])
+    Q = N * (N + 2) * float(np.sum(r**2 / (N - np.arange(1, L + 1))))
+    return Residuals(float(e.mean()), float(d.std()), float(np.mean(np.abs(r) > 1.96 / np.sqrt(N))), float(chi2.sf(Q, L)))
+
+
+@dataclass(frozen=True, eq=False)
+class Validation:
+    """An identified model against one record: per output fit % and residual statistics."""
+
+    source: str
+    simulation: ModelSimulation
+    y: np.ndarray  # (N, p) the measured outputs compared
+    fit_percent: np.ndarray  # (p,)
+    residuals: tuple[Residuals, ...]  # one per output
+
+    def as_dict(self) -> dict:
+        return {
+            "data": self.source,
+            "samples": int(len(self.y)),
+            "stable": self.simulation.stable,
+            "fit_percent": [float(v) for v in self.fit_percent],
+            "residuals": [
+                {"bias": r.bias, "std": r.std, "whiteness_outside": r.whiteness_outside, "ljung_box_p": r.ljung_box_p, "white": r.white}
+                for r in self.residuals
+            ],
+        }
+
+
+def validate(A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, y: np.ndarray, source: str = "<data>") -> Validation:
+    """Simulate x' = A x + B u from the least-squares initial state over (t, u) and compare with y."""
+    sim = simulate_model(A, B, t, u, y)
+    y = np.asarray(y, dtype=float)
+    if not sim.stable:
+        p = y.shape[1]
+        return Validation(source, sim, y, np.full(p, -np.inf), tuple(Residuals(np.nan, np.nan, 1.0, 0.0) for _ in range(p)))
+    res = tuple(residual_statistics(y[:, i] - sim.y[:, i]) for i in range(y.shape[1]))
+    return Validation(source, sim, y, sim.fit_percent(y), res)
+
+
+__all__ = ["ModelSimulation", "Residuals", "Validation", "fit_percent", "residual_statistics", "simulate_model", "validate"]

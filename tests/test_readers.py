@@ -1,0 +1,135 @@
+"""Readers: CSV, Parquet, .mat, DataFrames and arrays; columns by name or index, scales; segments."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.io
+from conftest import full_state_config, paper_simulation
+
+from adaptid import DataError, from_table, parse_config, read_recording, split
+from adaptid.config import DataSpec
+from adaptid.data import write_csv
+
+SIM = paper_simulation(duration=4.0)
+SPEC = DataSpec("t", ("u",), ("x1", "x2"))
+
+
+def _columns():
+    return {"t": SIM.t, "u": SIM.u[:, 0], "x1": SIM.y[:, 0], "x2": SIM.y[:, 1]}
+
+
+def _same(rec, t=SIM.t, u=SIM.u, y=SIM.y):
+    np.testing.assert_array_equal(rec.t, t)
+    np.testing.assert_allclose(rec.u, u, rtol=1e-15)
+    np.testing.assert_allclose(rec.y, y, rtol=1e-15)
+
+
+def test_csv_by_name_and_by_index_with_scale(tmp_path):
+    path = tmp_path / "r.csv"
+    write_csv(path, ["t", "junk", "u", "x1", "x2"], np.column_stack([SIM.t, SIM.t * 0, SIM.u, SIM.y]))
+    _same(read_recording(path, SPEC))
+    by_index = DataSpec(0, (2,), (3, 4), scale=(("3", 2.0),))
+    rec = read_recording(path, by_index)
+    _same(rec, y=SIM.y * [2.0, 1.0])
+    with pytest.raises(DataError, match="column index 7 is beyond the 5 columns"):
+        read_recording(path, DataSpec(0, (7,), (3, 4)))
+
+
+def test_parquet(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = tmp_path / "r.parquet"
+    cols = _columns()
+    cols["deg"] = np.degrees(SIM.y[:, 0])
+    pq.write_table(pa.table(cols), path)
+    _same(read_recording(path, SPEC))
+    rad = DataSpec("t", ("u",), ("deg", "x2"), scale=(("deg", np.pi / 180),))
+    np.testing.assert_allclose(read_recording(path, rad).y[:, 0], SIM.y[:, 0], rtol=1e-13)
+    # timestamps become seconds
+    ts = pa.array((SIM.t * 1e9).astype("int64")).cast(pa.timestamp("ns"))
+    pq.write_table(pa.table({"time": ts, "u": cols["u"], "x1": cols["x1"], "x2": cols["x2"]}), tmp_path / "ts.parquet")
+    rec = read_recording(tmp_path / "ts.parquet", DataSpec("time", ("u",), ("x1", "x2")))
+    np.testing.assert_allclose(rec.t, SIM.t, atol=1e-9)
+    # broken inputs
+    pq.write_table(pa.table({"t": cols["t"], "u": pa.array([None] + list(cols["u"][1:])), "x1": cols["x1"], "x2": cols["x2"]}), tmp_path / "null.parquet")
+    with pytest.raises(DataError, match=r"null.parquet: column 'u', data row 1: missing value"):
+        read_recording(tmp_path / "null.parquet", SPEC)
+    pq.write_table(pa.table({"t": cols["t"], "u": ["a"] * len(SIM.t), "x1": cols["x1"], "x2": cols["x2"]}), tmp_path / "str.parquet")
+    with pytest.raises(DataError, match="column 'u' holds string, not numbers"):
+        read_recording(tmp_path / "str.parquet", SPEC)
+    (tmp_path / "bad.parquet").write_bytes(b"not parquet at all")
+    with pytest.raises(DataError, match="bad.parquet: not a readable Parquet file"):
+        read_recording(tmp_path / "bad.parquet", SPEC)
+    with pytest.raises(DataError, match="missing column 'x3'"):
+        read_recording(path, DataSpec("t", ("u",), ("x1", "x3")))
+
+
+def test_mat_matrix_and_vectors(tmp_path):
+    path = tmp_path / "r.mat"
+    scipy.io.savemat(path, {"log": np.column_stack([SIM.t, SIM.u, SIM.y]), **_columns()})
+    _same(read_recording(path, DataSpec(0, (1,), (2, 3), variable="log")))
+    _same(read_recording(path, SPEC))
+    with pytest.raises(DataError, match="no variable 'flight'"):
+        read_recording(path, DataSpec(0, (1,), (2, 3), variable="flight"))
+    with pytest.raises(DataError, match="with data.variable, columns are 0-based indices"):
+        read_recording(path, DataSpec("t", ("u",), ("x1", "x2"), variable="log"))
+    (tmp_path / "bad.mat").write_bytes(b"\x00" * 300)
+    with pytest.raises(DataError, match="bad.mat: not a readable MATLAB .mat file"):
+        read_recording(tmp_path / "bad.mat", SPEC)
+
+
+def test_dataframe_mapping_and_array():
+    import pandas as pd
+
+    _same(from_table(pd.DataFrame(_columns()), SPEC))
+    _same(from_table(_columns(), SPEC))
+    _same(from_table(np.column_stack([SIM.t, SIM.u, SIM.y]), DataSpec(0, (1,), (2, 3))))
+    with pytest.raises(DataError, match="columns of an array are 0-based indices"):
+        from_table(np.column_stack([SIM.t, SIM.u, SIM.y]), SPEC)
+    bad = _columns()
+    bad["x1"] = bad["x1"].copy()
+    bad["x1"][5] = np.nan
+    with pytest.raises(DataError, match=r"column 'x1', data row 6: value is not finite"):
+        from_table(bad, SPEC)
+
+
+def test_config_columns_scale_segments_and_errors():
+    d = full_state_config()
+    d["data"] = {"time": 0, "inputs": [1], "outputs": ["x1", 3], "scale": {"1": 2.0, "x1": 0.5}, "segments": [[0, 1], [2, 3]], "validation": [3, 4], "detrend": "mean"}
+    spec = parse_config(d).data
+    assert spec.time == 0 and spec.inputs == (1,) and spec.outputs == ("x1", 3)
+    assert spec.factor(1) == 2.0 and spec.factor("x1") == 0.5 and spec.factor(0) == 1.0
+    assert spec.segments == ((0.0, 1.0), (2.0, 3.0)) and spec.validation == (3.0, 4.0)
+    for change, message in (
+        ({"scale": {"x9": 2.0}}, "data.scale.x9: not one of the columns"),
+        ({"scale": {"x1": 0}}, "data.scale.x1 must be a finite, non-zero number"),
+        ({"segments": [[0, 1], [0.5, 2]]}, r"data.segments\[1\] starts at 0.5, before"),
+        ({"segments": [[2, 1]]}, r"data.segments\[0\]: the end 1 must be after the start 2"),
+        ({"validation": [1]}, "data.validation must be a \\[start, end\\] pair"),
+        ({"detrend": "quadratic"}, "data.detrend must be one of"),
+        ({"inputs": [-1]}, "data.inputs must be a column"),
+        ({"time": 1.5}, "data.time must be one column"),
+    ):
+        dd = full_state_config()
+        dd["data"] = {"time": "t", "inputs": ["u"], "outputs": ["x1", "x2"], **change}
+        with pytest.raises(Exception, match=message):
+            parse_config(dd)
+
+
+def test_split_segments_validation_and_detrend():
+    rec = from_table(_columns(), SPEC)
+    segs, val = split(rec, DataSpec("t", ("u",), ("x1", "x2"), validation=(1.0, 2.0)))
+    assert len(segs) == 2 and val is not None  # the validation range inside the record cuts it in two
+    assert segs[0].t[-1] < 1.0 and segs[1].t[0] > 2.0 and val.t[0] >= 1.0 and val.t[-1] <= 2.0
+    segs, val = split(rec, DataSpec("t", ("u",), ("x1", "x2"), segments=((0.0, 1.5), (2.0, 3.0)), detrend="mean"))
+    assert val is None and [len(s.t) for s in segs] == [76, 51]
+    np.testing.assert_allclose(segs[1].y.mean(axis=0), 0.0, atol=1e-12)
+    lin = split(rec, DataSpec("t", ("u",), ("x1", "x2"), detrend="linear"))[0][0]
+    tc = lin.t - lin.t.mean()
+    np.testing.assert_allclose(lin.y.T @ tc, 0.0, atol=1e-9)
+    with pytest.raises(DataError, match="segment 1 \\[10, 11\\] s holds 0 samples"):
+        split(rec, DataSpec("t", ("u",), ("x1", "x2"), segments=((10.0, 11.0),)))
+    with pytest.raises(DataError, match="overlaps the validation range"):
+        split(rec, DataSpec("t", ("u",), ("x1", "x2"), segments=((0.0, 2.0),), validation=(1.0, 3.0)))

@@ -1,0 +1,172 @@
+"""Fitting recordings: bias terms, segments, validation, excitation, the report, python-control."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import A_PAPER, B_PAPER, full_state_config, paper_simulation
+from test_cli import run_main, write_config
+
+from adaptid import Recording, fit, fit_segments, parse_config, split
+from adaptid.config import DataSpec
+from adaptid.data import write_csv
+from adaptid.excitation import excitation
+from adaptid.model import ModelStructure
+from adaptid.validate import residual_statistics, validate
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def _bias_config() -> dict:
+    d = tomllib.loads((EXAMPLES / "trim_bias.toml").read_text())
+    return d
+
+
+def test_bias_column_identified_without_noise(tmp_path, capsys):
+    cfg_path = EXAMPLES / "trim_bias.toml"
+    data = tmp_path / "tb.csv"
+    code, out, err = run_main(["simulate", cfg_path, "--out", data], capsys)
+    assert code == 0, err
+    header = data.read_text().splitlines()[0]
+    assert header == "t,u,x1,x2,x1_true,x2_true"  # the constant input is not a column
+    code, out, err = run_main(["fit", cfg_path, "--data", data, "--out", tmp_path / "r"], capsys)
+    assert code == 0, err
+    est = json.loads((tmp_path / "r" / "estimates.json").read_text())
+    np.testing.assert_allclose(est["bias_hat_avg"], [0.5, -1.0], atol=1e-3)
+    np.testing.assert_allclose(est["A_hat_avg"], A_PAPER, atol=1e-3)
+    assert "bias[1]" in out and est["model"]["m"] == 2
+    cfg = parse_config(_bias_config())
+    assert cfg.model.bias and cfg.model.inputs == 1 and cfg.model.parameter_names()[3] == "bias[1]"
+
+
+def test_bias_rows_follow_assumption_3_1():
+    d = full_state_config()
+    d["model"].update({"n": 2, "p": 1, "A": [[0.0, 1.0], [-4.0, -2.0]], "unknown_A": [[1, 0], [0, 0]], "unknown_B": [[1], [0]], "bias": True})
+    d["observer"] = {"L1": -5.0, "Q": 1.0, "gamma_A": 1.0, "gamma_B": 1.0}
+    d["data"]["outputs"] = ["x1"]
+    d["truth"]["B"] = [[1.0], [2.0]]  # without the bias column: no bias
+    cfg = parse_config(d)
+    assert cfg.model.unknown_B[:, -1].tolist() == [True, False]
+    assert cfg.truth_B.shape == (2, 2) and cfg.truth_B[:, -1].tolist() == [0.0, 0.0]
+
+
+def test_segments_carry_the_estimates():
+    cfg = parse_config(full_state_config(gamma_A=40.0, gamma_B=10.0))
+    sim = paper_simulation(duration=60.0)
+    rec = Recording(sim.t, sim.u, sim.y)
+    segs, _ = split(rec, DataSpec("t", ("u",), ("x1", "x2"), segments=((0.0, 29.0), (31.0, 60.0))))
+    both = fit_segments(cfg, segs)
+    alone = fit(cfg, segs[1])
+    assert len(both.segments) == 1 and both.recording is not segs[0]
+    truth = np.hstack([A_PAPER, B_PAPER])
+    err = lambda f: np.abs(np.hstack([f.A_hat, f.B_hat]) - truth).max()  # noqa: E731
+    assert err(both) < 0.5 * err(alone)  # the second segment starts where the first ended
+    # the second segment's observer starts at its own first measurement
+    np.testing.assert_allclose(both.result.x_hat[0], segs[1].y[0], atol=1e-9)
+    np.testing.assert_allclose(cfg.model.A, 0.0)  # the configuration itself is unchanged
+
+
+def test_validation_of_the_true_model_and_residual_whiteness():
+    sim = paper_simulation(duration=40.0, noise=0.05, seed=4)
+    v = validate(A_PAPER, B_PAPER, sim.t, sim.u, sim.y)
+    assert np.all(v.fit_percent > 88.0)  # 100 (1 - 0.05 / std(y)) with std(y) about 0.6
+    assert all(abs(r.bias) < 0.01 and r.std == pytest.approx(0.05, rel=0.1) for r in v.residuals)
+    wrong = validate(A_PAPER * 0.7, B_PAPER, sim.t, sim.u, sim.y)
+    assert np.all(wrong.fit_percent < v.fit_percent)
+    # white measurement noise passes the Ljung-Box test at the 5 % level in about 95 % of the
+    # records; the residuals of a wrong model are coloured and fail it
+    white_true, white_wrong = [], []
+    for seed in range(20):
+        s = paper_simulation(duration=40.0, noise=0.05, seed=seed)
+        white_true += [r.white for r in validate(A_PAPER, B_PAPER, s.t, s.u, s.y).residuals]
+        white_wrong += [r.white for r in validate(A_PAPER * 0.7, B_PAPER, s.t, s.u, s.y).residuals]
+    assert np.mean(white_true) >= 0.85 and not any(white_wrong)
+    r = residual_statistics(np.sin(np.linspace(0, 50, 2000)))
+    assert not r.white and r.ljung_box_p < 1e-6
+
+
+def test_excitation_names_the_poorly_excited_entries():
+    mdl = ModelStructure(2, 1, 2, np.zeros((2, 2)), np.zeros((2, 1)), "all", "all")
+    t = np.linspace(0, 100, 5001)
+    x1, x2 = np.sin(t), np.cos(0.5 * t)
+    e = excitation(mdl, t, np.column_stack([x1, x2, x1 + 1e-5 * np.cos(3 * t)]))
+    assert set(e.poorly_excited()) == {"A[1,1]", "B[1,1]", "A[2,1]", "B[2,1]"}
+    assert "A[1,1]" in e.warning() and e.kappa_max > 1e6
+    good = excitation(mdl, t, np.column_stack([x1, x2, np.sign(np.sin(0.3 * t))]))
+    assert good.poorly_excited() == [] and good.warning() is None and np.all(good.index > 0.9)
+    assert len(good.t) == len(good.alpha) >= 20 and good.window == pytest.approx(5.0)
+
+
+def _fit_files(tmp_path, capsys, extra_data=None, args=()):
+    d = full_state_config(gamma_A=40.0, gamma_B=10.0)
+    if extra_data:
+        d["data"].update(extra_data)
+    cfg = write_config(tmp_path / "c.toml", d)
+    sim = paper_simulation(duration=60.0, noise=0.02, seed=1)
+    data = tmp_path / "d.csv"
+    write_csv(data, ["t", "u", "x1", "x2"], np.column_stack([sim.t, sim.u, sim.y]))
+    code, out, err = run_main(["fit", cfg, "--data", data, "--out", tmp_path / "r", *args], capsys)
+    return cfg, data, code, out, err
+
+
+def test_fit_with_a_validation_range_and_the_report(tmp_path, capsys):
+    cfg, data, code, out, err = _fit_files(tmp_path, capsys, {"validation": [45.0, 60.0]})
+    assert code == 0, err
+    assert "validation on" in out and "fit y1" in out
+    est = json.loads((tmp_path / "r" / "estimates.json").read_text())
+    val = est["validation"]
+    assert val["samples"] == 751 and min(val["fit_percent"]) > 80.0
+    assert est["samples"] == 2250  # the fit saw only the samples before the validation range
+    assert set(est["excitation"]) >= {"alpha_min", "kappa_record", "index", "poorly_excited"}
+    html = (tmp_path / "r" / "report.html").read_text()
+    for part in ("Design checks", "Estimates", "Excitation", "Validation on", "Configuration", "data:image/png;base64,"):
+        assert part in html
+    assert "src=\"http" not in html and "<script" not in html  # self-contained
+    assert (tmp_path / "r" / "validation.png").exists() and (tmp_path / "r" / "diagnostics.png").exists()
+
+
+def test_validate_command(tmp_path, capsys):
+    cfg, data, code, out, err = _fit_files(tmp_path, capsys)
+    assert code == 0, err
+    code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "r", "--data", data, "--out", tmp_path / "v"], capsys)
+    assert code == 0, err
+    doc = json.loads((tmp_path / "v" / "validation.json").read_text())
+    assert doc["which"] == "average" and min(doc["fit_percent"]) > 80.0 and len(doc["residuals"]) == 2
+    code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "nowhere", "--data", data], capsys)
+    assert code == 2 and "no such file" in err and len(err.strip().splitlines()) == 1
+    (tmp_path / "bad.json").write_text('{"A_hat_avg": [[1, 2]]}')
+    code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "bad.json", "--data", data], capsys)
+    assert code == 2 and "no A_hat_avg / B_hat_avg" in err
+
+
+def test_fit_validate_file_and_conflict(tmp_path, capsys):
+    cfg, data, code, out, err = _fit_files(tmp_path, capsys, args=())
+    assert code == 0
+    code, out, err = run_main(["fit", cfg, "--data", data, "--validate", data, "--out", tmp_path / "r2", "--no-plots"], capsys)
+    assert code == 0 and "validation on" in out
+    assert not (tmp_path / "r2" / "report.html").exists()
+    d = full_state_config()
+    d["data"]["validation"] = [50.0, 60.0]
+    cfg2 = write_config(tmp_path / "c2.toml", d)
+    code, out, err = run_main(["fit", cfg2, "--data", data, "--validate", data, "--out", tmp_path / "r3"], capsys)
+    assert code == 2 and "give one" in err and not (tmp_path / "r3").exists()
+
+
+def test_python_control_conversion():
+    control = pytest.importorskip("control")
+    cfg = parse_config(full_state_config(gamma_A=40.0, gamma_B=10.0))
+    sim = paper_simulation(duration=60.0)
+    fr = fit(cfg, Recording(sim.t, sim.u, sim.y))
+    ss = fr.to_statespace()
+    assert isinstance(ss, control.StateSpace)
+    np.testing.assert_allclose(ss.A, fr.A_hat_avg)
+    np.testing.assert_allclose(ss.C, np.eye(2))
+    truth = control.ss(A_PAPER, B_PAPER, np.eye(2), np.zeros((2, 1)))
+    cfg2 = parse_config({k: v for k, v in full_state_config().items() if k != "truth"}).with_truth(truth)
+    np.testing.assert_array_equal(cfg2.truth_A, A_PAPER)
+    with pytest.raises(Exception, match="the truth system is 3x1"):
+        cfg2.with_truth(control.ss(np.eye(3), np.ones((3, 1)), np.eye(3), np.zeros((3, 1))))
