@@ -150,6 +150,28 @@ def _picked_text(picked: dict) -> str:
     return "; ".join(parts)
 
 
+class _Progress:
+    """One status line on a terminal's standard error, rewritten in place ("pass 2 of 4",
+    with the time so far); a fit not on a terminal writes none."""
+
+    def __init__(self, what: str) -> None:
+        import time
+
+        self.what, self.t0, self.width = what, time.perf_counter(), 0
+
+    def __call__(self, stage: str) -> None:
+        import time
+
+        line = f"{self.what}: {stage} ({time.perf_counter() - self.t0:.1f} s)"
+        sys.stderr.write("\r" + line.ljust(self.width))
+        sys.stderr.flush()
+        self.width = len(line)
+
+    def done(self) -> None:
+        sys.stderr.write("\r" + " " * self.width + "\r")
+        sys.stderr.flush()
+
+
 def cmd_fit(args: argparse.Namespace) -> int:
     from .config import load
     from .errors import ConfigError, DivergenceError, RunStopped
@@ -166,15 +188,20 @@ def cmd_fit(args: argparse.Namespace) -> int:
         if val is not None:
             raise ConfigError(f"{args.config}: data.validation and --validate both name validation data; give one")
         val = detrend(read_recording(args.validate, cfg.data), cfg.data.detrend)
+    progress = _Progress(f"fit {args.data}") if sys.stderr.isatty() else None
     try:
-        fr = fit_segments(cfg, segments, method=args.method)
+        fr = fit_segments(cfg, segments, method=args.method, progress=progress)
     except RunStopped as e:
+        if progress:
+            progress.done()
         message = str(e)
         if e.partial is not None:
             _write_fit(args.out, e.partial, str(args.data), not args.no_plots)
             message += f"; the results up to t = {e.partial.result.t[-1]:g} s are in {args.out}/, marked incomplete"
         print(f"adaptid: error: {message}", file=sys.stderr)
         return 3 if isinstance(e, DivergenceError) else 130
+    if progress:
+        progress.done()
     if val is not None:
         from dataclasses import replace
 

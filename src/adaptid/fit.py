@@ -11,7 +11,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -428,6 +428,7 @@ def fit(
     x_true: np.ndarray | None = None,
     backend: str = "c",
     method: str = "adaptive",
+    progress: Callable[[str], None] | None = None,
 ) -> FitResult:
     """Run the configured observer (or a baseline method) over a recording.
 
@@ -440,19 +441,31 @@ def fit(
     (N, n), when known (simulation), lets V(t) of Eq. (23) be evaluated for
     p < n. ``backend``: "c" (compiled core) or "numpy". ``method``: "adaptive"
     (the observer) or a baseline, "ls", "rls" or "ukf" (baselines.py).
+    ``progress``, when given, is told what runs next ("pass 2 of 4").
     """
     rec = with_bias_input(config, rec)
     if method != "adaptive":
         return _fit_baseline(config, rec, method)
     plan = _plan(config, rec, x_true)
     passes = _Passes(plan)
+    count = plan.config.passes.count
+    tell = progress or (lambda _: None)
+    tell(f"pass 1 of {count}")
     passes.add(_one_pass(plan, backend))
     while not passes.done:
-        passes.add(_one_pass(plan, backend, len(passes.fits) + 1, start=passes.start()))
+        k = len(passes.fits) + 1
+        tell(f"pass {k} of {count}")
+        passes.add(_one_pass(plan, backend, k, start=passes.start()))
     return passes.result()
 
 
-def fit_segments(config: Config, segments: Sequence[Recording], backend: str = "c", method: str = "adaptive") -> FitResult:
+def fit_segments(
+    config: Config,
+    segments: Sequence[Recording],
+    backend: str = "c",
+    method: str = "adaptive",
+    progress: Callable[[str], None] | None = None,
+) -> FitResult:
     """Fit several segments (manoeuvres) one after the other, the estimates carried.
 
     Segment j + 1 starts from the averaged estimates of segment j (as the initial
@@ -466,13 +479,16 @@ def fit_segments(config: Config, segments: Sequence[Recording], backend: str = "
         raise ConfigError(f"data.segments: the {method} baseline fits one record; give one segment or use the adaptive method")
     done: list[FitResult] = []
     cfg = config
-    for rec in segments:
+    for j, rec in enumerate(segments):
+        tell = None
+        if progress is not None:
+            tell = (lambda what, j=j: progress(f"segment {j + 1} of {len(segments)}, {what}")) if len(segments) > 1 else progress
         if done:
             prev = done[-1]
             mdl = replace(config.model, A=prev.A_hat_avg, B=prev.B_hat_avg)
             x0 = np.concatenate([rec.y[0], np.zeros(mdl.n - mdl.p)])
             cfg = replace(config, model=mdl, observer=replace(config.observer, x0_hat=x0))
-        done.append(fit(cfg, rec, backend=backend, method=method))
+        done.append(fit(cfg, rec, backend=backend, method=method, progress=tell))
     return replace(done[-1], segments=tuple(done[:-1]))
 
 
