@@ -122,9 +122,9 @@ def test_split_segments_validation_and_detrend():
     rec = from_table(_columns(), SPEC)
     segs, val = split(rec, DataSpec("t", ("u",), ("x1", "x2"), validation=(1.0, 2.0)))
     assert len(segs) == 2 and val is not None  # the validation range inside the record cuts it in two
-    assert segs[0].t[-1] < 1.0 and segs[1].t[0] > 2.0 and val.t[0] >= 1.0 and val.t[-1] <= 2.0
+    assert segs[0].t[-1] < 1.0 and segs[1].t[0] == 2.0 and val.t[0] == 1.0 and val.t[-1] < 2.0  # [1, 2) held out
     segs, val = split(rec, DataSpec("t", ("u",), ("x1", "x2"), segments=((0.0, 1.5), (2.0, 3.0)), detrend="mean"))
-    assert val is None and [len(s.t) for s in segs] == [76, 51]
+    assert val is None and [len(s.t) for s in segs] == [75, 50]  # [start, end): half open
     np.testing.assert_allclose(segs[1].y.mean(axis=0), 0.0, atol=1e-12)
     lin = split(rec, DataSpec("t", ("u",), ("x1", "x2"), detrend="linear"))[0][0]
     tc = lin.t - lin.t.mean()

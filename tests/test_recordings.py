@@ -116,10 +116,10 @@ def _fit_files(tmp_path, capsys, extra_data=None, args=()):
 def test_fit_with_a_validation_range_and_the_report(tmp_path, capsys):
     cfg, data, code, out, err = _fit_files(tmp_path, capsys, {"validation": [45.0, 60.0]})
     assert code == 0, err
-    assert "validation on" in out and "fit y1" in out
+    assert "validation on" in out and "fit x1" in out
     est = json.loads((tmp_path / "r" / "estimates.json").read_text())
     val = est["validation"]
-    assert val["samples"] == 751 and min(val["fit_percent"]) > 80.0
+    assert val["samples"] == 750 and min(val["fit_percent"]) > 80.0  # [45, 60) s at 50 Hz
     assert est["samples"] == 2250  # the fit saw only the samples before the validation range
     assert set(est["excitation"]) >= {"alpha_min", "kappa_record", "index", "poorly_excited"}
     html = (tmp_path / "r" / "report.html").read_text()
@@ -181,3 +181,33 @@ def test_progress_stages_and_quiet_off_a_terminal(tmp_path, capsys):
     assert seen == ["segment 1 of 2, pass 1 of 2", "segment 1 of 2, pass 2 of 2", "segment 2 of 2, pass 1 of 2", "segment 2 of 2, pass 2 of 2"]
     _, _, code, out, err = _fit_files(tmp_path, capsys)
     assert code == 0 and "\r" not in err  # standard error is not a terminal here: no progress line
+
+
+def test_flight_test_example_from_parquet_and_mat(tmp_path, capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("flight_test", EXAMPLES / "flight_test.py")
+    ft = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ft)
+    assert ft.main([str(tmp_path)]) == 0
+    cfg = EXAMPLES / "flight_test.toml"
+    code, out, err = run_main(["fit", cfg, "--data", tmp_path / "flight_test.parquet", "--out", tmp_path / "fit"], capsys)
+    assert code == 0, err
+    est = json.loads((tmp_path / "fit" / "estimates.json").read_text())
+    truth_B = np.array([[0.232], [0.0203]])
+    rel = lambda a, b: np.abs(np.asarray(a) - b).max() / np.abs(b).max()  # noqa: E731
+    A_true = np.array([[-0.313, 56.7], [-0.0139, -0.426]])
+    assert np.all(np.abs(np.array(est["A_hat_avg"]) - A_true) <= 0.1 * np.abs(A_true))  # each entry within 10 %
+    assert rel(np.array(est["B_hat_avg"])[:, :1], truth_B) < 0.05
+    np.testing.assert_allclose(est["bias_hat_avg"], [0.004, -0.0005], rtol=0.1)
+    assert len(est["segments"]) == 2 and min(est["validation"]["fit_percent"]) > 90.0
+    # the same log from the MATLAB file: one matrix, columns by 0-based index, degrees scaled
+    d = tomllib.loads(cfg.read_text())
+    deg = float(np.pi / 180)
+    d["data"] = {"variable": "fdata", "time": 0, "inputs": [3], "outputs": [1, 2], "scale": {"1": deg, "2": deg, "3": deg},
+                 "segments": d["data"]["segments"], "validation": d["data"]["validation"]}
+    mat_cfg = write_config(tmp_path / "mat.toml", d)
+    code, out, err = run_main(["fit", mat_cfg, "--data", tmp_path / "flight_test.mat", "--out", tmp_path / "fit_mat", "--no-plots"], capsys)
+    assert code == 0, err
+    est_mat = json.loads((tmp_path / "fit_mat" / "estimates.json").read_text())
+    np.testing.assert_allclose(est_mat["A_hat_avg"], est["A_hat_avg"], rtol=1e-9)

@@ -128,9 +128,16 @@ def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = ()) -
                 plot_diagnostics(tmp / "diagnostics.png", res.t, res.error, res.V, fr.excitation())
             v = fr.validation
             if v is not None and v.simulation.stable:
-                plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}")
+                plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}", names=_output_names(cfg))
             (tmp / "report.html").write_text(render(fr, data, tmp, list(warnings)), encoding="utf-8")
         write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data}))
+
+
+def _output_names(cfg) -> list[str]:
+    """The measured outputs as the [data] table names them (column names, or #index)."""
+    if cfg.data is None:
+        return [f"y{i + 1}" for i in range(cfg.model.p)]
+    return [c if isinstance(c, str) else f"column #{c}" for c in cfg.data.outputs]
 
 
 def _picked_text(picked: dict) -> str:
@@ -242,15 +249,15 @@ def cmd_fit(args: argparse.Namespace) -> int:
     if err is not None:
         print(f"  max abs error vs [truth]: final {err['final']:.3g}, average {err['average']:.3g}")
     if fr.validation is not None:
-        _print_validation(fr.validation)
+        _print_validation(fr.validation, _output_names(cfg))
     return 0
 
 
-def _print_validation(v) -> None:
-    fits = ", ".join(f"y{i + 1} {f:.1f} %" for i, f in enumerate(v.fit_percent))
+def _print_validation(v, names: list[str]) -> None:
+    fits = ", ".join(f"{names[i]} {f:.1f} %" for i, f in enumerate(v.fit_percent))
     print(f"  validation on {v.source} ({len(v.y)} samples): fit {fits}" + ("" if v.simulation.stable else " (the model is unstable)"))
     for i, r in enumerate(v.residuals):
-        print(f"    residual y{i + 1}: bias {r.bias:.3g}, std {r.std:.3g}, {100 * r.whiteness_outside:.0f} % of autocorrelations outside the 95 % band"
+        print(f"    residual {names[i]}: bias {r.bias:.3g}, std {r.std:.3g}, {100 * r.whiteness_outside:.0f} % of autocorrelations outside the 95 % band"
               f" ({'white' if r.white else 'not white'}; Ljung-Box p = {r.ljung_box_p:.2g})")
 
 
@@ -292,13 +299,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
     part = with_bias_input(cfg, part)
     v = validate(A, B, part.t, part.u, part.y, source=part.source)
     print(f"validate {est} ({'final' if args.final else 'averaged'} estimates) on {args.data}")
-    _print_validation(v)
+    _print_validation(v, _output_names(cfg))
     if args.out is not None:
         with OutputDir(args.out) as tmp:
             if not args.no_plots and v.simulation.stable:
                 from .plots import plot_validation
 
-                plot_validation(tmp / "validation.png", part.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {part.source}")
+                plot_validation(tmp / "validation.png", part.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {part.source}", names=_output_names(cfg))
             write_json(tmp / "validation.json", to_jsonable({"adaptid_version": __version__, "estimates": str(est), "which": "final" if args.final else "average", **v.as_dict()}))
         print(f"  written to {args.out}/ (validation.json{'' if args.no_plots else ', validation.png'})")
     return 0

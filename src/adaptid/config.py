@@ -102,8 +102,8 @@ class DataSpec:
 
     Columns are names or 0-based indices; ``scale`` multiplies a column by a factor (keys as the
     columns are written, indices as strings); ``variable`` is the matrix of a .mat file whose
-    columns the indices select; ``segments`` are [start, end] time ranges fitted one after the
-    other with the estimates carried; ``validation`` a [start, end] range held out of the fit
+    columns the indices select; ``segments`` are [start, end) time ranges fitted one after the
+    other with the estimates carried; ``validation`` a [start, end) range held out of the fit
     and used to validate it; ``detrend`` "none", "mean" or "linear" (per segment)."""
 
     time: Column

@@ -137,16 +137,19 @@ def plot_diagnostics(path: Path, t: np.ndarray, error: np.ndarray, V: np.ndarray
     plt.close(fig)
 
 
-def plot_validation(path: Path, t: np.ndarray, y: np.ndarray, y_sim: np.ndarray, fit: np.ndarray, title: str = "") -> None:
+def plot_validation(
+    path: Path, t: np.ndarray, y: np.ndarray, y_sim: np.ndarray, fit: np.ndarray, title: str = "", names: list[str] | None = None
+) -> None:
     """Measured outputs and the identified model's simulated outputs, with the fit % of each."""
     plt = _plt()
     p = y.shape[1]
+    names = names or [f"$y_{i + 1}$" for i in range(p)]
     fig, axes = plt.subplots(p, 1, figsize=(8, 2.2 * p), sharex=True, squeeze=False)
     for i in range(p):
         ax = axes[i][0]
-        ax.plot(t, y[:, i], "-", lw=0.8, color="0.4", label=f"measured $y_{i + 1}$")
+        ax.plot(t, y[:, i], "-", lw=0.8, color="0.4", label=f"measured {names[i]}")
         ax.plot(t, y_sim[:, i], "-", lw=1.2, label=f"model (fit {fit[i]:.1f} %)")
-        ax.set_ylabel(f"$y_{i + 1}$")
+        ax.set_ylabel(names[i])
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
     axes[-1][0].set_xlabel("t [s]")

@@ -314,6 +314,7 @@ def detrend(rec: Recording, how: str) -> Recording:
 def split(rec: Recording, spec: DataSpec) -> tuple[list[Recording], Recording | None]:
     """The estimation segments and the validation part of a recording (DataSpec).
 
+    Ranges are half open, [start, end): [[0, 20], [20, 40]] share no sample.
     Without data.segments the estimation data are the samples outside the validation
     range: one segment, or two when the validation range lies inside the record. Each
     part is detrended on its own (data.detrend)."""
@@ -322,13 +323,13 @@ def split(rec: Recording, spec: DataSpec) -> tuple[list[Recording], Recording | 
     outside = np.ones(len(t), dtype=bool)
     if spec.validation is not None:
         a, b = spec.validation
-        inside = (t >= a) & (t <= b)
+        inside = (t >= a) & (t < b)
         val = _part(rec, inside, f"validation [{a:g}, {b:g}] s")
         outside = ~inside
     if spec.segments:
         segs = []
         for i, (a, b) in enumerate(spec.segments):
-            m = (t >= a) & (t <= b)
+            m = (t >= a) & (t < b)
             if spec.validation is not None and (m & ~outside).any():
                 raise DataError(f"{rec.source}: data.segments[{i}] [{a:g}, {b:g}] overlaps the validation range")
             segs.append(_part(rec, m, f"segment {i + 1} [{a:g}, {b:g}] s"))

@@ -36,9 +36,11 @@ def _num(v: float) -> str:
 
 
 def _table(header: list[str], rows: list[list[str]], left: int = 1) -> str:
+    """An HTML table; no header row when every header is empty (key-value tables, matrices)."""
     th = "".join(f'<th class="l">{_e(h)}</th>' if i < left else f"<th>{_e(h)}</th>" for i, h in enumerate(header))
     body = "".join("<tr>" + "".join(f'<td class="l">{c}</td>' if i < left else f"<td>{c}</td>" for i, c in enumerate(r)) + "</tr>" for r in rows)
-    return f"<table><tr>{th}</tr>{body}</table>"
+    head = f"<tr>{th}</tr>" if any(header) else ""
+    return f"<table>{head}{body}</table>"
 
 
 def _image(path: Path, alt: str) -> str:
@@ -140,7 +142,7 @@ def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) ->
 
 def _matrix(M: np.ndarray) -> str:
     M = np.atleast_2d(M)
-    return _table([""] * M.shape[1], [[_num(v) for v in row] for row in M], left=0).replace("<tr>" + "<th></th>" * M.shape[1] + "</tr>", "")
+    return _table([""] * M.shape[1], [[_num(v) for v in row] for row in M], left=0)
 
 
 def _plain(x):
