@@ -133,3 +133,21 @@ def test_split_segments_validation_and_detrend():
         split(rec, DataSpec("t", ("u",), ("x1", "x2"), segments=((10.0, 11.0),)))
     with pytest.raises(DataError, match="overlaps the validation range"):
         split(rec, DataSpec("t", ("u",), ("x1", "x2"), segments=((0.0, 2.0),), validation=(1.0, 3.0)))
+
+
+def test_missing_values_dropped_when_asked(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    text = "t,u,x1,x2\n0,1,2,3\n0.02,,2,3\n0.04,1,NaN,3\n0.06,1,2,3\n0.08,1,2,n/a\n0.1,1,2,3\n"
+    (tmp_path / "m.csv").write_text(text)
+    with pytest.raises(DataError, match="line 3, column 'u': not a number: ''"):
+        read_recording(tmp_path / "m.csv", SPEC)
+    drop = DataSpec("t", ("u",), ("x1", "x2"), missing="drop")
+    rec = read_recording(tmp_path / "m.csv", drop)
+    assert rec.dropped == 3 and rec.t.tolist() == [0.0, 0.06, 0.1]
+    pq.write_table(pa.table({"t": [0.0, 0.1, 0.2], "u": pa.array([1, None, 3], pa.int64()), "x1": [1.0, 2.0, 3.0], "x2": [1.0, 2.0, 3.0]}), tmp_path / "m.parquet")
+    rec = read_recording(tmp_path / "m.parquet", drop)
+    assert rec.dropped == 1 and rec.u[:, 0].tolist() == [1.0, 3.0]
+    with pytest.raises(DataError, match="every data row has a missing value"):
+        from_table({"t": [0.0, 1.0], "u": [np.nan, np.nan], "x1": [1.0, 2.0], "x2": [1.0, 2.0]}, drop)

@@ -211,3 +211,17 @@ def test_flight_test_example_from_parquet_and_mat(tmp_path, capsys):
     assert code == 0, err
     est_mat = json.loads((tmp_path / "fit_mat" / "estimates.json").read_text())
     np.testing.assert_allclose(est_mat["A_hat_avg"], est["A_hat_avg"], rtol=1e-9)
+
+
+def test_several_files_are_segments(tmp_path, capsys):
+    d = full_state_config(gamma_A=40.0, gamma_B=10.0)
+    cfg = write_config(tmp_path / "c.toml", d)
+    sim = paper_simulation(duration=40.0, noise=0.02, seed=2)
+    half = len(sim.t) // 2
+    for name, sl in (("a.csv", slice(0, half)), ("b.csv", slice(half + 10, None))):
+        write_csv(tmp_path / name, ["t", "u", "x1", "x2"], np.column_stack([sim.t, sim.u, sim.y])[sl])
+    code, out, err = run_main(["fit", cfg, "--data", tmp_path / "a.csv", tmp_path / "b.csv", "--out", tmp_path / "r", "--no-plots"], capsys)
+    assert code == 0, err
+    est = json.loads((tmp_path / "r" / "estimates.json").read_text())
+    assert [s["data"] for s in est["segments"]] == [str(tmp_path / "a.csv"), str(tmp_path / "b.csv")]
+    assert "2 segments" in out

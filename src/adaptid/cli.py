@@ -189,13 +189,23 @@ def cmd_fit(args: argparse.Namespace) -> int:
     cfg = load(args.config)
     if cfg.data is None:
         raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs columns)")
-    rec = read_recording(args.data, cfg.data)
-    segments, val = split(rec, cfg.data)
+    segments, val = [], None
+    for path in args.data:  # several files: their segments in the order given
+        rec = read_recording(path, cfg.data)
+        if rec.dropped:
+            print(f"adaptid: note: {path}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")", file=sys.stderr)
+        segs, v = split(rec, cfg.data)
+        segments += segs
+        if v is not None:
+            if val is not None:
+                raise ConfigError(f"{args.config}: data.validation selects a range in each of the {len(args.data)} files; give one file, or --validate FILE")
+            val = v
+    data_name = ", ".join(map(str, args.data))
     if args.validate is not None:
         if val is not None:
             raise ConfigError(f"{args.config}: data.validation and --validate both name validation data; give one")
         val = detrend(read_recording(args.validate, cfg.data), cfg.data.detrend)
-    progress = _Progress(f"fit {args.data}") if sys.stderr.isatty() else None
+    progress = _Progress(f"fit {data_name}") if sys.stderr.isatty() else None
     try:
         fr = fit_segments(cfg, segments, method=args.method, progress=progress)
     except RunStopped as e:
@@ -203,7 +213,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
             progress.done()
         message = str(e)
         if e.partial is not None:
-            _write_fit(args.out, e.partial, str(args.data), not args.no_plots)
+            _write_fit(args.out, e.partial, data_name, not args.no_plots)
             message += f"; the results up to t = {e.partial.result.t[-1]:g} s are in {args.out}/, marked incomplete"
         print(f"adaptid: error: {message}", file=sys.stderr)
         return 3 if isinstance(e, DivergenceError) else 130
@@ -221,12 +231,12 @@ def cmd_fit(args: argparse.Namespace) -> int:
     exc_warning = fr.excitation().warning()
     if exc_warning:
         warnings.append(exc_warning)
-    _write_fit(args.out, fr, str(args.data), not args.no_plots, warnings)
+    _write_fit(args.out, fr, data_name, not args.no_plots, warnings)
     for w in warnings:
         print(f"adaptid: warning: {w}", file=sys.stderr)
     mdl = cfg.model
     what = f"{len(fr.segments) + 1} segments, the last" if fr.segments else "one record"
-    print(f"fit {args.data} ({fr.method}, {what}): {fr.samples} samples over {fr.duration:g} s; estimates in {args.out}/estimates.json"
+    print(f"fit {data_name} ({fr.method}, {what}): {fr.samples} samples over {fr.duration:g} s; estimates in {args.out}/estimates.json"
           + ("" if args.no_plots else f", report in {args.out}/report.html"))
     if fr.picked and fr.method == "adaptive":
         print("  picked from the data: " + _picked_text(fr.picked))
@@ -422,7 +432,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("fit", help="run the adaptive observer on a recording (CSV, Parquet or .mat)")
     p.add_argument("config", help="configuration file (TOML) with [data] columns")
-    p.add_argument("--data", required=True, help="the recording: CSV with a header row, Parquet (.parquet) or MATLAB v5 (.mat)")
+    p.add_argument("--data", required=True, nargs="+", metavar="FILE",
+                   help="the recording: CSV with a header row, Parquet (.parquet) or MATLAB v5 (.mat); several files are fitted in turn as segments")
     p.add_argument("--out", required=True, help="output folder (estimates.json, trajectories.csv, figures, report.html)")
     p.add_argument("--validate", default=None, metavar="FILE", help="a second recording to validate the identified model on (fit %%, residuals)")
     p.add_argument("--no-plots", action="store_true", help="do not write figures or the report")

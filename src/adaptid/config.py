@@ -35,7 +35,7 @@ _SCHEMA: dict[str, set[str]] = {
     "ls": {"window", "order"},
     "rls": {"forgetting", "filter_hz", "damping"},
     "ukf": {"measurement_noise", "parameter_noise", "state_noise", "alpha", "beta", "kappa"},
-    "data": {"time", "inputs", "outputs", "scale", "variable", "segments", "validation", "detrend"},
+    "data": {"time", "inputs", "outputs", "scale", "variable", "segments", "validation", "detrend", "missing"},
     "truth": {"A", "B"},
     "simulation": {"duration", "rate_hz", "x0", "process_noise", "measurement_noise", "seed", "input"},
 }
@@ -114,6 +114,7 @@ class DataSpec:
     segments: tuple[tuple[float, float], ...] = ()
     validation: tuple[float, float] | None = None
     detrend: str = "none"
+    missing: str = "error"  # or "drop": rows with an empty, NaN or null cell are left out
 
     def factor(self, col: Column) -> float:
         return dict(self.scale).get(str(col), 1.0)
@@ -517,6 +518,7 @@ def parse(data: dict, source: str = "<config>") -> Config:
             segments=segments,
             validation=None if val is None else dt_.range("validation", val),
             detrend=dt_.string("detrend", "none", ("none", "mean", "linear")),
+            missing=dt_.string("missing", "error", ("error", "drop")),
         )
         if len(data.inputs) != m:
             raise ConfigError(f"data.inputs names {len(data.inputs)} columns, but model.m = {m}")

@@ -25,6 +25,7 @@ class Recording:
     u: np.ndarray  # (N, m)
     y: np.ndarray  # (N, p)
     source: str = "<arrays>"
+    dropped: int = 0  # rows the reader left out for missing values (data.missing = "drop")
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t, dtype=float)

@@ -75,6 +75,13 @@ def _recording(source: str, spec: DataSpec, cols: np.ndarray) -> Recording:
     wanted = _wanted(spec)
     if len(cols) == 0:
         raise DataError(f"{source}: no data rows")
+    dropped = 0
+    if spec.missing == "drop":
+        keep = np.all(np.isfinite(cols), axis=1)
+        dropped = int((~keep).sum())
+        cols = cols[keep]
+        if len(cols) == 0:
+            raise DataError(f"{source}: every data row has a missing value")
     bad = ~np.isfinite(cols)
     if bad.any():
         k, j = np.argwhere(bad)[0]
@@ -90,7 +97,7 @@ def _recording(source: str, spec: DataSpec, cols: np.ndarray) -> Recording:
         what = "repeats" if dt[k] == 0 else "decreases"
         raise DataError(f"{source}: column {_label(spec.time)}: time {what} at data row {k + 2} (t = {t[k + 1]:g} after {t[k]:g})")
     m = len(spec.inputs)
-    return Recording(t=t, u=cols[:, 1 : 1 + m], y=cols[:, 1 + m :], source=source)
+    return Recording(t=t, u=cols[:, 1 : 1 + m], y=cols[:, 1 + m :], source=source, dropped=dropped)
 
 
 # -- CSV ------------------------------------------------------------------------------------
@@ -124,6 +131,9 @@ def read_csv(path: str | Path, spec: DataSpec) -> Recording:
         raise DataError(f"{name}: line {reader.line_num}: malformed CSV ({e})") from None
 
 
+MISSING = ("", "nan", "na", "n/a", "null", "none")  # cells read as missing with data.missing = "drop"
+
+
 def _skip(row: list[str]) -> bool:
     return not row or not any(c.strip() for c in row) or row[0].lstrip().startswith("#")
 
@@ -140,6 +150,7 @@ def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
         raise DataError(f"{name}: empty file (no header row)")
     cols = column_indices(header, spec, f"{name}: line {line}")
     wanted = _wanted(spec)
+    drop = spec.missing == "drop"
     rows: list[list[float]] = []
     for row in reader:
         ln = reader.line_num
@@ -150,6 +161,9 @@ def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
         vals = []
         for c, w in zip(cols, wanted):
             cell = row[c].strip()
+            if drop and cell.lower() in MISSING:
+                vals.append(math.nan)
+                continue
             try:
                 if "_" in cell or not cell.isascii():
                     raise ValueError  # float() would take 1_0 and non-ASCII digits; the stream does not
@@ -186,6 +200,9 @@ def read_parquet(path: str | Path, spec: DataSpec) -> Recording:
     out = np.empty((table.num_rows, len(idx)))
     for j, (i, w) in enumerate(zip(idx, _wanted(spec))):
         col = table.column(i)
+        if col.null_count and spec.missing == "drop":
+            if pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_decimal(col.type):
+                col = col.cast(pa.float64()).fill_null(float("nan"))
         if col.null_count:
             k = int(np.argmax(np.asarray(col.is_null().to_numpy(zero_copy_only=False))))
             raise DataError(f"{name}: column {_label(w)}, data row {k + 1}: missing value (null)")
