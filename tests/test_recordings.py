@@ -176,9 +176,10 @@ def test_progress_stages_and_quiet_off_a_terminal(tmp_path, capsys):
     cfg = parse_config(full_state_config(gamma_A=40.0, gamma_B=10.0) | {"passes": {"count": 2, "tolerance": 1e-12}})
     sim = paper_simulation(duration=20.0)
     segs, _ = split(Recording(sim.t, sim.u, sim.y), DataSpec("t", ("u",), ("x1", "x2"), segments=((0.0, 9.0), (10.0, 20.0))))
-    seen: list[str] = []
-    fit_segments(cfg, segs, progress=seen.append)
-    assert seen == ["segment 1 of 2, pass 1 of 2", "segment 1 of 2, pass 2 of 2", "segment 2 of 2, pass 1 of 2", "segment 2 of 2, pass 2 of 2"]
+    seen: list[tuple[str, float]] = []
+    fit_segments(cfg, segs, progress=lambda what, done: seen.append((what, done)))
+    assert seen == [("segment 1 of 2, pass 1 of 2", 0.0), ("segment 1 of 2, pass 2 of 2", 0.25),
+                    ("segment 2 of 2, pass 1 of 2", 0.5), ("segment 2 of 2, pass 2 of 2", 0.75)]
     _, _, code, out, err = _fit_files(tmp_path, capsys)
     assert code == 0 and "\r" not in err  # standard error is not a terminal here: no progress line
 

@@ -158,18 +158,19 @@ def _picked_text(picked: dict) -> str:
 
 
 class _Progress:
-    """One status line on a terminal's standard error, rewritten in place ("pass 2 of 4",
-    with the time so far); a fit not on a terminal writes none."""
+    """A progress bar on a terminal's standard error, rewritten in place: the share of the
+    passes (and segments) done, what runs, the time so far; a fit not on a terminal writes none."""
 
     def __init__(self, what: str) -> None:
         import time
 
         self.what, self.t0, self.width = what, time.perf_counter(), 0
 
-    def __call__(self, stage: str) -> None:
+    def __call__(self, stage: str, done: float) -> None:
         import time
 
-        line = f"{self.what}: {stage} ({time.perf_counter() - self.t0:.1f} s)"
+        k = int(round(20 * min(max(done, 0.0), 1.0)))
+        line = f"{self.what} [{'#' * k}{'.' * (20 - k)}] {100 * done:3.0f} %  {stage}  {time.perf_counter() - self.t0:.1f} s"
         sys.stderr.write("\r" + line.ljust(self.width))
         sys.stderr.flush()
         self.width = len(line)

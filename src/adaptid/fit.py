@@ -428,7 +428,7 @@ def fit(
     x_true: np.ndarray | None = None,
     backend: str = "c",
     method: str = "adaptive",
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[str, float], None] | None = None,
 ) -> FitResult:
     """Run the configured observer (or a baseline method) over a recording.
 
@@ -441,7 +441,8 @@ def fit(
     (N, n), when known (simulation), lets V(t) of Eq. (23) be evaluated for
     p < n. ``backend``: "c" (compiled core) or "numpy". ``method``: "adaptive"
     (the observer) or a baseline, "ls", "rls" or "ukf" (baselines.py).
-    ``progress``, when given, is told what runs next ("pass 2 of 4").
+    ``progress``, when given, is told what runs next and the share of the
+    passes done: ("pass 2 of 4", 0.25).
     """
     rec = with_bias_input(config, rec)
     if method != "adaptive":
@@ -449,12 +450,12 @@ def fit(
     plan = _plan(config, rec, x_true)
     passes = _Passes(plan)
     count = plan.config.passes.count
-    tell = progress or (lambda _: None)
-    tell(f"pass 1 of {count}")
+    tell = progress or (lambda what, done: None)
+    tell(f"pass 1 of {count}", 0.0)
     passes.add(_one_pass(plan, backend))
     while not passes.done:
         k = len(passes.fits) + 1
-        tell(f"pass {k} of {count}")
+        tell(f"pass {k} of {count}", (k - 1) / count)
         passes.add(_one_pass(plan, backend, k, start=passes.start()))
     return passes.result()
 
@@ -464,7 +465,7 @@ def fit_segments(
     segments: Sequence[Recording],
     backend: str = "c",
     method: str = "adaptive",
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[str, float], None] | None = None,
 ) -> FitResult:
     """Fit several segments (manoeuvres) one after the other, the estimates carried.
 
@@ -482,7 +483,8 @@ def fit_segments(
     for j, rec in enumerate(segments):
         tell = None
         if progress is not None:
-            tell = (lambda what, j=j: progress(f"segment {j + 1} of {len(segments)}, {what}")) if len(segments) > 1 else progress
+            S = len(segments)
+            tell = (lambda what, done, j=j: progress(f"segment {j + 1} of {S}, {what}", (j + done) / S)) if S > 1 else progress
         if done:
             prev = done[-1]
             mdl = replace(config.model, A=prev.A_hat_avg, B=prev.B_hat_avg)
