@@ -129,8 +129,8 @@ def test_split_segments_validation_and_detrend():
     lin = split(rec, DataSpec("t", ("u",), ("x1", "x2"), detrend="linear"))[0][0]
     tc = lin.t - lin.t.mean()
     np.testing.assert_allclose(lin.y.T @ tc, 0.0, atol=1e-9)
-    with pytest.raises(DataError, match="segment 1 \\[10, 11\\] s holds 0 samples"):
-        split(rec, DataSpec("t", ("u",), ("x1", "x2"), segments=((10.0, 11.0),)))
+    with pytest.raises(DataError, match=r"segment 1 \[10, 11\) s holds 0 samples \(at least 2 are needed; the record runs from t = 0 to 4 s\)"):
+        split(rec, DataSpec("t", ("u",), ("x1", "x2"), segments=((10.0, 11.0),)))  # the record: 0 to 4 s
     with pytest.raises(DataError, match="overlaps the validation range"):
         split(rec, DataSpec("t", ("u",), ("x1", "x2"), segments=((0.0, 2.0),), validation=(1.0, 3.0)))
 

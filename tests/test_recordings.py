@@ -138,9 +138,24 @@ def test_validate_command(tmp_path, capsys):
     assert doc["which"] == "average" and min(doc["fit_percent"]) > 80.0 and len(doc["residuals"]) == 2
     code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "nowhere", "--data", data], capsys)
     assert code == 2 and "no such file" in err and len(err.strip().splitlines()) == 1
-    (tmp_path / "bad.json").write_text('{"A_hat_avg": [[1, 2]]}')
-    code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "bad.json", "--data", data], capsys)
-    assert code == 2 and "no A_hat_avg / B_hat_avg" in err
+    for text, message in (
+        ('{"A_hat_avg": [[1, 2]]}', "A_hat_avg is 1x2; the configuration needs 2x2"),
+        ('{"A_hat_avg": [[1, 2], [3, 4]]}', "no B_hat_avg matrix"),
+        ('{"A_hat_avg": [[1, null], [3, 4]], "B_hat_avg": [[1], [2]]}', "A_hat_avg must be a 2x2 matrix of numbers"),
+        ('{"A_hat_avg": [[1, "nan"], [3, 4]], "B_hat_avg": [[1], [2]]}', "A_hat_avg must be a 2x2 matrix of numbers"),
+        ('{"A_hat_avg": [[1, 2], [3, 4]], "B_hat_avg": [[true], [2]]}', "B_hat_avg must be a 2x1 matrix of numbers"),
+        ('{"A_hat_avg": 3, "B_hat_avg": [[1], [2]]}', "A_hat_avg is a single number"),
+    ):
+        (tmp_path / "bad.json").write_text(text)
+        code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "bad.json", "--data", data, "--out", tmp_path / "vbad"], capsys)
+        assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / "vbad").exists()
+    # an unstable model: reported as such, no figure promised or written
+    (tmp_path / "unstable.json").write_text('{"A_hat_avg": [[1, 0], [0, 1]], "B_hat_avg": [[1], [2]]}')
+    code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "unstable.json", "--data", data, "--out", tmp_path / "vu"], capsys)
+    assert code == 0 and "unstable" in out and "validation.png" not in out
+    doc = json.loads((tmp_path / "vu" / "validation.json").read_text())
+    assert doc["stable"] is False and doc["fit_percent"] == [None, None] and not (tmp_path / "vu" / "validation.png").exists()
 
 
 def test_fit_validate_file_and_conflict(tmp_path, capsys):
@@ -226,3 +241,50 @@ def test_several_files_are_segments(tmp_path, capsys):
     est = json.loads((tmp_path / "r" / "estimates.json").read_text())
     assert [s["data"] for s in est["segments"]] == [str(tmp_path / "a.csv"), str(tmp_path / "b.csv")]
     assert "2 segments" in out
+
+
+def test_validate_a_bias_model_through_the_api():
+    A, B = A_PAPER, np.hstack([B_PAPER, [[0.5], [-1.0]]])
+    from adaptid.simulate import simulate
+    from adaptid.signals import PiecewiseConstant, make_components
+
+    t = np.arange(0, 30.0001, 0.02)
+    comps = make_components([{"type": "sine", "omega": 1.0}], 2, 0.0, 30.0) + [PiecewiseConstant(1, np.array([0.0]), np.array([1.0]), 0.0)]
+    sim = simulate(A, B, comps, t, [0.0, 0.0])
+    v = validate(A, B, sim.t, sim.u[:, :1], sim.y)  # u without the constant input: validate appends it
+    assert np.all(v.fit_percent > 99.9)
+
+
+def test_with_truth_refuses_what_is_not_a_continuous_model_of_the_states():
+    control = pytest.importorskip("control")
+    cfg = parse_config({k: v for k, v in full_state_config().items() if k != "truth"})
+    with pytest.raises(Exception, match="discrete-time"):
+        cfg.with_truth(control.ss(A_PAPER, B_PAPER, np.eye(2), np.zeros((2, 1)), 0.02))
+    with pytest.raises(Exception, match=r"C must be \[I_p 0\]"):
+        cfg.with_truth(control.ss(A_PAPER, B_PAPER, [[0.0, 1.0], [1.0, 0.0]], np.zeros((2, 1))))
+    with pytest.raises(Exception, match="D must be 0"):
+        cfg.with_truth(control.ss(A_PAPER, B_PAPER, np.eye(2), [[1.0], [0.0]]))
+    with pytest.raises(Exception, match="a state-space system"):
+        cfg.with_truth(control.tf([1.0], [1.0, 1.0]))
+
+
+def test_clock_times_baselines_and_time_ranges(tmp_path, capsys):
+    """A log whose time column is clock seconds near 1.7e9: the rounding of the
+    intervals does not stop the baselines, and the ranges print in full."""
+    d = full_state_config(gamma_A=40.0, gamma_B=10.0)
+    d["data"]["segments"] = [[1.7e9 + 0.0, 1.7e9 + 20.0], [1.7e9 + 20.0, 1.7e9 + 40.0]]
+    cfg = write_config(tmp_path / "c.toml", d)
+    sim = paper_simulation(duration=40.0, noise=0.02, seed=3)
+    data = tmp_path / "epoch.csv"
+    write_csv(data, ["t", "u", "x1", "x2"], np.column_stack([1.7e9 + sim.t, sim.u, sim.y]))
+    code, out, err = run_main(["fit", cfg, "--data", data, "--out", tmp_path / "r", "--no-plots"], capsys)
+    assert code == 0, err
+    assert "segment 2 [1700000020, 1700000040) s" in json.loads((tmp_path / "r" / "estimates.json").read_text())["segments"][1]["data"]
+    d.pop("truth")
+    d["data"].pop("segments")
+    one = write_config(tmp_path / "one.toml", d)
+    for method in ("ls", "ukf"):
+        code, out, err = run_main(["fit", one, "--data", data, "--out", tmp_path / method, "--no-plots", "--method", method], capsys)
+        assert code == 0, err
+        est = json.loads((tmp_path / method / "estimates.json").read_text())
+        assert np.abs(np.array(est["A_hat_avg"]) - A_PAPER).max() < 0.1, method

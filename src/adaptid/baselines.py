@@ -63,12 +63,22 @@ class UKFOptions:
 # shared helpers
 
 
-def _uniform(t: np.ndarray) -> float:
+UNIFORM_RTOL = 1e-4  # sample intervals within this of the median count as uniform (clock times near 1e9 s
+# carry rounding of about 1e-5 of a 50 Hz interval)
+
+
+def _uniform(t: np.ndarray) -> tuple[float, bool]:
+    """The median sample interval, and whether every interval is within UNIFORM_RTOL of it."""
     dt = np.diff(t)
     h = float(np.median(dt))
-    if np.any(np.abs(dt - h) > 1e-6 * h):
-        raise DataError("this method needs uniformly sampled data (resample the record)")
-    return h
+    return h, bool(np.all(np.abs(dt - h) <= UNIFORM_RTOL * h))
+
+
+def _on_grid(t: np.ndarray, *vs: np.ndarray) -> tuple[np.ndarray, ...]:
+    """A non-uniform record linearly interpolated onto a uniform grid at its median interval."""
+    h = float(np.median(np.diff(t)))
+    tu = t[0] + h * np.arange(int(np.floor((t[-1] - t[0]) / h + 1e-9)) + 1)
+    return (tu,) + tuple(np.column_stack([np.interp(tu, t, v[:, i]) for i in range(v.shape[1])]) for v in vs)
 
 
 def noise_std(y: np.ndarray) -> np.ndarray:
@@ -142,10 +152,16 @@ def _trajectory(mdl: ModelStructure, t, x_hat, theta) -> ObserverResult:
 
 
 def least_squares(mdl: ModelStructure, t: np.ndarray, y: np.ndarray, u: np.ndarray, opts: LSOptions = LSOptions()) -> ObserverResult:
-    """Batch LS on Savitzky-Golay smoothed states and derivatives (module docstring)."""
+    """Batch LS on Savitzky-Golay smoothed states and derivatives (module docstring); a
+    non-uniform record is interpolated onto a uniform grid first."""
     import scipy.signal
 
-    h = _uniform(t)
+    h, uniform = _uniform(t)
+    if not uniform:
+        tu, yu, uu = _on_grid(t, y, u)
+        res = least_squares(mdl, tu, yu, uu, opts)
+        x = np.column_stack([np.interp(t, tu, res.x_hat[:, i]) for i in range(mdl.n)])
+        return _trajectory(mdl, t, x, np.broadcast_to(res.theta[0], (len(t), mdl.q)).copy())
     w = opts.window
     if w is None:
         w = int(round(0.5 / (input_band(t, u) * h))) | 1

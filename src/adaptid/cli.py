@@ -106,7 +106,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = ()) -> None:
+def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None) -> None:
     """estimates.json, trajectories.csv, figures and report.html of a fit, all or nothing."""
     from .data import write_csv
     from .output import OutputDir, estimates_dict, trajectory_table, write_json
@@ -128,16 +128,9 @@ def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = ()) -
                 plot_diagnostics(tmp / "diagnostics.png", res.t, res.error, res.V, fr.excitation())
             v = fr.validation
             if v is not None and v.simulation.stable:
-                plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}", names=_output_names(cfg))
+                plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}", names=cfg.output_labels())
             (tmp / "report.html").write_text(render(fr, data, tmp, list(warnings)), encoding="utf-8")
-        write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data}))
-
-
-def _output_names(cfg) -> list[str]:
-    """The measured outputs as the [data] table names them (column names, or #index)."""
-    if cfg.data is None:
-        return [f"y{i + 1}" for i in range(cfg.model.p)]
-    return [c if isinstance(c, str) else f"column #{c}" for c in cfg.data.outputs]
+        write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data, **(extra or {})}))
 
 
 def _picked_text(picked: dict) -> str:
@@ -191,10 +184,13 @@ def cmd_fit(args: argparse.Namespace) -> int:
     if cfg.data is None:
         raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs columns)")
     segments, val = [], None
+    notes: list[str] = []  # said once the fit has run (an error is one line)
+    dropped: dict[str, int] = {}
     for path in args.data:  # several files: their segments in the order given
         rec = read_recording(path, cfg.data)
         if rec.dropped:
-            print(f"adaptid: note: {path}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")", file=sys.stderr)
+            notes.append(f"{path}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")")
+            dropped[str(path)] = rec.dropped
         segs, v = split(rec, cfg.data)
         segments += segs
         if v is not None:
@@ -205,7 +201,11 @@ def cmd_fit(args: argparse.Namespace) -> int:
     if args.validate is not None:
         if val is not None:
             raise ConfigError(f"{args.config}: data.validation and --validate both name validation data; give one")
-        val = detrend(read_recording(args.validate, cfg.data), cfg.data.detrend)
+        vrec = read_recording(args.validate, cfg.data)
+        if vrec.dropped:
+            notes.append(f"{args.validate}: {vrec.dropped} data rows with missing values left out (data.missing = \"drop\")")
+            dropped[str(args.validate)] = vrec.dropped
+        val = detrend(vrec, cfg.data.detrend)
     progress = _Progress(f"fit {data_name}") if sys.stderr.isatty() else None
     try:
         fr = fit_segments(cfg, segments, method=args.method, progress=progress)
@@ -214,7 +214,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
             progress.done()
         message = str(e)
         if e.partial is not None:
-            _write_fit(args.out, e.partial, data_name, not args.no_plots)
+            _write_fit(args.out, e.partial, data_name, not args.no_plots, notes, {"dropped_rows": dropped})
             message += f"; the results up to t = {e.partial.result.t[-1]:g} s are in {args.out}/, marked incomplete"
         print(f"adaptid: error: {message}", file=sys.stderr)
         return 3 if isinstance(e, DivergenceError) else 130
@@ -232,7 +232,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
     exc_warning = fr.excitation().warning()
     if exc_warning:
         warnings.append(exc_warning)
-    _write_fit(args.out, fr, data_name, not args.no_plots, warnings)
+    _write_fit(args.out, fr, data_name, not args.no_plots, notes + warnings, {"dropped_rows": dropped})
+    for w in notes:
+        print(f"adaptid: note: {w}", file=sys.stderr)
     for w in warnings:
         print(f"adaptid: warning: {w}", file=sys.stderr)
     mdl = cfg.model
@@ -260,7 +262,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     if err is not None:
         print(f"  max abs error vs [truth]: final {err['final']:.3g}, average {err['average']:.3g}")
     if fr.validation is not None:
-        _print_validation(fr.validation, _output_names(cfg))
+        _print_validation(fr.validation, cfg.output_labels())
     return 0
 
 
@@ -280,7 +282,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from .errors import ConfigError, DataError
     from .fit import with_bias_input
     from .output import OutputDir, to_jsonable, write_json
-    from .readers import read_recording, split
+    from .readers import detrend, read_recording, split
     from .validate import validate
 
     cfg = load(args.config)
@@ -296,29 +298,45 @@ def cmd_validate(args: argparse.Namespace) -> int:
     except (OSError, UnicodeDecodeError, ValueError) as e:
         raise DataError(f"{est}: not a readable estimates.json ({e})") from None
     key = "" if args.final else "_avg"
-    try:
-        A = np.array(doc[f"A_hat{key}"], dtype=float)
-        B = np.array(doc[f"B_hat{key}"], dtype=float)
-    except (KeyError, TypeError, ValueError):
-        raise DataError(f"{est}: no A_hat{key} / B_hat{key} matrices (is it the estimates.json of a fit?)") from None
     mdl = cfg.model
-    if A.shape != (mdl.n, mdl.n) or B.shape != (mdl.n, mdl.m):
-        raise DataError(f"{est}: A_hat{key} is {'x'.join(map(str, A.shape))} and B_hat{key} {'x'.join(map(str, B.shape))}; the configuration needs {mdl.n}x{mdl.n} and {mdl.n}x{mdl.m}")
+    mats = {}
+    for name, shape in ((f"A_hat{key}", (mdl.n, mdl.n)), (f"B_hat{key}", (mdl.n, mdl.m))):
+        raw = doc.get(name) if isinstance(doc, dict) else None
+        if raw is None:
+            raise DataError(f"{est}: no {name} matrix (is it the estimates.json of a fit?)")
+        try:
+            if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in np.array(raw, dtype=object).ravel()):
+                raise ValueError
+            M = np.array(raw, dtype=float)
+        except (TypeError, ValueError):
+            raise DataError(f"{est}: {name} must be a {shape[0]}x{shape[1]} matrix of numbers") from None
+        if M.shape != shape:
+            got = "x".join(map(str, M.shape)) or "a single number"
+            raise DataError(f"{est}: {name} is {got}; the configuration needs {shape[0]}x{shape[1]}")
+        if not np.all(np.isfinite(M)):
+            i = np.argwhere(~np.isfinite(M))[0]
+            raise DataError(f"{est}: {name}[{i[0] + 1},{i[1] + 1}] is not finite ({M[tuple(i)]})")
+        mats[name] = M
+    A, B = mats[f"A_hat{key}"], mats[f"B_hat{key}"]
     rec = read_recording(args.data, cfg.data)
     segments, val = split(rec, cfg.data)
-    part = val if val is not None else (segments[0] if len(segments) == 1 else rec)
+    # the validation range; else the record (one segment: as fitted, detrended like it)
+    part = val if val is not None else (segments[0] if len(segments) == 1 else detrend(rec, cfg.data.detrend))
     part = with_bias_input(cfg, part)
     v = validate(A, B, part.t, part.u, part.y, source=part.source)
     print(f"validate {est} ({'final' if args.final else 'averaged'} estimates) on {args.data}")
-    _print_validation(v, _output_names(cfg))
+    _print_validation(v, cfg.output_labels())
+    if rec.dropped:
+        print(f"adaptid: note: {args.data}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")", file=sys.stderr)
     if args.out is not None:
+        figure = not args.no_plots and v.simulation.stable
         with OutputDir(args.out) as tmp:
-            if not args.no_plots and v.simulation.stable:
+            if figure:
                 from .plots import plot_validation
 
-                plot_validation(tmp / "validation.png", part.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {part.source}", names=_output_names(cfg))
+                plot_validation(tmp / "validation.png", part.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {part.source}", names=cfg.output_labels())
             write_json(tmp / "validation.json", to_jsonable({"adaptid_version": __version__, "estimates": str(est), "which": "final" if args.final else "average", **v.as_dict()}))
-        print(f"  written to {args.out}/ (validation.json{'' if args.no_plots else ', validation.png'})")
+        print(f"  written to {args.out}/ (validation.json{', validation.png' if figure else ''})")
     return 0
 
 

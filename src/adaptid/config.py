@@ -157,12 +157,28 @@ class Config:
     def has_truth(self) -> bool:
         return self.truth_A is not None
 
+    def output_labels(self) -> list[str]:
+        """The measured outputs as [data] names them ("y1".. without [data]); a column read
+        through a scale factor is marked, as its values are no longer in the file's unit."""
+        if self.data is None:
+            return [f"y{i + 1}" for i in range(self.model.p)]
+        out = []
+        for c in self.data.outputs:
+            label = c if isinstance(c, str) else f"column #{c}"
+            out.append(label + (f" x {self.data.factor(c):.6g}" if self.data.factor(c) != 1.0 else ""))
+        return out
+
     def with_truth(self, system) -> "Config":
         """This configuration with the truth taken from a python-control ``StateSpace``
         (or anything with ``A`` and ``B``); a B without the bias column of a biased
         model gets a zero one."""
         from dataclasses import replace
 
+        if not (hasattr(system, "A") and hasattr(system, "B")):
+            raise ConfigError(f"the truth must be a state-space system with A and B (a control.StateSpace), got {type(system).__name__}")
+        dt = getattr(system, "dt", 0)
+        if dt not in (0, None) and dt is not False:
+            raise ConfigError(f"the truth system is discrete-time (dt = {dt}); give the continuous-time one (dt = 0), e.g. control.d2c")
         A = np.asarray(system.A, dtype=float)
         B = np.asarray(system.B, dtype=float)
         n, m = self.model.n, self.model.m
@@ -170,6 +186,15 @@ class Config:
             B = np.hstack([B, np.zeros((n, 1))])
         if A.shape != (n, n) or B.shape != (n, m):
             raise ConfigError(f"the truth system is {A.shape[0]}x{B.shape[1] if B.ndim == 2 else 0} (states x inputs); the model has n = {n}, m = {m}")
+        C = getattr(system, "C", None)
+        if C is not None and np.asarray(C).size:
+            C = np.asarray(C, dtype=float)
+            p = self.model.p
+            if C.shape != (p, n) or not np.allclose(C, np.eye(p, n)):
+                raise ConfigError(f"the truth system's C must be [I_p 0] ({p}x{n}): adaptid's states are the measured outputs first")
+            D = np.asarray(getattr(system, "D", np.zeros((p, m - self.model.bias))), dtype=float)
+            if D.size and np.any(D != 0):
+                raise ConfigError("the truth system's D must be 0 (the measured states do not see u directly)")
         return replace(self, truth_A=A, truth_B=B)
 
 
@@ -288,7 +313,7 @@ class _Table:
             raise ConfigError(f"{self._key(key)} must be a [start, end] pair of times, got {value!r}")
         a, b = float(value[0]), float(value[1])
         if not b > a:
-            raise ConfigError(f"{self._key(key)}: the end {b:g} must be after the start {a:g}")
+            raise ConfigError(f"{self._key(key)}: the end {b:.12g} must be after the start {a:.12g}")
         return a, b
 
     def names(self, key: str) -> tuple[str, ...]:
@@ -506,7 +531,7 @@ def parse(data: dict, source: str = "<config>") -> Config:
         segments = tuple(dt_.range(f"segments[{i}]", s_) for i, s_ in enumerate(segs))
         for i in range(1, len(segments)):
             if segments[i][0] < segments[i - 1][1]:
-                raise ConfigError(f"data.segments[{i}] starts at {segments[i][0]:g}, before the segment before it ends ({segments[i - 1][1]:g})")
+                raise ConfigError(f"data.segments[{i}] starts at {segments[i][0]:.12g}, before the segment before it ends ({segments[i - 1][1]:.12g})")
         val = dt_.raw("validation")
         variable = dt_.string("variable", None)
         data = DataSpec(

@@ -59,7 +59,7 @@ class Recording:
         if not np.all(dt > 0):
             k = int(np.argmax(~(dt > 0)))
             what = "repeats" if dt[k] == 0 else "decreases"
-            raise DataError(f"{src}: time {what} at sample {k + 2} (t = {t[k + 1]:g} after {t[k]:g})")
+            raise DataError(f"{src}: time {what} at sample {k + 2} (t = {t[k + 1]:.12g} after {t[k]:.12g})")
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "u", u)
         object.__setattr__(self, "y", y)

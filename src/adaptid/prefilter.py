@@ -159,7 +159,7 @@ def apply(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     t = np.asarray(t, dtype=float)
     dt = np.diff(t)
     h = float(np.median(dt))
-    uniform = np.all(np.abs(dt - h) <= 1e-9 * max(h, 1e-300))
+    uniform = np.all(np.abs(dt - h) <= 1e-4 * max(h, 1e-300))  # clock times near 1e9 s round intervals by ~1e-5
     if uniform:
         tu, yu = t, y
     else:

@@ -69,6 +69,10 @@ def scale_factors(spec: DataSpec) -> np.ndarray:
     return np.array([spec.factor(c) for c in _wanted(spec)])
 
 
+def _transposed_hint(cols: np.ndarray) -> str:
+    return " (one row per sample: is the matrix transposed?)" if cols.shape[0] <= cols.shape[1] + 1 else ""
+
+
 def _recording(source: str, spec: DataSpec, cols: np.ndarray) -> Recording:
     """cols (N, 1 + m + p) as read: scaled, checked, split into t, u, y."""
     cols = cols * scale_factors(spec)
@@ -95,7 +99,7 @@ def _recording(source: str, spec: DataSpec, cols: np.ndarray) -> Recording:
     if len(t) >= 2 and not np.all(dt > 0):
         k = int(np.argmax(~(dt > 0)))
         what = "repeats" if dt[k] == 0 else "decreases"
-        raise DataError(f"{source}: column {_label(spec.time)}: time {what} at data row {k + 2} (t = {t[k + 1]:g} after {t[k]:g})")
+        raise DataError(f"{source}: column {_label(spec.time)}: time {what} at data row {k + 2} (t = {t[k + 1]:.12g} after {t[k]:.12g})" + _transposed_hint(cols))
     m = len(spec.inputs)
     return Recording(t=t, u=cols[:, 1 : 1 + m], y=cols[:, 1 + m :], source=source, dropped=dropped)
 
@@ -200,20 +204,20 @@ def read_parquet(path: str | Path, spec: DataSpec) -> Recording:
     out = np.empty((table.num_rows, len(idx)))
     for j, (i, w) in enumerate(zip(idx, _wanted(spec))):
         col = table.column(i)
+        numeric = pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_decimal(col.type)
+        if not (numeric or pa.types.is_timestamp(col.type)):
+            raise DataError(f"{name}: column {_label(w)} holds {col.type}, not numbers")
         if col.null_count and spec.missing == "drop":
-            if pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_decimal(col.type):
-                col = col.cast(pa.float64()).fill_null(float("nan"))
-        if col.null_count:
+            col = col.cast(pa.float64()).fill_null(float("nan")) if numeric else col
+        elif col.null_count:
             k = int(np.argmax(np.asarray(col.is_null().to_numpy(zero_copy_only=False))))
             raise DataError(f"{name}: column {_label(w)}, data row {k + 1}: missing value (null)")
         typ = col.type
         if pa.types.is_timestamp(typ):
-            ns = col.cast(pa.timestamp("ns")).cast(pa.int64()).to_numpy(zero_copy_only=False)
-            out[:, j] = ns / 1e9
-        elif pa.types.is_integer(typ) or pa.types.is_floating(typ) or pa.types.is_decimal(typ):
-            out[:, j] = col.cast(pa.float64()).to_numpy(zero_copy_only=False)
+            ns = col.cast(pa.timestamp("ns")).cast(pa.int64()).cast(pa.float64()).fill_null(float("nan"))
+            out[:, j] = ns.to_numpy(zero_copy_only=False) / 1e9
         else:
-            raise DataError(f"{name}: column {_label(w)} holds {typ}, not numbers")
+            out[:, j] = col.cast(pa.float64()).to_numpy(zero_copy_only=False)
     return _recording(name, spec, out)
 
 
@@ -261,10 +265,34 @@ def read_mat(path: str | Path, spec: DataSpec) -> Recording:
     return _recording(name, spec, np.column_stack(cols))
 
 
+def _number_or_nan(x: Any) -> float:
+    if x is None or type(x).__name__ in ("NAType", "NaTType"):
+        return math.nan
+    if isinstance(x, (bool, np.bool_, str, bytes)):
+        raise TypeError
+    return float(x)
+
+
 def _numeric(v: Any, where: str) -> np.ndarray:
+    """Real numbers as float; date-times (numpy, pandas, timezone-aware too) as seconds."""
+    if hasattr(v, "dt") and hasattr(v.dt, "tz") and v.dt.tz is not None:  # a timezone-aware pandas column
+        v = v.dt.tz_convert("UTC").dt.tz_localize(None)
+    if hasattr(v, "to_numpy"):
+        v = v.to_numpy()
     arr = np.asarray(v)
-    if arr.dtype.kind not in "biuf":
-        raise DataError(f"{where} holds {arr.dtype}, not real numbers")
+    if arr.dtype.kind == "M":
+        ns = arr.astype("datetime64[ns]")
+        out = ns.astype(np.int64) / 1e9
+        out[np.isnat(ns)] = np.nan
+        return out
+    if arr.dtype.kind == "O":  # pandas nullable columns: numbers and NA
+        try:
+            return np.array([_number_or_nan(x) for x in arr.ravel()]).reshape(arr.shape)
+        except (TypeError, ValueError):
+            pass
+    if arr.dtype.kind not in "iuf":
+        what = {"b": "true/false values", "U": "text", "S": "bytes", "V": "a struct", "O": "objects (a cell array, struct or text?)", "c": "complex numbers"}
+        raise DataError(f"{where} holds {what.get(arr.dtype.kind, str(arr.dtype))}, not real numbers")
     return arr.astype(float)
 
 
@@ -283,11 +311,13 @@ def from_table(data: Any, spec: DataSpec, source: str = "<table>") -> Recording:
             raise DataError(f"{source}: columns of an array are 0-based indices; got the name {named[0]!r}")
         idx = column_indices([str(i) for i in range(arr.shape[1])], spec, source)
         return _recording(source, spec, _numeric(arr[:, idx], source))
+    if hasattr(data, "column_names") and hasattr(data, "to_pydict"):  # a pyarrow Table
+        data = {k: data.column(k).to_numpy(zero_copy_only=False) for k in data.column_names}
     if hasattr(data, "columns") and hasattr(data, "__getitem__"):  # a DataFrame
         header = [str(c) for c in data.columns]
         idx = column_indices(header, spec, source)
         keys = list(data.columns)
-        cols = [_numeric(np.asarray(data[keys[i]]), f"{source}: column {header[i]!r}") for i in idx]
+        cols = [_numeric(data[keys[i]], f"{source}: column {header[i]!r}") for i in idx]
         return _recording(source, spec, np.column_stack(cols))
     if isinstance(data, Mapping):
         header = [str(k) for k in data]
@@ -297,7 +327,7 @@ def from_table(data: Any, spec: DataSpec, source: str = "<table>") -> Recording:
         if len({len(c) for c in cols}) > 1:
             raise DataError(f"{source}: the columns have different lengths")
         return _recording(source, spec, np.column_stack(cols))
-    raise DataError(f"{source}: a recording must be a DataFrame, a mapping of columns or a 2-D array, got {type(data).__name__}")
+    raise DataError(f"{source}: a recording must be a DataFrame, a pyarrow Table, a mapping of columns or a 2-D array, got {type(data).__name__}")
 
 
 # -- segments, validation, trends ------------------------------------------------------------
@@ -306,7 +336,10 @@ def from_table(data: Any, spec: DataSpec, source: str = "<table>") -> Recording:
 def _part(rec: Recording, mask: np.ndarray, label: str) -> Recording:
     k = int(mask.sum())
     if k < 2:
-        raise DataError(f"{rec.source}: {label} holds {k} sample{'s' if k != 1 else ''} (at least 2 are needed)")
+        raise DataError(
+            f"{rec.source}: {label} holds {k} sample{'s' if k != 1 else ''} (at least 2 are needed; "
+            f"the record runs from t = {rec.t[0]:.12g} to {rec.t[-1]:.12g} s)"
+        )
     return Recording(rec.t[mask], rec.u[mask], rec.y[mask], source=f"{rec.source} {label}")
 
 
@@ -341,15 +374,15 @@ def split(rec: Recording, spec: DataSpec) -> tuple[list[Recording], Recording | 
     if spec.validation is not None:
         a, b = spec.validation
         inside = (t >= a) & (t < b)
-        val = _part(rec, inside, f"validation [{a:g}, {b:g}] s")
+        val = _part(rec, inside, f"validation [{a:.12g}, {b:.12g}) s")
         outside = ~inside
     if spec.segments:
         segs = []
         for i, (a, b) in enumerate(spec.segments):
             m = (t >= a) & (t < b)
             if spec.validation is not None and (m & ~outside).any():
-                raise DataError(f"{rec.source}: data.segments[{i}] [{a:g}, {b:g}] overlaps the validation range")
-            segs.append(_part(rec, m, f"segment {i + 1} [{a:g}, {b:g}] s"))
+                raise DataError(f"{rec.source}: data.segments[{i}] [{a:.12g}, {b:.12g}) overlaps the validation range")
+            segs.append(_part(rec, m, f"segment {i + 1} [{a:.12g}, {b:.12g}) s"))
     elif spec.validation is None:
         segs = [rec]
     else:
@@ -359,7 +392,7 @@ def split(rec: Recording, spec: DataSpec) -> tuple[list[Recording], Recording | 
             m = np.zeros(len(t), dtype=bool)
             m[a:b] = True
             if b - a >= 2:
-                segs.append(_part(rec, m, f"segment {len(segs) + 1} [{t[a]:g}, {t[b - 1]:g}] s"))
+                segs.append(_part(rec, m, f"segment {len(segs) + 1} [{t[a]:.12g}, {t[b - 1]:.12g}] s"))
         if not segs:
             raise DataError(f"{rec.source}: the validation range leaves no estimation data (at least 2 samples outside it)")
     segs = [detrend(s, spec.detrend) for s in segs]

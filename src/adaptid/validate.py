@@ -227,20 +227,33 @@ class Validation:
     residuals: tuple[Residuals, ...]  # one per output
 
     def as_dict(self) -> dict:
+        """For JSON: null where a number is undefined (an unstable model)."""
+
+        def num(v: float) -> float | None:
+            return float(v) if np.isfinite(v) else None
+
         return {
             "data": self.source,
             "samples": int(len(self.y)),
             "stable": self.simulation.stable,
-            "fit_percent": [float(v) for v in self.fit_percent],
+            "fit_percent": [num(v) for v in self.fit_percent],
             "residuals": [
-                {"bias": r.bias, "std": r.std, "whiteness_outside": r.whiteness_outside, "ljung_box_p": r.ljung_box_p, "white": r.white}
+                {"bias": num(r.bias), "std": num(r.std), "whiteness_outside": r.whiteness_outside, "ljung_box_p": r.ljung_box_p,
+                 "white": r.white if self.simulation.stable else None}
                 for r in self.residuals
             ],
         }
 
 
 def validate(A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, y: np.ndarray, source: str = "<data>") -> Validation:
-    """Simulate x' = A x + B u from the least-squares initial state over (t, u) and compare with y."""
+    """Simulate x' = A x + B u from the least-squares initial state over (t, u) and compare with y.
+
+    A B with one column more than u is a model with a bias column (ModelStructure.with_bias):
+    the constant input 1 is appended to u."""
+    B = np.asarray(B, dtype=float)
+    u = np.asarray(u, dtype=float).reshape(len(t), -1)
+    if B.ndim == 2 and B.shape[1] == u.shape[1] + 1:
+        u = np.hstack([u, np.ones((len(t), 1))])
     sim = simulate_model(A, B, t, u, y)
     y = np.asarray(y, dtype=float)
     if not sim.stable:
