@@ -7,7 +7,11 @@ error of the final and of the time-averaged estimates. The first rows are the
 shipped paper configuration (examples/full_state.toml, the paper's gains) and
 variants of it; then adaptid's default pipeline (examples/defaults.toml: only
 [model] and [data], every choice from the data) and the baselines on the same
-configuration. Asserts that the shipped pipeline's median averaged error is
+configuration. A last reference row: the output-error estimate (the model whose
+simulation, from its least-squares initial state, fits the raw measurements best:
+the maximum-likelihood estimate for white measurement noise), found by
+Levenberg-Marquardt from the default pipeline's estimate. RMS errors are printed
+beside the medians. Asserts that the shipped pipeline's median averaged error is
 <= 0.15 and the default pipeline's <= 0.10.
 """
 
@@ -26,6 +30,7 @@ from adaptid.fit import fit
 from adaptid.prefilter import PrefilterSpec
 from adaptid.reproduce import example_config
 from adaptid.simulate import run_simulation
+from adaptid.validate import simulate_model
 
 
 DEFAULTS = Path(__file__).resolve().parents[1] / "src" / "adaptid" / "examples" / "defaults.toml"
@@ -49,6 +54,17 @@ def pipelines(base):
     yield "baseline: UKF (--method ukf)", defaults, "ukf"
 
 
+def output_error_estimate(mdl, sim, theta0: np.ndarray) -> np.ndarray:
+    """Levenberg-Marquardt on y - y_sim(theta) (validate.simulate_model) from theta0."""
+    from scipy.optimize import least_squares
+
+    def residual(th):
+        A, B = mdl.matrices_of(th)
+        return (sim.y - simulate_model(A, B, sim.t, sim.u, sim.y).y).ravel()
+
+    return least_squares(residual, theta0, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12, diff_step=1e-5).x
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
@@ -58,14 +74,28 @@ def main() -> None:
     print(f"noisy full-state example, sigma = 0.1, 200 s, {args.seeds} seeds: max abs error of (A^, B^)")
     print(f"{'pipeline':48} {'final median':>13} {'averaged median':>16} {'averaged range':>18}")
     medians = {}
+    default_theta = []
     for label, cfg, method in pipelines(base):
         fin, avg = [], []
         for sim in sims:
-            e = fit(cfg, Recording(sim.t, sim.u, sim.y), method=method).errors()
+            fr = fit(cfg, Recording(sim.t, sim.u, sim.y), method=method)
+            e = fr.errors()
             fin.append(e["final"])
             avg.append(e["average"])
+            if label.startswith("default"):
+                default_theta.append(cfg.model.theta_of(fr.A_hat_avg, fr.B_hat_avg))
         medians[label] = float(np.median(avg))
-        print(f"{label:48} {np.median(fin):13.4f} {medians[label]:16.4f}   [{min(avg):.4f}, {max(avg):.4f}]", flush=True)
+        rms = float(np.sqrt(np.mean(np.square(avg))))
+        print(f"{label:48} {np.median(fin):13.4f} {medians[label]:16.4f}   [{min(avg):.4f}, {max(avg):.4f}]  rms {rms:.4f}", flush=True)
+    mdl = load(DEFAULTS).model
+    th_true = mdl.theta_of(base.truth_A, base.truth_B)
+    oe, dist = [], []
+    for sim, th0 in zip(sims, default_theta):
+        th = output_error_estimate(mdl, sim, th0)
+        oe.append(float(np.abs(th - th_true).max()))
+        dist.append(float(np.abs(th - th0).max()))
+    print(f"{'reference: output-error estimate (max. likelihood)':48} {'':13} {np.median(oe):16.4f}   [{min(oe):.4f}, {max(oe):.4f}]  "
+          f"rms {np.sqrt(np.mean(np.square(oe))):.4f}; median distance from the default's estimate {np.median(dist):.4f}")
     print("paper's reported estimates (one run): 0.561")
     shipped = medians["shipped: Butterworth 2 Hz on y and u, u2 on"]
     default = medians["default pipeline (examples/defaults.toml)"]

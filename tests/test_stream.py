@@ -154,3 +154,23 @@ def test_ctrl_c_saves_a_state_that_resumes_exactly(tmp_path):
     assert "1200 lines up to the resumed time" in rest.stderr
     combined = first + out.splitlines(keepends=True) + rest.stdout.splitlines(keepends=True)[1:]
     assert "".join(combined) == whole.stdout
+
+
+def test_stream_columns_by_index_scale_and_bias(tmp_path):
+    """A stream takes [data] columns by index with scale factors, and gives a bias model its 1."""
+    from test_cli import to_toml
+
+    d = full_state_config(gamma_A=40.0, gamma_B=10.0)
+    d["model"]["bias"] = True
+    d["data"] = {"time": 0, "inputs": [1], "outputs": ["x1", "x2"], "scale": {"x2": 0.5}}
+    cfg = tmp_path / "s.toml"
+    cfg.write_text(to_toml(d), encoding="utf-8")
+    sim = paper_simulation(duration=60.0)
+    lines = [f"{t:.17g},{u[0]:.17g},{y[0]:.17g},{2 * y[1]:.17g}" for t, u, y in zip(sim.t, sim.u, sim.y)]  # x2 logged twice its size
+    r = run_cli(["stream", str(cfg), "--every", "500"], "\n".join(["time,u,x1,x2"] + lines) + "\n")
+    assert r.returncode == 0, r.stderr
+    header, *rows = r.stdout.strip().splitlines()
+    assert header.split(",")[-1] == "bias2"
+    last = np.array(rows[-1].split(","), dtype=float)
+    theta = dict(zip(header.split(","), last))
+    assert abs(theta["A2_1"] + 4.0) < 0.05 and abs(theta["bias1"]) < 0.05 and abs(theta["bias2"]) < 0.05
