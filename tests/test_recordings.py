@@ -288,3 +288,15 @@ def test_clock_times_baselines_and_time_ranges(tmp_path, capsys):
         assert code == 0, err
         est = json.loads((tmp_path / method / "estimates.json").read_text())
         assert np.abs(np.array(est["A_hat_avg"]) - A_PAPER).max() < 0.1, method
+
+
+def test_plot_thinning_keeps_the_envelope():
+    from adaptid.plots import MAX_POINTS, _thin
+
+    t = np.linspace(0, 100, 1_000_001)
+    v = np.sin(t) + (np.arange(len(t)) == 123_457) * 5.0  # one spike
+    tt, vv = _thin(t, v)
+    assert len(tt) <= MAX_POINTS + 2 and np.all(np.diff(tt) > 0)
+    assert vv.max() == v.max() and vv.min() == v.min() and tt[0] == t[0] and tt[-1] == t[-1]
+    short = np.arange(10.0)
+    assert _thin(short, short)[0] is short

@@ -14,6 +14,29 @@ from pathlib import Path
 import numpy as np
 
 
+MAX_POINTS = 20000  # a line with more samples is drawn through the min and max of each bucket
+
+
+def _thin(t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(t, v) reduced to the minimum and maximum of each of MAX_POINTS / 2 buckets, in time
+    order: the envelope and the spikes stay, the figure is drawn in a fraction of the time."""
+    N = len(t)
+    if N <= MAX_POINTS:
+        return t, v
+    b = -(-N // (MAX_POINTS // 2))
+    nb = N // b
+    body = v[: nb * b].reshape(nb, b)
+    base = np.arange(nb) * b
+    idx = np.concatenate([base + np.argmin(body, axis=1), base + np.argmax(body, axis=1), np.arange(nb * b, N)])
+    idx = np.unique(np.concatenate([[0, N - 1], idx]))
+    return t[idx], v[idx]
+
+
+def _line(ax, t: np.ndarray, v: np.ndarray, *args, semilog: bool = False, **kw) -> None:
+    tt, vv = _thin(np.asarray(t), np.asarray(v))
+    (ax.semilogy if semilog else ax.plot)(tt, vv, *args, **kw)
+
+
 def _plt():
     import matplotlib
 
@@ -45,15 +68,15 @@ def plot_states(
     first = t <= t[0] + zoom
     for i in range(k):
         ax = axes[i]
-        ax.plot(t[first], reference[first, i], "-", lw=1.0, label=f"{reference_label} $x_{i + 1}$")
-        ax.plot(t[first], x_hat[first, i], ":", lw=1.4, label=f"estimate $\\hat x_{i + 1}$")
+        _line(ax, t[first], reference[first, i], "-", lw=1.0, label=f"{reference_label} $x_{i + 1}$")
+        _line(ax, t[first], x_hat[first, i], ":", lw=1.4, label=f"estimate $\\hat x_{i + 1}$")
         ax.set_ylabel(f"$x_{i + 1}$")
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
     axes[k - 1].set_xlabel(f"t [s] (first {zoom:g} s)")
     ax = axes[-1]
     for i in range(k):
-        ax.plot(t, reference[:, i] - x_hat[:, i], lw=0.8, label=f"$x_{i + 1} - \\hat x_{i + 1}$")
+        _line(ax, t, reference[:, i] - x_hat[:, i], lw=0.8, label=f"$x_{i + 1} - \\hat x_{i + 1}$")
     ax.set_ylabel("error")
     ax.set_xlabel("t [s]")
     ax.legend(loc="upper right", fontsize=8)
@@ -86,7 +109,7 @@ def plot_parameters(
         if k >= q:
             ax.axis("off")
             continue
-        ax.plot(t, theta[:, k], lw=1.0, label="estimate")
+        _line(ax, t, theta[:, k], lw=1.0, label="estimate")
         if truth is not None:
             ax.axhline(truth[k], color="k", ls="--", lw=1.0, label="true")
         if average_from is not None:
@@ -112,13 +135,13 @@ def plot_diagnostics(path: Path, t: np.ndarray, error: np.ndarray, V: np.ndarray
     fig, axes = plt.subplots(rows, 1, figsize=(8, 2.3 * rows))
     ax = axes[0]
     for i in range(error.shape[1]):
-        ax.plot(t, error[:, i], lw=0.7, label=f"$e_{i + 1}$")
+        _line(ax, t, error[:, i], lw=0.7, label=f"$e_{i + 1}$")
     ax.set_ylabel("error signal")
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.3)
     if V is not None:
         ax = axes[1]
-        ax.semilogy(t, np.maximum(V, 1e-300), lw=1.0)
+        _line(ax, t, np.maximum(V, 1e-300), lw=1.0, semilog=True)
         ax.set_ylabel("V(t)")
         ax.grid(alpha=0.3)
     ax = axes[-1]
@@ -147,8 +170,8 @@ def plot_validation(
     fig, axes = plt.subplots(p, 1, figsize=(8, 2.2 * p), sharex=True, squeeze=False)
     for i in range(p):
         ax = axes[i][0]
-        ax.plot(t, y[:, i], "-", lw=0.8, color="0.4", label=f"measured {names[i]}")
-        ax.plot(t, y_sim[:, i], "-", lw=1.2, label=f"model (fit {fit[i]:.1f} %)")
+        _line(ax, t, y[:, i], "-", lw=0.8, color="0.4", label=f"measured {names[i]}")
+        _line(ax, t, y_sim[:, i], "-", lw=1.2, label=f"model (fit {fit[i]:.1f} %)")
         ax.set_ylabel(names[i])
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)

@@ -128,11 +128,57 @@ def read_csv(path: str | Path, spec: DataSpec) -> Recording:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
         raise DataError(f"{name}: not UTF-8 text (byte {e.start})") from None
+    fast = _fast_csv(name, text, spec)
+    if fast is not None:
+        return fast
     reader = csv.reader(io.StringIO(text), strict=True)
     try:
         return _parse_csv(name, reader, spec)
     except csv.Error as e:
         raise DataError(f"{name}: line {reader.line_num}: malformed CSV ({e})") from None
+
+
+def _fast_csv(name: str, text: str, spec: DataSpec) -> Recording | None:
+    """pyarrow's CSV parser for a plain, well-formed file: ASCII, no quotes, comments or
+    underscores, the same number of fields on every line, finite numbers in range, no
+    missing cells. None for anything else: the careful parser then names the problem."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    if not text.isascii() or spec.missing != "error":
+        return None
+    head_end = 0
+    while head_end < len(text) and text[head_end] in "\r\n \t":  # blank lines before the header
+        head_end += 1
+    nl = text.find("\n", head_end)
+    if nl < 0:
+        return None
+    body = text[nl + 1 :]
+    if any(c in body for c in '"#_') or any(c in text[head_end:nl] for c in '"#'):
+        return None
+    header = [c.strip() for c in text[head_end:nl].split(",")]
+    try:
+        cols = column_indices(header, spec, name)
+    except DataError:
+        return None
+    names = [f"c{i}" for i in range(len(header))]
+    try:
+        table = pacsv.read_csv(
+            io.BytesIO(body.encode("ascii")),
+            read_options=pacsv.ReadOptions(column_names=names),
+            parse_options=pacsv.ParseOptions(delimiter=","),
+            convert_options=pacsv.ConvertOptions(
+                include_columns=[names[c] for c in cols], column_types={names[c]: pa.float64() for c in cols}
+            ),
+        )
+    except (pa.ArrowException, ValueError):
+        return None
+    if table.num_rows == 0 or any(table.column(i).null_count for i in range(table.num_columns)):
+        return None
+    arr = np.column_stack([table.column(names[c]).to_numpy() for c in cols])
+    if not np.all(np.isfinite(arr)) or np.any(np.abs(arr[:, 1:] * scale_factors(spec)[1:]) > MAX_VALUE):
+        return None
+    return _recording(name, spec, arr)
 
 
 MISSING = ("", "nan", "na", "n/a", "null", "none")  # cells read as missing with data.missing = "drop"
