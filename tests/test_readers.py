@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.io
@@ -151,3 +153,59 @@ def test_missing_values_dropped_when_asked(tmp_path):
     assert rec.dropped == 1 and rec.u[:, 0].tolist() == [1.0, 3.0]
     with pytest.raises(DataError, match="every data row has a missing value"):
         from_table({"t": [0.0, 1.0], "u": [np.nan, np.nan], "x1": [1.0, 2.0], "x2": [1.0, 2.0]}, drop)
+
+
+def _both(text: str, spec: DataSpec):
+    """read_csv's result (the fast parser where it applies) and the careful parser's, or their errors."""
+    import csv
+    import io
+
+    from adaptid.readers import _parse_csv, read_csv
+
+    out = []
+    for how in ("read", "careful"):
+        try:
+            if how == "read":
+                import tempfile
+
+                with tempfile.NamedTemporaryFile("w", suffix=".csv", delete=False, encoding="utf-8", newline="") as f:
+                    f.write(text)
+                r = read_csv(f.name, spec)
+                Path(f.name).unlink()
+            else:
+                r = _parse_csv("F", csv.reader(io.StringIO(text), strict=True), spec)
+            out.append((r.t.tolist(), r.u.tolist(), r.y.tolist()))
+        except DataError as e:
+            out.append(("error", str(e).split(": ", 1)[1]))  # without the file name
+    return out
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        "0,1,2,3\n0.5,1e-3,-2.5E+2,3\n",
+        "0,1,2,3\r\n1,2,3,4\r\n",
+        "\n\n0,1,2,3\n\n1,2,3,4\n\n",
+        "0, 1,2 ,3\n1,2,3,4\n",
+        "0,+1,2,3\n1,2,3,4\n",
+        "0,1,2,3\n1,2,3\n",
+        "0,1,2,3\n1,2,3,4,5\n",
+        "0,1,2,3\n1,x,3,4\n",
+        "0,1,2,3\n1,nan,3,4\n",
+        "0,1,2,3\n1,inf,3,4\n",
+        "0,1,2,3\n1,1e400,3,4\n",
+        "0,1,2,3\n1,,3,4\n",
+        "0,1,2,3\n0,2,3,4\n",
+        "0,1,2,3\n1,0x10,3,4\n",
+        "0,1,2,3\n1,1e151,3,4\n",
+        "0,1,2,3\n1,2,3,4",
+        "",
+    ],
+)
+def test_fast_and_careful_csv_parsers_agree(body):
+    text = "t,u,x1,x2\n" + body
+    fast, careful = _both(text, SPEC)
+    if careful[0] == "error":
+        assert fast[0] == "error"
+    else:
+        assert fast == careful
