@@ -53,7 +53,8 @@ class FitResult:
 
     def to_statespace(self, averaged: bool = True):
         """The identified model as a python-control ``StateSpace``: x' = A x + B u,
-        y = [I_p 0] x (the averaged estimates by default, else the final ones)."""
+        y = [I_p 0] x (the averaged estimates by default, else the final ones). With a
+        bias column (``[model] bias``) the last input is the constant 1."""
         import control
 
         mdl = self.config.model
