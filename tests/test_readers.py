@@ -49,7 +49,13 @@ def test_parquet(tmp_path):
     _same(read_recording(path, SPEC))
     rad = DataSpec("t", ("u",), ("deg", "x2"), scale=(("deg", np.pi / 180),))
     np.testing.assert_allclose(read_recording(path, rad).y[:, 0], SIM.y[:, 0], rtol=1e-13)
-    # timestamps become seconds
+    # timestamps become seconds since 1970 (UTC), today's too, in ms or with a time zone
+    today = np.datetime64("2024-01-01T12:00:00", "ms") + (SIM.t * 1000).astype("timedelta64[ms]")
+    for arr in (pa.array(today), pa.array(today).cast(pa.timestamp("ms", tz="Europe/Berlin"))):
+        pq.write_table(pa.table({"time": arr, "u": cols["u"], "x1": cols["x1"], "x2": cols["x2"]}), tmp_path / "now.parquet")
+        rec = read_recording(tmp_path / "now.parquet", DataSpec("time", ("u",), ("x1", "x2")))
+        assert rec.t[0] == 1704110400.0
+        np.testing.assert_allclose(rec.t - rec.t[0], SIM.t, atol=1e-6)
     ts = pa.array((SIM.t * 1e9).astype("int64")).cast(pa.timestamp("ns"))
     pq.write_table(pa.table({"time": ts, "u": cols["u"], "x1": cols["x1"], "x2": cols["x2"]}), tmp_path / "ts.parquet")
     rec = read_recording(tmp_path / "ts.parquet", DataSpec("time", ("u",), ("x1", "x2")))
@@ -209,3 +215,18 @@ def test_fast_and_careful_csv_parsers_agree(body):
         assert fast[0] == "error"
     else:
         assert fast == careful
+
+
+def test_row_numbers_count_the_dropped_rows(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    text = "t,u,x1,x2\n0,1,2,3\n0.02,,2,3\n0.04,1,2,3\n0.04,1,2,3\n"
+    (tmp_path / "m.csv").write_text(text)
+    with pytest.raises(DataError, match="time repeats at data row 4"):  # the file's row, not the third kept one
+        read_recording(tmp_path / "m.csv", DataSpec("t", ("u",), ("x1", "x2"), missing="drop"))
+    with pytest.raises(DataError, match=r"not a number: '' \(an empty cell; data.missing"):
+        read_recording(tmp_path / "m.csv", SPEC)
+    pq.write_table(pa.table({"t": [0.0, 0.1, 0.2], "u": [1.0, 2.0, None], "x1": [1.0, None, 3.0], "x2": [1.0, 2.0, 3.0]}), tmp_path / "n.parquet")
+    with pytest.raises(DataError, match=r"column 'x1', data row 2: missing value"):  # the first in row order
+        read_recording(tmp_path / "n.parquet", SPEC)

@@ -300,3 +300,67 @@ def test_plot_thinning_keeps_the_envelope():
     assert vv.max() == v.max() and vv.min() == v.min() and tt[0] == t[0] and tt[-1] == t[-1]
     short = np.arange(10.0)
     assert _thin(short, short)[0] is short
+
+
+def test_a_stop_after_a_complete_pass_keeps_the_best_complete_pass():
+    from adaptid.errors import FitInterrupted
+
+    cfg = parse_config(full_state_config(gamma_A=40.0, gamma_B=10.0) | {"passes": {"count": 3, "tolerance": 1e-12}})
+    sim = paper_simulation(duration=20.0)
+
+    def ctrl_c_before_pass_2(what, done):
+        if what.startswith("pass 2"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(FitInterrupted) as info:
+        fit(cfg, Recording(sim.t, sim.u, sim.y), progress=ctrl_c_before_pass_2)
+    part = info.value.partial
+    assert part is not None and not part.complete and part.stopped["reason"] == "interrupted"
+    assert "best of the 1 complete pass" in str(info.value) and part.result.samples == len(sim.t)
+
+
+def test_a_divergence_in_a_later_segment_keeps_the_earlier_ones(tmp_path, capsys):
+    from adaptid.errors import DivergenceError
+
+    cfg = parse_config(full_state_config(gamma_A=400.0, gamma_B=100.0, A_H=-40.0, Q=80.0))
+    fine = paper_simulation(duration=20.0)
+    coarse = paper_simulation(duration=40.0, rate=5.0)  # too coarse for A_H = -40 I
+    segs = [Recording(fine.t, fine.u, fine.y, source="a"), Recording(coarse.t[100:], coarse.u[100:], coarse.y[100:], source="b")]
+    with pytest.raises(DivergenceError) as info:
+        fit_segments(cfg, segs)
+    assert str(info.value).startswith("segment 2 of 2 (b): ")
+    part = info.value.partial
+    assert part is not None and len(part.segments) == 1 and part.segments[0].complete and part.stopped["segment"] == 2
+
+
+def test_montecarlo_divergence_exits_3_naming_the_seed(tmp_path, capsys):
+    from test_cli import small_config
+
+    d = small_config(duration=10.0, noise=0.1)
+    d["observer"]["gamma_A"] = 1e9
+    cfg = write_config(tmp_path / "mc.toml", d)
+    code, out, err = run_main(["montecarlo", cfg, "--runs", "3", "--out", tmp_path / "mc"], capsys)
+    assert code == 3 and "simulation seed" in err and "nothing was written" in err and not (tmp_path / "mc").exists()
+
+
+def test_validate_refuses_to_replace_a_fit(tmp_path, capsys):
+    cfg, data, code, out, err = _fit_files(tmp_path, capsys)
+    assert code == 0
+    code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "r", "--data", data, "--out", tmp_path / "r"], capsys)
+    assert code == 2 and "holds a fit" in err and (tmp_path / "r" / "trajectories.csv").exists()
+
+
+def test_observer_of_a_bias_model_takes_the_measured_inputs():
+    from adaptid import make_observer
+
+    d = full_state_config(gamma_A=40.0, gamma_B=10.0)
+    d["model"]["bias"] = True
+    obs = make_observer(parse_config(d))
+    sim = paper_simulation(duration=10.0)
+    whole = obs.run(sim.t, sim.y, sim.u)  # u (N, 1): the 1 is appended
+    same = obs.run(sim.t, sim.y, np.hstack([sim.u, np.ones((len(sim.t), 1))]))
+    np.testing.assert_array_equal(whole.theta, same.theta)
+    obs.reset()
+    for k in range(len(sim.t)):
+        out = obs.step(sim.t[k], sim.y[k], sim.u[k])
+    np.testing.assert_allclose(np.hstack([out.A_hat, out.B_hat]).ravel()[[0, 1, 2, 3]], whole.theta[-1][[0, 1, 2, 3]], rtol=1e-12)

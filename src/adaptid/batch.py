@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .engine import EngineSpec, Observer, ObserverResult
-from .errors import ConfigError, DataError
+from .errors import ConfigError, DataError, RunStopped
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,7 +56,11 @@ def run_many(
     def one(i: int) -> ObserverResult:
         obs = prototypes[id(specs[i])].copy()
         r = runs[i]
-        return obs.run(r.t, r.y, r.u, y_f=r.y_f, theta_start=r.theta_start, x_start=r.x_start)
+        try:
+            return obs.run(r.t, r.y, r.u, y_f=r.y_f, theta_start=r.theta_start, x_start=r.x_start)
+        except RunStopped as e:
+            e.run = i  # which run stopped (the first to stop is raised)
+            raise
 
     if workers is not None and (not isinstance(workers, (int, np.integer)) or workers < 1):
         raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")

@@ -133,6 +133,28 @@ def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), e
         write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data, **(extra or {})}))
 
 
+def _say_ignored(cfg, what: str) -> None:
+    """A note for the [data] keys that apply to recorded files only."""
+    d = cfg.data
+    if d is None:
+        return
+    keys = [k for k, on in (("segments", bool(d.segments)), ("validation", d.validation is not None), ("detrend", d.detrend != "none")) if on]
+    if keys:
+        print(f"adaptid: note: {what} does not use data.{', data.'.join(keys)} (they apply to recorded files in fit and validate)", file=sys.stderr)
+
+
+def _write_fit_held(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None) -> bool:
+    """_write_fit with Ctrl-C held until the result is written; False when one came meanwhile."""
+    from .output import sigint_deferred
+
+    try:
+        with sigint_deferred():
+            _write_fit(out, fr, data, plots, warnings, extra)
+    except KeyboardInterrupt:
+        return False
+    return True
+
+
 def _picked_text(picked: dict) -> str:
     parts = []
     pre = picked.get("prefilter")
@@ -144,6 +166,8 @@ def _picked_text(picked: dict) -> str:
     for key in ("A_H", "L1", "Q", "regressor_gain", "gamma_A", "gamma_B"):
         if key in picked:
             v = picked[key]
+            if isinstance(v, (list, tuple, np.ndarray)):
+                v = np.array2string(np.asarray(v, dtype=float), precision=4, separator=", ").replace("\n", "")
             parts.append(f"{key} = {v:.4g}" if isinstance(v, float) else f"{key} = {v}")
     if "projection" in picked:
         parts.append(f"theta_max = {picked['projection']['theta_max']:.3g}")
@@ -214,8 +238,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
             progress.done()
         message = str(e)
         if e.partial is not None:
-            _write_fit(args.out, e.partial, data_name, not args.no_plots, notes, {"dropped_rows": dropped})
-            message += f"; the results up to t = {e.partial.result.t[-1]:g} s are in {args.out}/, marked incomplete"
+            _write_fit_held(args.out, e.partial, data_name, not args.no_plots, notes, {"dropped_rows": dropped})
+            message += f"; the results up to t = {e.partial.result.t[-1]:.12g} s are in {args.out}/, marked incomplete"
+        else:
+            message += "; nothing was written (it stopped before two samples were processed)"
         print(f"adaptid: error: {message}", file=sys.stderr)
         return 3 if isinstance(e, DivergenceError) else 130
     if progress:
@@ -232,7 +258,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
     exc_warning = fr.excitation().warning()
     if exc_warning:
         warnings.append(exc_warning)
-    _write_fit(args.out, fr, data_name, not args.no_plots, notes + warnings, {"dropped_rows": dropped})
+    if not _write_fit_held(args.out, fr, data_name, not args.no_plots, notes + warnings, {"dropped_rows": dropped}):
+        print(f"adaptid: error: interrupted; the complete result was written to {args.out}/ first", file=sys.stderr)
+        return 130
     for w in notes:
         print(f"adaptid: note: {w}", file=sys.stderr)
     for w in warnings:
@@ -291,6 +319,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
     est = Path(args.estimates)
     if est.is_dir():
         est = est / "estimates.json"
+    if args.out is not None and (Path(args.out) / "estimates.json").exists():
+        raise ConfigError(f"--out {args.out}: holds a fit (estimates.json), which a validation result would replace; give another folder")
     try:
         doc = json.loads(est.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -349,8 +379,15 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     from .output import OutputDir, to_jsonable, write_json
 
     cfg = load(args.config)
+    _say_ignored(cfg, "a Monte Carlo study (each seed is one simulated record)")
     t0 = time.perf_counter()
-    mc = montecarlo(cfg, args.runs, seed0=args.seed, workers=args.workers)
+    from .errors import DivergenceError, RunStopped
+
+    try:
+        mc = montecarlo(cfg, args.runs, seed0=args.seed, workers=args.workers)
+    except RunStopped as e:
+        print(f"adaptid: error: {e}; nothing was written", file=sys.stderr)
+        return 3 if isinstance(e, DivergenceError) else 130
     elapsed = time.perf_counter() - t0
     summ = mc.summary()
     with OutputDir(args.out) as tmp:
@@ -374,6 +411,7 @@ def cmd_stream(args: argparse.Namespace) -> int:
     from .stream import StreamControl, run_stream
 
     cfg = load(args.config)
+    _say_ignored(cfg, "a stream")
     control = StreamControl()
 
     def on_sigint(signum, frame):  # noqa: ARG001

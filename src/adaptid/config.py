@@ -381,9 +381,10 @@ def parse(data: dict, source: str = "<config>") -> Config:
     B = mt.numeric("B")
     uA = mt.raw("unknown_A", "all")
     uB = mt.raw("unknown_B", "all")
-    model = ModelStructure(n, m, p, A, B, uA, uB)
-    if mt.boolean("bias", False):
-        model = model.with_bias()  # B gains a column for the constant input 1 (flight-test trim terms)
+    if mt.boolean("bias", False):  # B gains a column for the constant input 1 (flight-test trim terms)
+        model = ModelStructure.biased(n, m, p, A, B, uA, uB)
+    else:
+        model = ModelStructure(n, m, p, A, B, uA, uB)
     sigma_A = mt.number("sigma_A", nonneg=True)
 
     ot = top.table("observer") or _Table({}, "observer")

@@ -26,6 +26,7 @@ class Recording:
     y: np.ndarray  # (N, p)
     source: str = "<arrays>"
     dropped: int = 0  # rows the reader left out for missing values (data.missing = "drop")
+    rows: np.ndarray | None = None  # (N,) the data row of the file of each sample (1-based), when not 1..N
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t, dtype=float)
@@ -63,6 +64,10 @@ class Recording:
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "u", u)
         object.__setattr__(self, "y", y)
+
+    def row(self, k: int) -> int:
+        """The data row (1-based) of the file that sample k (0-based) came from."""
+        return int(self.rows[k]) if self.rows is not None else k + 1
 
     @property
     def samples(self) -> int:

@@ -659,10 +659,11 @@ class Observer:
 
     # -- one sample ----------------------------------------------------------
     def step(self, t: float, y, u, y_f=None) -> StepOutput:
-        """Feed one sample; returns the estimates at time t."""
+        """Feed one sample; returns the estimates at time t. With a bias column
+        (ModelStructure.with_bias) u may hold only the measured inputs: the 1 is appended."""
         mdl = self.spec.model
         y = _vector("y", y, mdl.p)
-        u = _vector("u", u, mdl.m)
+        u = _vector("u", _with_one(mdl, u), mdl.m)
         t = float(t)
         if not np.isfinite(t):
             raise DataError(f"sample time is not finite: {t!r}")
@@ -685,7 +686,7 @@ class Observer:
         the causal prefilter restarts here."""
         mdl = self.spec.model
         y = _vector("y", y, mdl.p)
-        u = _vector("u", u, mdl.m)
+        u = _vector("u", _with_one(mdl, u), mdl.m)
         if self._prefilter is not None:
             self._prefilter.reset()
             y_f, u = self._prefilter.step(float(t), y, u)
@@ -704,7 +705,7 @@ class Observer:
         The samples must already be valid (finite, increasing times)."""
         t = np.asarray(t, dtype=float)
         y = np.asarray(y, dtype=float)
-        u = np.asarray(u, dtype=float)
+        u = _with_one(self.spec.model, np.asarray(u, dtype=float), record=True)
         if self._prefilter is not None:
             y_f = np.empty_like(y)
             u = u.copy()
@@ -734,7 +735,7 @@ class Observer:
         if t.ndim != 1 or len(t) < 2:
             raise DataError(f"a record needs at least 2 samples, got {t.size}")
         y = _record("y", y, len(t), mdl.p)
-        u = _record("u", u, len(t), mdl.m)
+        u = _record("u", _with_one(mdl, u, record=True), len(t), mdl.m)
         if y_f is not None:
             y_f = _record("y_f", y_f, len(t), mdl.p)
         if not np.all(np.isfinite(t)):
@@ -793,6 +794,22 @@ def lyapunov(spec: EngineSpec, t, x_hat, theta_dev, error, truth: Truth) -> np.n
         e = np.asarray(truth.x, dtype=float) - x_hat
         st = np.einsum("ij,jk,ik->i", e, spec.P_tilde, e)
     return st + par
+
+
+def _with_one(mdl: ModelStructure, u, record: bool = False):
+    """u with the constant input 1 appended when the model has a bias column and u holds
+    only the measured inputs (a sample (m-1,), or a record (N, m-1) or (N,) for m-1 = 1);
+    else u as given."""
+    if not mdl.bias:
+        return u
+    arr = np.asarray(u, dtype=float)
+    if not record:
+        return np.append(arr.reshape(-1), 1.0) if arr.size == mdl.m - 1 else u
+    if arr.ndim == 2 and arr.shape[1] == mdl.m - 1:
+        return np.hstack([arr, np.ones((arr.shape[0], 1))])
+    if arr.ndim == 1 and mdl.m == 2:  # a record of the one measured input, as a vector
+        return np.column_stack([arr, np.ones(arr.size)])
+    return u
 
 
 def _vector(name: str, v, size: int) -> np.ndarray:

@@ -23,7 +23,7 @@ from .data import Recording
 from .design import Condition, Design, design
 from .batch import Run, run_many
 from .engine import EngineSpec, Observer, ObserverResult, Truth, lyapunov
-from .errors import ConfigError, DataError, DesignError, DivergenceError, RunStopped
+from .errors import ConfigError, DataError, DesignError, DivergenceError, FitInterrupted, RunStopped
 from .gains import gain_matrix, gram_matrix, whitening_condition
 from .validate import ModelSimulation, Validation, simulate_model
 
@@ -118,7 +118,7 @@ def make_design(config: Config) -> Design:
     if missing:
         raise ConfigError(
             f"{config.source}: observer.{missing[0]} is chosen from the data when a fit runs; give it in the "
-            "configuration to see the design without data"
+            "configuration to run without a record (design, stream)"
         )
     try:
         return _design(config, ob)
@@ -218,7 +218,7 @@ def make_observer(config: Config, gram: np.ndarray | None = None, backend: str =
     if pre.method == "auto":
         pre = pf.PrefilterSpec("none")  # a stream cannot look at the record first
     if not pre.causal:
-        raise ConfigError(f"prefilter.method = {pre.method!r} needs the whole record; a stream needs \"none\" or \"causal-butterworth\"")
+        raise ConfigError(f"{config.source}: prefilter.method = {pre.method!r} needs the whole record; a stream needs \"none\" or \"causal-butterworth\"")
     filt = pf.StreamPrefilter(pre, config.model.p, config.model.m) if pre.method != "none" else None
     return Observer(spec, filt, backend=backend)
 
@@ -265,9 +265,9 @@ def check_gaps(rec: Recording) -> None:
     k = int(np.argmax(dt))
     if dt[k] > GAP_FACTOR * med:
         raise DataError(
-            f"{rec.source}: a gap of {dt[k]:g} s between data rows {k + 1} and {k + 2} (t = {rec.t[k]:g} to "
-            f"{rec.t[k + 1]:g}), {dt[k] / med:.0f} times the median sample interval: fit the parts on either side "
-            "separately"
+            f"{rec.source}: a gap of {dt[k]:g} s between data rows {rec.row(k)} and {rec.row(k + 1)} (t = {rec.t[k]:.12g} to "
+            f"{rec.t[k + 1]:.12g}), {dt[k] / med:.0f} times the median sample interval: fit the parts on either side as segments "
+            "(data.segments)"
         )
 
 
@@ -311,7 +311,7 @@ def _stopped(plan: _Plan, e: RunStopped) -> RunStopped:
     rows = np.nonzero(plan.prefiltered.keep)[0]
     where = ""
     if isinstance(e, DivergenceError):  # the row matters for a blow-up, not for Ctrl-C
-        where = f"{plan.recording.source}: data row {rows[min(e.index, len(rows) - 1)] + 1}: "
+        where = f"{plan.recording.source}: data row {plan.recording.row(int(rows[min(e.index, len(rows) - 1)]))}: "
     message = f"{where}{e}{hint}"
     partial = None
     if isinstance(e.partial, ObserverResult) and e.partial.samples >= 2:
@@ -452,13 +452,32 @@ def fit(
     passes = _Passes(plan)
     count = plan.config.passes.count
     tell = progress or (lambda what, done: None)
-    tell(f"pass 1 of {count}", 0.0)
-    passes.add(_one_pass(plan, backend))
-    while not passes.done:
-        k = len(passes.fits) + 1
-        tell(f"pass {k} of {count}", (k - 1) / count)
-        passes.add(_one_pass(plan, backend, k, start=passes.start()))
+    try:
+        tell(f"pass 1 of {count}", 0.0)
+        passes.add(_one_pass(plan, backend))
+        while not passes.done:
+            k = len(passes.fits) + 1
+            tell(f"pass {k} of {count}", (k - 1) / count)
+            passes.add(_one_pass(plan, backend, k, start=passes.start()))
+    except (RunStopped, KeyboardInterrupt) as e:
+        if not passes.fits:
+            raise
+        raise _after_passes(passes, e) from None
     return passes.result()
+
+
+def _after_passes(passes: "_Passes", e: BaseException) -> RunStopped:
+    """A stop (divergence, Ctrl-C) after at least one complete pass: the result is the pass
+    that would have been returned among the complete ones, marked incomplete."""
+    k = len(passes.fits) + 1
+    what = "diverged" if isinstance(e, DivergenceError) else "interrupted"
+    done = f"pass {k} {what}" + (f" ({e})" if isinstance(e, RunStopped) else "")
+    message = f"{done}; the result is the best of the {k - 1} complete pass{'es' if k > 2 else ''}"
+    best = passes.result()
+    t_end = float(best.result.t[-1])
+    partial = replace(best, stopped={"reason": what, "t": t_end, "sample": best.result.samples, "message": message})
+    cls = DivergenceError if isinstance(e, DivergenceError) else FitInterrupted
+    return cls(message, best.result.samples - 1, t_end, partial=partial, what=getattr(e, "what", None))
 
 
 def fit_segments(
@@ -478,7 +497,10 @@ def fit_segments(
     if len(segments) == 0:
         raise DataError("no segments to fit")
     if method != "adaptive" and len(segments) > 1:
-        raise ConfigError(f"data.segments: the {method} baseline fits one record; give one segment or use the adaptive method")
+        raise ConfigError(
+            f"{config.source}: {len(segments)} segments (data.segments, several files, or a validation range inside "
+            f"the record); the {method} baseline fits one record: give one, or use the adaptive method"
+        )
     done: list[FitResult] = []
     cfg = config
     for j, rec in enumerate(segments):
@@ -491,7 +513,20 @@ def fit_segments(
             mdl = replace(config.model, A=prev.A_hat_avg, B=prev.B_hat_avg)
             x0 = np.concatenate([rec.y[0], np.zeros(mdl.n - mdl.p)])
             cfg = replace(config, model=mdl, observer=replace(config.observer, x0_hat=x0))
-        done.append(fit(cfg, rec, backend=backend, method=method, progress=tell))
+        try:
+            done.append(fit(cfg, rec, backend=backend, method=method, progress=tell))
+        except RunStopped as e:
+            if len(segments) == 1:
+                raise
+            where = f"segment {j + 1} of {len(segments)} ({rec.source}): "
+            partial = e.partial
+            if partial is not None:  # this segment's partial result, with the complete segments before it
+                stopped = dict(partial.stopped or {}, message=where + (partial.stopped or {}).get("message", str(e)), segment=j + 1)
+                partial = replace(partial, segments=tuple(done), stopped=stopped)
+            elif done:  # nothing of this segment to keep: the segments before it, marked incomplete
+                last = done[-1]
+                partial = replace(last, segments=tuple(done[:-1]), stopped={"reason": "stopped", "t": e.t, "sample": e.index + 1, "segment": j + 1, "message": where + str(e)})
+            raise type(e)(where + str(e), e.index, e.t, partial=partial, what=e.what) from None
     return replace(done[-1], segments=tuple(done[:-1]))
 
 
@@ -580,7 +615,8 @@ def fit_many(
         try:
             results = run_many(specs, runs, workers=workers, backend=backend)
         except RunStopped as e:
-            raise type(e)(f"{e}", e.index, e.t, what=e.what) from None
+            i = todo[getattr(e, "run", 0)]
+            raise type(e)(f"{recordings[i].source}: pass {k}: {e}", e.index, e.t, what=e.what) from None
         avg = None if k == 1 else AveragingSpec(fraction=1.0)
         for i, r in zip(todo, results):
             passes[i].add(_finish(plans[i], r, averaging=avg))

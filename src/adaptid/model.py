@@ -180,6 +180,18 @@ class ModelStructure:
 
         return [name(i, c) for i, c in zip(self.rows, self.cols)]
 
+    @classmethod
+    def biased(cls, n: int, m: int, p: int, A, B, unknown_A, unknown_B) -> "ModelStructure":
+        """The model of the given m measured inputs with a bias column (with_bias), checked
+        as one structure (so that every message counts the bias column)."""
+        for name, value in (("n", n), ("m", m), ("p", p)):
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+                raise ConfigError(f"model.{name} must be an integer, got {value!r}")
+        Bm = _matrix("model.B", B, (n, m))
+        uB = _mask("model.unknown_B", unknown_B, (n, m))
+        ub = (np.arange(n) < p)[:, None]
+        return cls(n, m + 1, p, A, np.hstack([Bm, np.zeros((n, 1))]), unknown_A, np.hstack([uB, ub]), bias=True)
+
     def with_bias(self) -> "ModelStructure":
         """The model with a constant input: x' = A x + B u + b, b = B[:, m] times u_(m+1) = 1.
 

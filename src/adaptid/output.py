@@ -35,8 +35,9 @@ KNOWN_SUFFIXES = (".png",)
 
 
 @contextmanager
-def _sigint_deferred():
-    """Hold Ctrl-C while the result is moved into place (main thread only)."""
+def sigint_deferred():
+    """Hold Ctrl-C while a result is written or moved into place (main thread only); a
+    Ctrl-C that came meanwhile is raised at the end."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -115,7 +116,7 @@ class OutputDir:
                 for f in self.path.iterdir()
                 if f.is_file() and (f.name in KNOWN_OUTPUTS or f.suffix in KNOWN_SUFFIXES) and f.relative_to(self.path) not in new
             ]
-        with _sigint_deferred():
+        with sigint_deferred():
             for k in MARKS:  # no old mark over a half-moved result
                 (self.path / k).unlink(missing_ok=True)
             for name in stale:

@@ -16,6 +16,7 @@ import csv
 import io
 import math
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -80,10 +81,12 @@ def _recording(source: str, spec: DataSpec, cols: np.ndarray) -> Recording:
     if len(cols) == 0:
         raise DataError(f"{source}: no data rows")
     dropped = 0
+    rows = None
     if spec.missing == "drop":
         keep = np.all(np.isfinite(cols), axis=1)
         dropped = int((~keep).sum())
         cols = cols[keep]
+        rows = np.flatnonzero(keep) + 1 if dropped else None
         if len(cols) == 0:
             raise DataError(f"{source}: every data row has a missing value")
     bad = ~np.isfinite(cols)
@@ -99,9 +102,10 @@ def _recording(source: str, spec: DataSpec, cols: np.ndarray) -> Recording:
     if len(t) >= 2 and not np.all(dt > 0):
         k = int(np.argmax(~(dt > 0)))
         what = "repeats" if dt[k] == 0 else "decreases"
-        raise DataError(f"{source}: column {_label(spec.time)}: time {what} at data row {k + 2} (t = {t[k + 1]:.12g} after {t[k]:.12g})" + _transposed_hint(cols))
+        row = int(rows[k + 1]) if rows is not None else k + 2
+        raise DataError(f"{source}: column {_label(spec.time)}: time {what} at data row {row} (t = {t[k + 1]:.12g} after {t[k]:.12g})" + _transposed_hint(cols))
     m = len(spec.inputs)
-    return Recording(t=t, u=cols[:, 1 : 1 + m], y=cols[:, 1 + m :], source=source, dropped=dropped)
+    return Recording(t=t, u=cols[:, 1 : 1 + m], y=cols[:, 1 + m :], source=source, dropped=dropped, rows=rows)
 
 
 # -- CSV ------------------------------------------------------------------------------------
@@ -219,7 +223,8 @@ def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
                     raise ValueError  # float() would take 1_0 and non-ASCII digits; the stream does not
                 v = float(cell)
             except ValueError:
-                raise DataError(f"{name}: line {ln}, column {_label(w)}: not a number: {cell!r}") from None
+                hint = " (an empty cell; data.missing = \"drop\" leaves such rows out)" if not cell else ""
+                raise DataError(f"{name}: line {ln}, column {_label(w)}: not a number: {cell!r}{hint}") from None
             if not math.isfinite(v):
                 raise DataError(f"{name}: line {ln}, column {_label(w)}: value is not finite: {cell!r}")
             if abs(v * spec.factor(w)) > MAX_VALUE and w != spec.time:
@@ -247,6 +252,12 @@ def read_parquet(path: str | Path, spec: DataSpec) -> Recording:
         raise DataError(f"{name}: not a readable Parquet file ({str(e).splitlines()[0]})") from None
     header = [str(c) for c in table.column_names]
     idx = column_indices(header, spec, name)
+    if spec.missing != "drop":  # the first missing value in row order, whichever column holds it
+        first = [(int(np.argmax(np.asarray(table.column(i).is_null().to_numpy(zero_copy_only=False)))), j)
+                 for j, i in enumerate(idx) if table.column(i).null_count]
+        if first:
+            k, j = min(first)
+            raise DataError(f"{name}: column {_label(_wanted(spec)[j])}, data row {k + 1}: missing value (null; data.missing = \"drop\" leaves such rows out)")
     out = np.empty((table.num_rows, len(idx)))
     for j, (i, w) in enumerate(zip(idx, _wanted(spec))):
         col = table.column(i)
@@ -260,7 +271,9 @@ def read_parquet(path: str | Path, spec: DataSpec) -> Recording:
             raise DataError(f"{name}: column {_label(w)}, data row {k + 1}: missing value (null)")
         typ = col.type
         if pa.types.is_timestamp(typ):
-            ns = col.cast(pa.timestamp("ns")).cast(pa.int64()).cast(pa.float64()).fill_null(float("nan"))
+            # seconds since 1970-01-01 UTC; int64 nanoseconds do not fit a double exactly, so
+            # the cast to float may round (by less than a microsecond today)
+            ns = col.cast(pa.timestamp("ns")).cast(pa.int64()).cast(pa.float64(), safe=False).fill_null(float("nan"))
             out[:, j] = ns.to_numpy(zero_copy_only=False) / 1e9
         else:
             out[:, j] = col.cast(pa.float64()).to_numpy(zero_copy_only=False)
@@ -386,7 +399,8 @@ def _part(rec: Recording, mask: np.ndarray, label: str) -> Recording:
             f"{rec.source}: {label} holds {k} sample{'s' if k != 1 else ''} (at least 2 are needed; "
             f"the record runs from t = {rec.t[0]:.12g} to {rec.t[-1]:.12g} s)"
         )
-    return Recording(rec.t[mask], rec.u[mask], rec.y[mask], source=f"{rec.source} {label}")
+    rows = (rec.rows if rec.rows is not None else np.arange(1, rec.samples + 1))[mask]
+    return Recording(rec.t[mask], rec.u[mask], rec.y[mask], source=f"{rec.source} {label}", rows=rows)
 
 
 def detrend(rec: Recording, how: str) -> Recording:
@@ -394,7 +408,7 @@ def detrend(rec: Recording, how: str) -> Recording:
     if how == "none":
         return rec
     if how == "mean":
-        return Recording(rec.t, rec.u - rec.u.mean(axis=0), rec.y - rec.y.mean(axis=0), rec.source)
+        return replace(rec, u=rec.u - rec.u.mean(axis=0), y=rec.y - rec.y.mean(axis=0))
     if how != "linear":
         raise DataError(f"data.detrend must be 'none', 'mean' or 'linear', got {how!r}")
     tc = rec.t - rec.t.mean()
@@ -404,7 +418,7 @@ def detrend(rec: Recording, how: str) -> Recording:
         coef, *_ = np.linalg.lstsq(X, v, rcond=None)
         return v - X @ coef
 
-    return Recording(rec.t, line_off(rec.u), line_off(rec.y), rec.source)
+    return replace(rec, u=line_off(rec.u), y=line_off(rec.y))
 
 
 def split(rec: Recording, spec: DataSpec) -> tuple[list[Recording], Recording | None]:
