@@ -119,10 +119,7 @@ def plain_c_loop(N: int) -> tuple[float, float]:
 
 def scaling_case(n: int, N: int):
     m = max(1, n // 8)
-    rng = np.random.default_rng(n)
-    M = rng.standard_normal((n, n)) / np.sqrt(n)
-    A = M - (np.linalg.eigvals(M).real.max() + 1.0) * np.eye(n)
-    B = rng.standard_normal((n, m))
+    # the cost per sample does not depend on the data: smooth signals of the right sizes
     mdl = ModelStructure(n, m, n, np.zeros((n, n)), np.zeros((n, m)), "all", "all")
     d = design(mdl, Q=20.0, A_H=-10.0)
     spec = EngineSpec.from_design(d, gain_matrix(mdl, 1.0, 1.0), robust=False)

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from adaptid import Recording, fit, parse_config, read_csv
+from adaptid import fit, parse_config, read_csv
 from adaptid.config import DataSpec
 from adaptid.data import write_csv
 from adaptid.prefilter import PrefilterSpec

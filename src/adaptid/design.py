@@ -130,7 +130,7 @@ def design(
     DesignError when a required condition (A_H Hurwitz, Q SPD) fails or an
     argument has the wrong shape.
     """
-    n, m, p = model.n, model.m, model.p
+    n, p = model.n, model.p
     Qm = as_square("observer.Q", Q, n)
     conditions: list[Condition] = []
 

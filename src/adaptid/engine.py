@@ -693,7 +693,7 @@ class Observer:
         else:
             y_f = y
         s = self._core.get_state()
-        n, q, p = mdl.n, mdl.q, mdl.p
+        n, q = mdl.n, mdl.q
         s_a = y_f if self.spec.adaptation == "filtered" else y
         s = np.concatenate([[1.0, float(t)], s[2 : 2 + n + q], y_f, s_a, u])
         self._core.set_state(s)
