@@ -1,0 +1,66 @@
+"""Automatic gains on systems no benchmark row contains: random stable plants.
+
+    python benchmarks/random_systems.py [--trials 12] [--noise 0.0] [--seed 42]
+
+Each trial draws a plant x' = Ax + Bu with n = 2..5 states, m = 1..2 inputs,
+all states measured, A a Gaussian matrix shifted to be stable with a margin of
+0.2..2, B Gaussian; each input a Schroeder multisine of 6 random frequencies in
+0.02..1.5 Hz; 120 s at 50 Hz from x(0) = 0, with white measurement noise of
+``--noise`` times each output's standard deviation. The configuration gives only
+[model] (zeros, every entry unknown) and [data]: every choice comes from the
+data. Prints the max relative error max|theta^ - theta| / max|theta| of the
+averaged estimates per trial and their median; asserts that every noise-free
+trial is within 1e-2.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from adaptid import Recording, fit, parse_config
+from adaptid.signals import make_components
+from adaptid.simulate import simulate
+
+
+def trial(rng: np.random.Generator, noise: float) -> tuple[int, int, float]:
+    n, m = int(rng.integers(2, 6)), int(rng.integers(1, 3))
+    M = rng.standard_normal((n, n))
+    A = M - (np.linalg.eigvals(M).real.max() + rng.uniform(0.2, 2.0)) * np.eye(n)
+    B = rng.standard_normal((n, m))
+    dur, rate = 120.0, 50.0
+    t = np.arange(int(dur * rate) + 1) / rate
+    specs = [{"type": "multisine", "frequencies_hz": sorted(rng.uniform(0.02, 1.5, 6).tolist()), "channel": c + 1} for c in range(m)]
+    clean = simulate(A, B, make_components(specs, m, 0.0, dur), t, np.zeros(n))
+    y = clean.y + noise * np.std(clean.y, axis=0) * rng.standard_normal(clean.y.shape)
+    cfg = parse_config({
+        "model": {"n": n, "m": m, "p": n, "A": np.zeros((n, n)).tolist(), "B": np.zeros((n, m)).tolist()},
+        "data": {"time": "t", "inputs": [f"u{i}" for i in range(m)], "outputs": [f"x{i}" for i in range(n)]},
+    })
+    fr = fit(cfg, Recording(t, clean.u, y))
+    truth = np.hstack([A, B])
+    return n, m, float(np.abs(np.hstack([fr.A_hat_avg, fr.B_hat_avg]) - truth).max() / np.abs(truth).max())
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=12)
+    ap.add_argument("--noise", type=float, default=0.0)
+    ap.add_argument("--seed", type=int, default=42)
+    args = ap.parse_args()
+    rng = np.random.default_rng(args.seed)
+    errs = []
+    print(f"random stable plants, 120 s at 50 Hz, noise {args.noise:g} x std(y), no gain given")
+    for k in range(args.trials):
+        n, m, e = trial(rng, args.noise)
+        errs.append(e)
+        print(f"  trial {k:2d}: n = {n}, m = {m}: max relative error {e:.2e}", flush=True)
+    print(f"median {np.median(errs):.2e}, max {max(errs):.2e}")
+    if args.noise == 0.0:
+        assert max(errs) <= 1e-2, f"a noise-free trial is off by {max(errs):.2e} > 1e-2"
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
