@@ -364,3 +364,16 @@ def test_observer_of_a_bias_model_takes_the_measured_inputs():
     for k in range(len(sim.t)):
         out = obs.step(sim.t[k], sim.y[k], sim.u[k])
     np.testing.assert_allclose(np.hstack([out.A_hat, out.B_hat]).ravel()[[0, 1, 2, 3]], whole.theta[-1][[0, 1, 2, 3]], rtol=1e-12)
+
+
+def test_outputs_by_index_are_labelled_with_the_file_names(tmp_path, capsys):
+    d = full_state_config(gamma_A=40.0, gamma_B=10.0)
+    d["data"] = {"time": 0, "inputs": [1], "outputs": [2, 3], "validation": [45.0, 60.0], "scale": {"3": 2.0}}
+    cfg = write_config(tmp_path / "c.toml", d)
+    sim = paper_simulation(duration=60.0, noise=0.02, seed=1)
+    data = tmp_path / "d.csv"
+    write_csv(data, ["time", "elevator", "alpha", "q_half"], np.column_stack([sim.t, sim.u, sim.y[:, 0], sim.y[:, 1] / 2]))
+    code, out, err = run_main(["fit", cfg, "--data", data, "--out", tmp_path / "r"], capsys)
+    assert code == 0, err
+    assert "fit alpha " in out and "q_half x 2 " in out
+    assert "<td class=\"l\">alpha</td>" in (tmp_path / "r" / "report.html").read_text()

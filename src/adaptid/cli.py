@@ -128,7 +128,7 @@ def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), e
                 plot_diagnostics(tmp / "diagnostics.png", res.t, res.error, res.V, fr.excitation())
             v = fr.validation
             if v is not None and v.simulation.stable:
-                plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}", names=cfg.output_labels())
+                plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}", names=cfg.output_labels(fr.recording.names))
             (tmp / "report.html").write_text(render(fr, data, tmp, list(warnings)), encoding="utf-8")
         write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data, **(extra or {})}))
 
@@ -290,7 +290,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     if err is not None:
         print(f"  max abs error vs [truth]: final {err['final']:.3g}, average {err['average']:.3g}")
     if fr.validation is not None:
-        _print_validation(fr.validation, cfg.output_labels())
+        _print_validation(fr.validation, cfg.output_labels(fr.recording.names))
     return 0
 
 
@@ -355,7 +355,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     part = with_bias_input(cfg, part)
     v = validate(A, B, part.t, part.u, part.y, source=part.source)
     print(f"validate {est} ({'final' if args.final else 'averaged'} estimates) on {args.data}")
-    _print_validation(v, cfg.output_labels())
+    _print_validation(v, cfg.output_labels(rec.names))
     if rec.dropped:
         print(f"adaptid: note: {args.data}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")", file=sys.stderr)
     if args.out is not None:
@@ -364,7 +364,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
             if figure:
                 from .plots import plot_validation
 
-                plot_validation(tmp / "validation.png", part.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {part.source}", names=cfg.output_labels())
+                plot_validation(tmp / "validation.png", part.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {part.source}", names=cfg.output_labels(rec.names))
             write_json(tmp / "validation.json", to_jsonable({"adaptid_version": __version__, "estimates": str(est), "which": "final" if args.final else "average", **v.as_dict()}))
         print(f"  written to {args.out}/ (validation.json{', validation.png' if figure else ''})")
     return 0

@@ -157,14 +157,16 @@ class Config:
     def has_truth(self) -> bool:
         return self.truth_A is not None
 
-    def output_labels(self) -> list[str]:
-        """The measured outputs as [data] names them ("y1".. without [data]); a column read
+    def output_labels(self, names: tuple[str, ...] | None = None) -> list[str]:
+        """The measured outputs as the file names them (``names``: the recording's time, input
+        and output column names) or as [data] does ("y1".. without [data]); a column read
         through a scale factor is marked, as its values are no longer in the file's unit."""
         if self.data is None:
             return [f"y{i + 1}" for i in range(self.model.p)]
+        file_names = list(names[1 + len(self.data.inputs) :]) if names is not None else None
         out = []
-        for c in self.data.outputs:
-            label = c if isinstance(c, str) else f"column #{c}"
+        for k, c in enumerate(self.data.outputs):
+            label = c if isinstance(c, str) else (file_names[k] if file_names else f"column #{c}")
             out.append(label + (f" x {self.data.factor(c):.6g}" if self.data.factor(c) != 1.0 else ""))
         return out
 

@@ -27,6 +27,7 @@ class Recording:
     source: str = "<arrays>"
     dropped: int = 0  # rows the reader left out for missing values (data.missing = "drop")
     rows: np.ndarray | None = None  # (N,) the data row of the file of each sample (1-based), when not 1..N
+    names: tuple[str, ...] | None = None  # the file's names of the time, input and output columns
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t, dtype=float)

@@ -74,7 +74,7 @@ def _transposed_hint(cols: np.ndarray) -> str:
     return " (one row per sample: is the matrix transposed?)" if cols.shape[0] <= cols.shape[1] + 1 else ""
 
 
-def _recording(source: str, spec: DataSpec, cols: np.ndarray) -> Recording:
+def _recording(source: str, spec: DataSpec, cols: np.ndarray, names: list[str] | None = None) -> Recording:
     """cols (N, 1 + m + p) as read: scaled, checked, split into t, u, y."""
     cols = cols * scale_factors(spec)
     wanted = _wanted(spec)
@@ -105,7 +105,8 @@ def _recording(source: str, spec: DataSpec, cols: np.ndarray) -> Recording:
         row = int(rows[k + 1]) if rows is not None else k + 2
         raise DataError(f"{source}: column {_label(spec.time)}: time {what} at data row {row} (t = {t[k + 1]:.12g} after {t[k]:.12g})" + _transposed_hint(cols))
     m = len(spec.inputs)
-    return Recording(t=t, u=cols[:, 1 : 1 + m], y=cols[:, 1 + m :], source=source, dropped=dropped, rows=rows)
+    return Recording(t=t, u=cols[:, 1 : 1 + m], y=cols[:, 1 + m :], source=source, dropped=dropped, rows=rows,
+                     names=tuple(names) if names is not None else None)
 
 
 # -- CSV ------------------------------------------------------------------------------------
@@ -182,7 +183,7 @@ def _fast_csv(name: str, text: str, spec: DataSpec) -> Recording | None:
     arr = np.column_stack([table.column(names[c]).to_numpy() for c in cols])
     if not np.all(np.isfinite(arr)) or np.any(np.abs(arr[:, 1:] * scale_factors(spec)[1:]) > MAX_VALUE):
         return None
-    return _recording(name, spec, arr)
+    return _recording(name, spec, arr, [header[c] for c in cols])
 
 
 MISSING = ("", "nan", "na", "n/a", "null", "none")  # cells read as missing with data.missing = "drop"
@@ -233,7 +234,7 @@ def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
         rows.append(vals)
     if not rows:
         raise DataError(f"{name}: no data rows after the header")
-    return _recording(name, spec, np.array(rows))
+    return _recording(name, spec, np.array(rows), [header[c] for c in cols])
 
 
 # -- Parquet --------------------------------------------------------------------------------
@@ -277,7 +278,7 @@ def read_parquet(path: str | Path, spec: DataSpec) -> Recording:
             out[:, j] = ns.to_numpy(zero_copy_only=False) / 1e9
         else:
             out[:, j] = col.cast(pa.float64()).to_numpy(zero_copy_only=False)
-    return _recording(name, spec, out)
+    return _recording(name, spec, out, [header[i] for i in idx])
 
 
 # -- MATLAB ---------------------------------------------------------------------------------
@@ -307,7 +308,7 @@ def read_mat(path: str | Path, spec: DataSpec) -> Recording:
         if named:
             raise DataError(f"{name}: with data.variable, columns are 0-based indices into it; got the name {named[0]!r}")
         idx = column_indices([str(i) for i in range(arr.shape[1])], spec, f"{name}: variable {spec.variable!r}")
-        return _recording(f"{name} ({spec.variable})", spec, arr[:, idx])
+        return _recording(f"{name} ({spec.variable})", spec, arr[:, idx], [f"{spec.variable}[:, {i}]" for i in idx])
     cols = []
     for w in _wanted(spec):
         if isinstance(w, int):
@@ -321,7 +322,7 @@ def read_mat(path: str | Path, spec: DataSpec) -> Recording:
     lengths = {len(c) for c in cols}
     if len(lengths) > 1:
         raise DataError(f"{name}: the vectors have different lengths ({', '.join(f'{w}: {len(c)}' for w, c in zip(_wanted(spec), cols))})")
-    return _recording(name, spec, np.column_stack(cols))
+    return _recording(name, spec, np.column_stack(cols), [str(w) for w in _wanted(spec)])
 
 
 def _number_or_nan(x: Any) -> float:
@@ -377,7 +378,7 @@ def from_table(data: Any, spec: DataSpec, source: str = "<table>") -> Recording:
         idx = column_indices(header, spec, source)
         keys = list(data.columns)
         cols = [_numeric(data[keys[i]], f"{source}: column {header[i]!r}") for i in idx]
-        return _recording(source, spec, np.column_stack(cols))
+        return _recording(source, spec, np.column_stack(cols), [header[i] for i in idx])
     if isinstance(data, Mapping):
         header = [str(k) for k in data]
         idx = column_indices(header, spec, source)
@@ -385,7 +386,7 @@ def from_table(data: Any, spec: DataSpec, source: str = "<table>") -> Recording:
         cols = [_numeric(np.ravel(vals[i]), f"{source}: column {header[i]!r}") for i in idx]
         if len({len(c) for c in cols}) > 1:
             raise DataError(f"{source}: the columns have different lengths")
-        return _recording(source, spec, np.column_stack(cols))
+        return _recording(source, spec, np.column_stack(cols), [header[i] for i in idx])
     raise DataError(f"{source}: a recording must be a DataFrame, a pyarrow Table, a mapping of columns or a 2-D array, got {type(data).__name__}")
 
 
@@ -400,7 +401,7 @@ def _part(rec: Recording, mask: np.ndarray, label: str) -> Recording:
             f"the record runs from t = {rec.t[0]:.12g} to {rec.t[-1]:.12g} s)"
         )
     rows = (rec.rows if rec.rows is not None else np.arange(1, rec.samples + 1))[mask]
-    return Recording(rec.t[mask], rec.u[mask], rec.y[mask], source=f"{rec.source} {label}", rows=rows)
+    return Recording(rec.t[mask], rec.u[mask], rec.y[mask], source=f"{rec.source} {label}", rows=rows, names=rec.names)
 
 
 def detrend(rec: Recording, how: str) -> Recording:

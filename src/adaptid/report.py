@@ -125,7 +125,7 @@ def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) ->
         parts.append("<h2>Passes</h2>" + _table(["pass", "change", "output error", "fit %", ""], rows))
     if fr.validation is not None:
         v = fr.validation
-        labels = fr.config.output_labels()
+        labels = fr.config.output_labels(fr.recording.names)
         rows = [[_e(labels[i]), f"{v.fit_percent[i]:.2f}", _num(r.bias), _num(r.std), f"{100 * r.whiteness_outside:.0f} %", _num(r.ljung_box_p), "yes" if r.white else "no"] for i, r in enumerate(v.residuals)]
         parts.append(f"<h2>Validation on {_e(v.source)}</h2>" + _table(["output", "fit %", "residual bias", "residual std", "autocorr. outside 95 %", "Ljung-Box p", "white"], rows))
         parts.append(_image(figures / "validation.png", "validation"))
