@@ -660,10 +660,10 @@ class Observer:
     # -- one sample ----------------------------------------------------------
     def step(self, t: float, y, u, y_f=None) -> StepOutput:
         """Feed one sample; returns the estimates at time t. With a bias column
-        (ModelStructure.with_bias) u may hold only the measured inputs: the 1 is appended."""
+        (ModelStructure.with_bias) u may hold only the measured inputs: the 1 is appended (with_one)."""
         mdl = self.spec.model
         y = _vector("y", y, mdl.p)
-        u = _vector("u", _with_one(mdl, u), mdl.m)
+        u = _vector("u", mdl.with_one(u), mdl.m)
         t = float(t)
         if not np.isfinite(t):
             raise DataError(f"sample time is not finite: {t!r}")
@@ -686,7 +686,7 @@ class Observer:
         the causal prefilter restarts here."""
         mdl = self.spec.model
         y = _vector("y", y, mdl.p)
-        u = _vector("u", _with_one(mdl, u), mdl.m)
+        u = _vector("u", mdl.with_one(u), mdl.m)
         if self._prefilter is not None:
             self._prefilter.reset()
             y_f, u = self._prefilter.step(float(t), y, u)
@@ -705,14 +705,8 @@ class Observer:
         The samples must already be valid (finite, increasing times)."""
         t = np.asarray(t, dtype=float)
         y = np.asarray(y, dtype=float)
-        u = _with_one(self.spec.model, np.asarray(u, dtype=float), record=True)
-        if self._prefilter is not None:
-            y_f = np.empty_like(y)
-            u = u.copy()
-            for k in range(len(t)):
-                y_f[k], u[k] = self._prefilter.step(float(t[k]), y[k], u[k])
-        else:
-            y_f = y
+        u = self.spec.model.with_one(np.asarray(u, dtype=float), record=True)
+        y_f, u = self._prefilter_record(t, y, u)
         try:
             xs, ths, errs, act, clip = self._core.run(t, y, y_f, u)
         except RunStopped as e:
@@ -720,6 +714,16 @@ class Observer:
                 e.partial = (e.arrays[0], self.spec.theta0 + e.arrays[1])  # up to the failing sample
             raise
         return xs, self.spec.theta0 + ths, errs, act, clip
+
+    def _prefilter_record(self, t, y, u):
+        """(y_f, u) of a block through the causal prefilter, sample by sample; (y, u) without one."""
+        if self._prefilter is None:
+            return y, u
+        y_f = np.empty_like(y)
+        u = u.copy()
+        for k in range(len(t)):
+            y_f[k], u[k] = self._prefilter.step(float(t[k]), y[k], u[k])
+        return y_f, u
 
     # -- whole record ----------------------------------------------------------
     def run(self, t, y, u, y_f=None, truth: Truth | None = None, theta_start=None, x_start=None) -> ObserverResult:
@@ -735,7 +739,7 @@ class Observer:
         if t.ndim != 1 or len(t) < 2:
             raise DataError(f"a record needs at least 2 samples, got {t.size}")
         y = _record("y", y, len(t), mdl.p)
-        u = _record("u", _with_one(mdl, u, record=True), len(t), mdl.m)
+        u = _record("u", mdl.with_one(u, record=True), len(t), mdl.m)
         if y_f is not None:
             y_f = _record("y_f", y_f, len(t), mdl.p)
         if not np.all(np.isfinite(t)):
@@ -753,13 +757,7 @@ class Observer:
                 st[2 + n : 2 + n + q] = theta_start
             self._core.set_state(st)
         if y_f is None:
-            if self._prefilter is not None:
-                y_f = np.empty_like(y)
-                u = u.copy()
-                for k in range(len(t)):
-                    y_f[k], u[k] = self._prefilter.step(float(t[k]), y[k], u[k])
-            else:
-                y_f = y
+            y_f, u = self._prefilter_record(t, y, u)
         try:
             xs, ths, errs, act, clip = self._core.run(t, y, y_f, u)
         except RunStopped as e:
@@ -794,22 +792,6 @@ def lyapunov(spec: EngineSpec, t, x_hat, theta_dev, error, truth: Truth) -> np.n
         e = np.asarray(truth.x, dtype=float) - x_hat
         st = np.einsum("ij,jk,ik->i", e, spec.P_tilde, e)
     return st + par
-
-
-def _with_one(mdl: ModelStructure, u, record: bool = False):
-    """u with the constant input 1 appended when the model has a bias column and u holds
-    only the measured inputs (a sample (m-1,), or a record (N, m-1) or (N,) for m-1 = 1);
-    else u as given."""
-    if not mdl.bias:
-        return u
-    arr = np.asarray(u, dtype=float)
-    if not record:
-        return np.append(arr.reshape(-1), 1.0) if arr.size == mdl.m - 1 else u
-    if arr.ndim == 2 and arr.shape[1] == mdl.m - 1:
-        return np.hstack([arr, np.ones((arr.shape[0], 1))])
-    if arr.ndim == 1 and mdl.m == 2:  # a record of the one measured input, as a vector
-        return np.column_stack([arr, np.ones(arr.size)])
-    return u
 
 
 def _vector(name: str, v, size: int) -> np.ndarray:

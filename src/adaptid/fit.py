@@ -240,11 +240,9 @@ class _Plan:
 
 def with_bias_input(config: Config, rec: Recording) -> Recording:
     """``rec`` with the constant input 1 appended when the model has a bias column
-    (ModelStructure.with_bias) and the recording holds only the measured inputs."""
-    mdl = config.model
-    if mdl.bias and rec.u.shape[1] == mdl.m - 1:
-        return replace(rec, u=np.hstack([rec.u, np.ones((rec.samples, 1))]))
-    return rec
+    (ModelStructure.with_one) and the recording holds only the measured inputs."""
+    u = config.model.with_one(rec.u, record=True)
+    return rec if u is rec.u else replace(rec, u=u)
 
 
 def _check_sizes(config: Config, rec: Recording) -> None:

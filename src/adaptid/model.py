@@ -197,14 +197,25 @@ class ModelStructure:
 
         b is unknown in every row that may hold unknowns (all rows for p = n, the
         top p rows for p < n, Assumption 3.1), with initial value 0; a recording gets
-        its column of ones from :func:`adaptid.fit.with_bias_input`."""
+        its column of ones from :meth:`with_one`."""
         if self.bias:
             return self
-        ub = (np.arange(self.n) < self.p)[:, None]
-        return ModelStructure(
-            self.n, self.m + 1, self.p, self.A, np.hstack([self.B, np.zeros((self.n, 1))]),
-            self.unknown_A, np.hstack([self.unknown_B, ub]), bias=True,
-        )
+        return ModelStructure.biased(self.n, self.m, self.p, self.A, self.B, self.unknown_A, self.unknown_B)
+
+    def with_one(self, u, record: bool = False):
+        """u with the constant input 1 appended when the model has a bias column and u holds
+        only the measured inputs: a sample (m-1,), or with ``record`` a record (N, m-1), or (N,)
+        when there is one measured input; else u as given."""
+        if not self.bias:
+            return u
+        arr = np.asarray(u, dtype=float)
+        if not record:
+            return np.append(arr.reshape(-1), 1.0) if arr.size == self.m - 1 else u
+        if arr.ndim == 2 and arr.shape[1] == self.m - 1:
+            return np.hstack([arr, np.ones((arr.shape[0], 1))])
+        if arr.ndim == 1 and self.m == 2:
+            return np.column_stack([arr, np.ones(arr.size)])
+        return u
 
     @property
     def inputs(self) -> int:

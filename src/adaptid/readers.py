@@ -265,11 +265,8 @@ def read_parquet(path: str | Path, spec: DataSpec) -> Recording:
         numeric = pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_decimal(col.type)
         if not (numeric or pa.types.is_timestamp(col.type)):
             raise DataError(f"{name}: column {_label(w)} holds {col.type}, not numbers")
-        if col.null_count and spec.missing == "drop":
-            col = col.cast(pa.float64()).fill_null(float("nan")) if numeric else col
-        elif col.null_count:
-            k = int(np.argmax(np.asarray(col.is_null().to_numpy(zero_copy_only=False))))
-            raise DataError(f"{name}: column {_label(w)}, data row {k + 1}: missing value (null)")
+        if col.null_count and numeric:  # only with data.missing = "drop": nulls were refused above
+            col = col.cast(pa.float64()).fill_null(float("nan"))
         typ = col.type
         if pa.types.is_timestamp(typ):
             # seconds since 1970-01-01 UTC; int64 nanoseconds do not fit a double exactly, so

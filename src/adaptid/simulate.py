@@ -79,12 +79,10 @@ def simulate(
         raise ConfigError("simulation times must be at least 2 increasing values")
     sw = _noise_std("simulation.process_noise", process_noise, n)
     sv = _noise_std("simulation.measurement_noise", measurement_noise, p)
-    rng = np.random.default_rng(seed)
     N = len(t)
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(x0))):
         raise ConfigError("truth.A, truth.B and simulation.x0 must be finite")
-    W = rng.standard_normal((N, n)) * sw  # w on [t_k, t_k+1)
-    V = rng.standard_normal((N, p)) * sv
+    W, V = _noise(seed, N, sw, sv)  # w on [t_k, t_k+1); v at t_k
 
     components = [_snap(c, t) if isinstance(c, PiecewiseConstant) else c for c in components]
     sines = [c for c in components if isinstance(c, Sinusoid)]
@@ -203,10 +201,16 @@ def measurement_noise_only(clean: SimulationResult, sv, seed: int) -> Simulation
     random numbers, so the result equals simulate(..., seed=seed)."""
     N, n = clean.x.shape
     p = clean.y.shape[1]
-    rng = np.random.default_rng(seed)
-    rng.standard_normal((N, n))  # the draw of w, zero here
-    V = rng.standard_normal((N, p)) * _noise_std("simulation.measurement_noise", sv, p)
+    _, V = _noise(seed, N, np.zeros(n), _noise_std("simulation.measurement_noise", sv, p))
     return replace(clean, y=clean.x[:, :p] + V)
+
+
+def _noise(seed: int, N: int, sw: np.ndarray, sv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The process noise W (N, n) and measurement noise V (N, p) of a seed, in this one order."""
+    rng = np.random.default_rng(seed)
+    W = rng.standard_normal((N, len(sw))) * sw
+    V = rng.standard_normal((N, len(sv))) * sv
+    return W, V
 
 
 def _snap(c: PiecewiseConstant, t: np.ndarray) -> PiecewiseConstant:

@@ -197,10 +197,8 @@ class Stream:
     def _run(self, sel: np.ndarray, lineno: np.ndarray) -> None:
         mdl = self.config.model
         t = sel[:, 0]
-        mi = mdl.inputs  # measured inputs; a bias column gets the constant 1
+        mi = mdl.inputs  # measured inputs; the observer appends the 1 of a bias column
         u = sel[:, 1 : 1 + mi]
-        if mdl.bias:
-            u = np.hstack([u, np.ones((len(t), 1))])
         y = sel[:, 1 + mi : 1 + mi + self._p]
         h = np.diff(np.concatenate([[self.last_t], t]))
         gaps = list(np.nonzero(h > self.h_max)[0]) if np.isfinite(self.last_t) else list(np.nonzero(h[1:] > self.h_max)[0] + 1)
