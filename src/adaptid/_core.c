@@ -250,8 +250,55 @@ static PyTypeObject CoreType = {
     .tp_new = Core_new,
 };
 
+/* lti(n, N, F, w, x0, x_out): x[0] = x0, x[k+1] = F x[k] + w[k] for k < N - 1 (row-major
+ * float64; F n x n, w (N-1) x n, x_out N x n); the GIL is released. The discrete-time
+ * recursion behind validate.simulate_model, not part of the C core. */
+static PyObject *lti(PyObject *module, PyObject *args) {
+    PyObject *o[4];
+    Py_buffer v[4];
+    Py_ssize_t n, N, i, j, k;
+    (void)module;
+    memset(v, 0, sizeof v);
+    if (!PyArg_ParseTuple(args, "nnOOOO", &n, &N, &o[0], &o[1], &o[2], &o[3])) return NULL;
+    if (n < 1 || N < 1) {
+        PyErr_SetString(PyExc_ValueError, "lti: n and N must be positive");
+        return NULL;
+    }
+    {
+        Py_ssize_t counts[4] = {n * n, (N - 1) * n, n, N * n};
+        const char *names[4] = {"F", "w", "x0", "x_out"};
+        for (i = 0; i < 4; ++i)
+            if (get_buffer(o[i], &v[i], "d", counts[i], i == 3, names[i]) != 0) {
+                release_all(v, 4);
+                return NULL;
+            }
+    }
+    Py_BEGIN_ALLOW_THREADS {
+        const double *F = (const double *)v[0].buf, *w = (const double *)v[1].buf, *x0 = (const double *)v[2].buf;
+        double *x = (double *)v[3].buf;
+        for (i = 0; i < n; ++i) x[i] = x0[i];
+        for (k = 0; k + 1 < N; ++k) {
+            const double *xk = x + k * n, *wk = w + k * n;
+            double *xn = x + (k + 1) * n;
+            for (i = 0; i < n; ++i) {
+                const double *Fi = F + i * n;
+                double s = wk[i];
+                for (j = 0; j < n; ++j) s += Fi[j] * xk[j];
+                xn[i] = s;
+            }
+        }
+    }
+    Py_END_ALLOW_THREADS release_all(v, 4);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef module_methods[] = {
+    {"lti", lti, METH_VARARGS, "lti(n, N, F, w, x0, x_out): x[k+1] = F x[k] + w[k]"},
+    {NULL, NULL, 0, NULL},
+};
+
 static struct PyModuleDef core_module = {PyModuleDef_HEAD_INIT, "_core", "Private binding of the adaptid C core.", -1,
-                                         NULL, NULL, NULL, NULL, NULL};
+                                         module_methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__core(void) {
     PyObject *mod;

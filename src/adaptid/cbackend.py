@@ -34,6 +34,23 @@ def available() -> bool:
     return _core is not None
 
 
+def lti(F: np.ndarray, w: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """x (N, n) with x[0] = x0, x[k+1] = F x[k] + w[k] for w (N-1, n): in C (the binding's
+    ``lti``) when the core is built, else a NumPy loop."""
+    F = np.ascontiguousarray(F, dtype=np.float64)
+    w = np.ascontiguousarray(w, dtype=np.float64).reshape(-1, F.shape[0])
+    x0 = np.ascontiguousarray(x0, dtype=np.float64)
+    n, N = F.shape[0], len(w) + 1
+    x = np.empty((N, n))
+    if _core is not None:
+        _core.lti(n, N, F, w, x0, x)
+        return x
+    x[0] = x0  # pragma: no cover - only when the extension was not built
+    for k in range(N - 1):  # pragma: no cover
+        x[k + 1] = F @ x[k] + w[k]
+    return x  # pragma: no cover
+
+
 def gain_storage(K) -> tuple[int, np.ndarray]:
     """The core's storage code and values of a GainMatrix."""
     if K.kind == "diagonal":

@@ -2,8 +2,11 @@
 
 The model x' = A x + B u, y = C x (C = [I_p 0]) is simulated over a record
 with u linear between samples (exact discretization of the first-order hold,
-through the matrix exponential of an augmented system), from the initial
-state that fits the record best in least squares. This is what MATLAB's
+through the matrix exponential of an augmented system), or, for a smooth
+input on a uniform grid, cubic between samples (``hold = "cubic"``: the cubic
+through the four nearest samples, discretized exactly in the same way; see
+``choose_hold``), from the initial state that fits the record best in least
+squares. This is what MATLAB's
 ``compare`` does; the fit % of each output is
 
     fit = 100 (1 - ||y - y_sim|| / ||y - mean(y)||).
@@ -51,56 +54,121 @@ def fit_percent(y: np.ndarray, y_sim: np.ndarray) -> np.ndarray:
     return 100.0 * (1.0 - num / den)
 
 
-def _discretize(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """x[k+1] = F x[k] + G0 u[k] + G1 (u[k+1] - u[k]) for u linear over the interval h."""
+def _discretize(A: np.ndarray, B: np.ndarray, h: float, order: int = 1) -> tuple[np.ndarray, ...]:
+    """(F, G_0, ..., G_order) of x[k+1] = F x[k] + sum_j G_j w_j[k] for u polynomial over the interval h,
+    u(t_k + s h) = sum_j w_j[k] s^j / j! (s in [0, 1]): the matrix exponential of x' = A x + B w_0,
+    w_j' = w_(j+1) / h. Order 1 is the first-order hold, w_0 = u[k], w_1 = u[k+1] - u[k]."""
     from scipy.linalg import expm
 
     n, m = B.shape
-    Z = np.zeros((n + 2 * m, n + 2 * m))
+    K = order + 1
+    Z = np.zeros((n + K * m, n + K * m))
     Z[:n, :n] = A * h
     Z[:n, n : n + m] = B * h
-    Z[n : n + m, n + m :] = np.eye(m)
+    for j in range(order):
+        Z[n + j * m : n + (j + 1) * m, n + (j + 1) * m : n + (j + 2) * m] = np.eye(m)
     E = expm(Z)
-    return E[:n, :n], E[:n, n : n + m], E[:n, n + m :]
+    return (E[:n, :n],) + tuple(E[:n, n + j * m : n + (j + 1) * m] for j in range(K))
 
 
-CHUNK = 65536  # samples per block of the free-response sums (bounded memory on long records)
+HOLDS = ("linear", "cubic")
+SMOOTH_RATIO = 0.1  # an input whose third differences stay below this share of its first differences is smooth
 
 
-def _steps(A, B, t):
-    """The discretization of every interval: (F, G0, G1) per interval, or one for a uniform grid."""
-    dt = np.diff(t)
+def _cubic_terms(u: np.ndarray) -> list[np.ndarray]:
+    """w_0..w_3 (each (N-1, m)) of the cubic through samples k-1, k, k+1, k+2 on interval k
+    (_discretize), the record extended at each end by cubic extrapolation."""
+    lo = 4 * u[0] - 6 * u[1] + 4 * u[2] - u[3]
+    hi = 4 * u[-1] - 6 * u[-2] + 4 * u[-3] - u[-4]
+    v = np.vstack([lo, u, hi])
+    um, u0, u1, u2 = v[:-3], v[1:-2], v[2:-1], v[3:]
+    return [u0, (-2 * um - 3 * u0 + 6 * u1 - u2) / 6.0, um - 2 * u0 + u1, -um + 3 * u0 - 3 * u1 + u2]
+
+
+def uniform_grid(t: np.ndarray) -> bool:
+    dt = np.diff(np.asarray(t, dtype=float))
     h = float(np.median(dt))
-    if np.all(np.abs(dt - h) <= 1e-9 * max(h, 1e-300)):
-        return _discretize(A, B, h), None
+    return bool(np.all(np.abs(dt - h) <= 1e-9 * max(h, 1e-300)))
+
+
+def choose_hold(t: np.ndarray, u: np.ndarray) -> str:
+    """"cubic" when the grid is uniform and every input is smooth at the sample rate (its largest third
+    difference under SMOOTH_RATIO of its largest first difference: sines, multisines, chirps well
+    below the Nyquist frequency), else "linear" (steps, PRBS, noisy inputs, non-uniform samples).
+    Cubic interpolation is O(h^4) accurate on a smooth input, linear O(h^2); on a jump it rings."""
+    u = np.asarray(u, dtype=float).reshape(len(t), -1)
+    if len(t) < 8 or not uniform_grid(t):
+        return "linear"
+    d1 = np.abs(np.diff(u, axis=0)).max(axis=0)
+    d3 = np.abs(np.diff(u, 3, axis=0)).max(axis=0)
+    return "cubic" if bool(np.all(d3 <= SMOOTH_RATIO * d1)) else "linear"
+
+
+def _steps(t, A, B):
+    """The discretization (F, G0, G1) of every interval of a non-uniform grid (one per distinct interval)."""
     cache: dict[float, tuple] = {}
     steps = []
-    for d in dt:
+    for d in np.diff(t):
         key = float(d)
         if key not in cache:
             cache[key] = _discretize(A, B, key)
         steps.append(cache[key])
-    return None, steps
+    return steps
 
 
-def _simulate(A, B, t, u, y, x0):
+def _gram_sum(F: np.ndarray, Q: np.ndarray, N: int) -> np.ndarray:
+    """sum_{k<N} (F^T)^k Q F^k by doubling: O(log N) products of n x n matrices."""
+    S, P = np.zeros_like(Q), np.eye(len(F))  # the sum over the first L terms, F^L
+    Sb, Pb = Q.copy(), F.copy()  # a block of 2^j terms, F^(2^j)
+    while N:
+        if N & 1:
+            S = S + P.T @ Sb @ P
+            P = Pb @ P
+        N >>= 1
+        if N:
+            Sb = Sb + Pb.T @ Sb @ Pb
+            Pb = Pb @ Pb
+    return S
+
+
+def _simulate(A, B, t, u, y, x0, hold="linear"):
     """States (N, n) and x0; x0 fitted to y (N, p) in least squares when None. None when a mode grows
-    beyond GROWTH_LIMIT over the record."""
+    beyond GROWTH_LIMIT over the record. ``hold``: u between samples, "linear" or "cubic" (a uniform
+    grid only; choose_hold)."""
+    from .cbackend import lti
+
     n = A.shape[0]
     N = len(t)
-    uniform, steps = _steps(A, B, t)
-    if uniform is not None:
-        F, G0, G1 = uniform
-        lam, V = np.linalg.eig(F)
-        if np.any(np.abs(lam) ** (N - 1) > GROWTH_LIMIT):
+    if uniform_grid(t):
+        h = float(np.median(np.diff(t)))
+        if hold == "cubic" and N >= 4:
+            F, *G = _discretize(A, B, h, order=3)
+            # the forcing of each interval (N-1, n); einsum, not BLAS: these tall products woke BLAS threads
+            # that then competed with the rest of the simulation (2.5 times slower on 2 cores)
+            w = sum(np.einsum("kj,ij->ki", c, Gj) for c, Gj in zip(_cubic_terms(u), G))
+        else:
+            F, G0, G1 = _discretize(A, B, h)
+            w = np.einsum("kj,ij->ki", u[:-1], G0) + np.einsum("kj,ij->ki", np.diff(u, axis=0), G1)
+        if np.any(np.abs(np.linalg.eigvals(F)) ** (N - 1) > GROWTH_LIMIT):
             return None
-        if np.linalg.cond(V) < 1e8:  # modal form: one first-order recursion per mode (scipy's lfilter)
-            return _simulate_modal(lam, V, G0, G1, u, y, x0)
-        steps = [uniform] * (N - 1)
-    # general path: a loop over the intervals (non-uniform samples, or a defective F)
+        if x0 is None:
+            # min sum_k |y_k - forced_k - C_p F^k x0|^2: M x0 = b with M = sum_k (F^T)^k C_p^T C_p F^k
+            # (_gram_sum) and b = sum_k (F^T)^k C_p^T r_k, the adjoint recursion run backwards
+            p = y.shape[1]
+            r = y - lti(F, w, np.zeros(n))[:, :p]
+            v = np.zeros((N, n))
+            v[:, :p] = r[::-1]
+            b = lti(F.T, v, np.zeros(n))[-1]
+            x0 = np.linalg.lstsq(_gram_sum(F, np.eye(n)[:p].T @ np.eye(n)[:p], N), b, rcond=None)[0]
+        x0 = np.asarray(x0, dtype=float)
+        return lti(F, w, x0), x0
+    # a non-uniform grid: one discretization per distinct interval, a loop over the intervals
+    steps = _steps(t, A, B)
+    Fs = [F for F, _, _ in steps]
+    w = np.array([G0 @ u[k] + G1 @ (u[k + 1] - u[k]) for k, (_, G0, G1) in enumerate(steps)])
     forced = np.zeros((N, n))
-    for k, (F, G0, G1) in enumerate(steps):
-        forced[k + 1] = F @ forced[k] + G0 @ u[k] + G1 @ (u[k + 1] - u[k])
+    for k, F in enumerate(Fs):
+        forced[k + 1] = F @ forced[k] + w[k]
     if x0 is None:
         p = y.shape[1]
         M = np.zeros((n, n))
@@ -108,7 +176,7 @@ def _simulate(A, B, t, u, y, x0):
         Phi = np.eye(n)
         for k in range(N):
             if k:
-                Phi = steps[k - 1][0] @ Phi
+                Phi = Fs[k - 1] @ Phi
                 if np.abs(Phi).max() > GROWTH_LIMIT or not np.isfinite(Phi).all():
                     return None
             Pp = Phi[:p]
@@ -117,46 +185,22 @@ def _simulate(A, B, t, u, y, x0):
         x0 = np.linalg.lstsq(M, b, rcond=None)[0]
     x = np.empty((N, n))
     x[0] = x0
-    for k, (F, G0, G1) in enumerate(steps):
-        x[k + 1] = F @ x[k] + G0 @ u[k] + G1 @ (u[k + 1] - u[k])
+    for k, F in enumerate(Fs):
+        x[k + 1] = F @ x[k] + w[k]
     return x, x0
 
 
-def _simulate_modal(lam, V, G0, G1, u, y, x0):
-    from scipy.signal import lfilter
-
-    N, n = len(u), len(lam)
-    Vi = np.linalg.inv(V)
-    w = (u[:-1] @ G0.T + np.diff(u, axis=0) @ G1.T) @ Vi.T  # modal forcing (N-1, n)
-    z = np.zeros((N, n), dtype=complex)
-    for i in range(n):  # z[k+1] = lam_i z[k] + w[k], z[0] = 0
-        z[1:, i] = lfilter([1.0], [1.0, -lam[i]], w[:, i])
-    forced = (z @ V.T).real
-    loglam = np.log(lam.astype(complex))
-    pw = [np.exp(np.arange(a, min(a + CHUNK, N))[:, None] * loglam[None, :]) for a in range(0, N, CHUNK)]  # lam^k
-    if x0 is None:
-        # min sum_k |y_k - forced_k - Phi_k x0|^2 with Phi_k = C e^(A t_k) = V_p D^k V^-1 (real):
-        # sum_k Phi_k^T Phi_k = V^-H [(V_p^H V_p) o S] V^-1, S_ij = sum_k (conj(lam_i) lam_j)^k (geometric),
-        # sum_k Phi_k^T r_k = V^-H sum_k conj(D)^k V_p^H r_k
-        p = y.shape[1]
-        Vp = V[:p]
-        r = np.conj(lam)[:, None] * lam[None, :]
-        with np.errstate(all="ignore"):
-            S = np.where(np.abs(1.0 - r) > 1e-12, (1.0 - np.exp(N * np.log(r))) / (1.0 - r), N)
-        M = (Vi.conj().T @ ((Vp.conj().T @ Vp) * S) @ Vi).real
-        c = (y - forced[:, :p]) @ Vp.conj()  # rows: V_p^H r_k
-        g = sum((np.conj(w) * c[a : a + len(w)]).sum(axis=0) for a, w in zip(range(0, N, CHUNK), pw))
-        b = (Vi.conj().T @ g).real
-        x0 = np.linalg.lstsq(M, b, rcond=None)[0]
-    c0 = Vi @ x0
-    free = np.concatenate([((w * c0[None, :]) @ V.T).real for w in pw])
-    return forced + free, np.asarray(x0, dtype=float)
-
-
 def simulate_model(
-    A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, y: np.ndarray | None = None, x0: np.ndarray | None = None
+    A: np.ndarray,
+    B: np.ndarray,
+    t: np.ndarray,
+    u: np.ndarray,
+    y: np.ndarray | None = None,
+    x0: np.ndarray | None = None,
+    hold: str = "linear",
 ) -> ModelSimulation:
-    """Simulate x' = A x + B u over the samples t (u (N, m) linear between them).
+    """Simulate x' = A x + B u over the samples t (u (N, m) between them as ``hold`` says:
+    "linear", "cubic" (uniform grids; else linear) or "auto" (choose_hold)).
 
     The initial state is ``x0`` when given, else the least-squares fit to the
     measured outputs ``y`` (N, p), the first p states.
@@ -174,7 +218,9 @@ def simulate_model(
     r = None
     if np.isfinite(A).all() and np.isfinite(B).all() and len(t) >= 2:
         with np.errstate(all="ignore"):
-            r = _simulate(A, B, t, u, y, None if x0 is None else np.asarray(x0, dtype=float))
+            if hold == "auto":
+                hold = choose_hold(t, u)
+            r = _simulate(A, B, t, u, y, None if x0 is None else np.asarray(x0, dtype=float), hold)
     if r is None or not np.isfinite(r[0]).all():
         nan = np.full((len(t), n), np.nan)
         return ModelSimulation(t, nan[:, :p], nan, np.full(n, np.nan), False)
@@ -245,8 +291,11 @@ class Validation:
         }
 
 
-def validate(A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, y: np.ndarray, source: str = "<data>") -> Validation:
-    """Simulate x' = A x + B u from the least-squares initial state over (t, u) and compare with y.
+def validate(
+    A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, y: np.ndarray, source: str = "<data>", hold: str = "auto"
+) -> Validation:
+    """Simulate x' = A x + B u from the least-squares initial state over (t, u) and compare with y
+    (u between samples as ``hold`` says, simulate_model).
 
     A B with one column more than u is a model with a bias column (ModelStructure.with_bias):
     the constant input 1 is appended to u."""
@@ -254,7 +303,7 @@ def validate(A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, y: np.n
     u = np.asarray(u, dtype=float).reshape(len(t), -1)
     if B.ndim == 2 and B.shape[1] == u.shape[1] + 1:
         u = np.hstack([u, np.ones((len(t), 1))])
-    sim = simulate_model(A, B, t, u, y)
+    sim = simulate_model(A, B, t, u, y, hold=hold)
     y = np.asarray(y, dtype=float)
     if not sim.stable:
         p = y.shape[1]
@@ -263,4 +312,4 @@ def validate(A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, y: np.n
     return Validation(source, sim, y, sim.fit_percent(y), res)
 
 
-__all__ = ["ModelSimulation", "Residuals", "Validation", "fit_percent", "residual_statistics", "simulate_model", "validate"]
+__all__ = ["HOLDS", "ModelSimulation", "Residuals", "Validation", "choose_hold", "fit_percent", "residual_statistics", "simulate_model", "validate"]
