@@ -84,16 +84,22 @@ def test_no_gains_in_the_config_identify_the_published_systems_without_noise(nam
 
 def test_default_pipeline_on_the_noisy_paper_example():
     """sigma = 0.1, 200 s, a configuration with only [model]: the median over 10
-    seeds of the max abs error is <= 0.10 (the issue's target; the paper: 0.56),
-    and within 1.5 x least squares and RLS (on these seeds least squares is a
-    little better, on others a little worse: docs/benchmarks.md)."""
+    seeds of the max abs error of the returned (refined) estimates is <= 0.10 (the
+    issue's target; the paper: 0.56), below the observer's averaged estimates, and
+    the mean over the seeds is below least squares' and RLS's (paired; the UKF and
+    the Cramér-Rao bound: benchmarks/paper_noise.py)."""
     cfg = parse_config(PAPER)
-    errs = {"adaptive": [], "ls": [], "rls": []}
+    errs = {"adaptive": [], "average": [], "ls": [], "rls": []}
     for seed in range(10):
         sim = paper_simulation(noise=0.1, seed=seed)
         rec = Recording(sim.t, sim.u, sim.y)
-        for method in errs:
-            errs[method].append(fit(cfg, rec, method=method).errors()["average"])
+        for method in ("adaptive", "ls", "rls"):
+            e = fit(cfg, rec, method=method).errors()
+            errs[method].append(e["estimate"])
+            if method == "adaptive":
+                errs["average"].append(e["average"])
     med = {k: float(np.median(v)) for k, v in errs.items()}
+    mean = {k: float(np.mean(v)) for k, v in errs.items()}
     assert med["adaptive"] <= 0.10
-    assert med["adaptive"] <= 1.5 * min(med["ls"], med["rls"])
+    assert med["adaptive"] < med["average"] and mean["adaptive"] < mean["average"]
+    assert mean["adaptive"] < min(mean["ls"], mean["rls"])

@@ -46,6 +46,9 @@ def test_fit_many_equals_fit():
         ref = fit(cfg, rec)
         np.testing.assert_array_equal(got.A_hat_avg, ref.A_hat_avg)
         np.testing.assert_array_equal(got.result.V, ref.result.V)
+        assert got.refinement.accepted
+        np.testing.assert_array_equal(got.A_est, ref.A_est)
+    assert all(f.refinement is None for f in fit_many(cfg, recs[:2], refine_output_error=False))
 
 
 def test_montecarlo_command(tmp_path, capsys):

@@ -78,7 +78,7 @@ def test_random_valid_configs_run_with_finite_outputs(case):
 @given(systems())
 def test_backends_agree_on_random_systems(case):
     cfg_dict, rec, _, _ = case
-    cfg = parse_config(cfg_dict)
+    cfg = parse_config({**cfg_dict, "refine": {"output_error": False}})  # the observers compared, not the refinement
     try:
         a = fit(cfg, rec, backend="c").result
     except DivergenceError:

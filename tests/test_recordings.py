@@ -135,7 +135,7 @@ def test_validate_command(tmp_path, capsys):
     code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "r", "--data", data, "--out", tmp_path / "v"], capsys)
     assert code == 0, err
     doc = json.loads((tmp_path / "v" / "validation.json").read_text())
-    assert doc["which"] == "average" and min(doc["fit_percent"]) > 80.0 and len(doc["residuals"]) == 2
+    assert doc["which"] == "estimate" and min(doc["fit_percent"]) > 80.0 and len(doc["residuals"]) == 2
     code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "nowhere", "--data", data], capsys)
     assert code == 2 and "no such file" in err and len(err.strip().splitlines()) == 1
     for text, message in (
@@ -178,7 +178,12 @@ def test_python_control_conversion():
     fr = fit(cfg, Recording(sim.t, sim.u, sim.y))
     ss = fr.to_statespace()
     assert isinstance(ss, control.StateSpace)
-    np.testing.assert_allclose(ss.A, fr.A_hat_avg)
+    np.testing.assert_allclose(ss.A, fr.A_est)
+    assert fr.estimate_kind == "refined" and not np.allclose(fr.A_est, fr.A_hat_avg)
+    np.testing.assert_allclose(fr.to_statespace("average").B, fr.B_hat_avg)
+    np.testing.assert_allclose(fr.to_statespace("final").A, fr.A_hat)
+    with pytest.raises(ValueError, match="which must be one of"):
+        fr.to_statespace("best")
     np.testing.assert_allclose(ss.C, np.eye(2))
     truth = control.ss(A_PAPER, B_PAPER, np.eye(2), np.zeros((2, 1)))
     cfg2 = parse_config({k: v for k, v in full_state_config().items() if k != "truth"}).with_truth(truth)
@@ -194,7 +199,7 @@ def test_progress_stages_and_quiet_off_a_terminal(tmp_path, capsys):
     seen: list[tuple[str, float]] = []
     fit_segments(cfg, segs, progress=lambda what, done: seen.append((what, done)))
     assert seen == [("segment 1 of 2, pass 1 of 2", 0.0), ("segment 1 of 2, pass 2 of 2", 0.25),
-                    ("segment 2 of 2, pass 1 of 2", 0.5), ("segment 2 of 2, pass 2 of 2", 0.75)]
+                    ("segment 2 of 2, pass 1 of 2", 0.5), ("segment 2 of 2, pass 2 of 2", 0.75), ("output-error refinement", 1.0)]
     _, _, code, out, err = _fit_files(tmp_path, capsys)
     assert code == 0 and "\r" not in err  # standard error is not a terminal here: no progress line
 
@@ -213,10 +218,16 @@ def test_flight_test_example_from_parquet_and_mat(tmp_path, capsys):
     truth_B = np.array([[0.232], [0.0203]])
     rel = lambda a, b: np.abs(np.asarray(a) - b).max() / np.abs(b).max()  # noqa: E731
     A_true = np.array([[-0.313, 56.7], [-0.0139, -0.426]])
-    assert np.all(np.abs(np.array(est["A_hat_avg"]) - A_true) <= 0.1 * np.abs(A_true))  # each entry within 10 %
+    # the observer's averaged estimates: each entry of A within 10 %
+    assert np.all(np.abs(np.array(est["A_hat_avg"]) - A_true) <= 0.1 * np.abs(A_true))
     assert rel(np.array(est["B_hat_avg"])[:, :1], truth_B) < 0.05
     np.testing.assert_allclose(est["bias_hat_avg"], [0.004, -0.0005], rtol=0.1)
-    assert len(est["segments"]) == 2 and min(est["validation"]["fit_percent"]) > 90.0
+    # refined by output error over both doublets: each entry of A within 2 %, of B within 3 %
+    assert est["estimate"] == "refined"
+    assert np.all(np.abs(np.array(est["A_hat_est"]) - A_true) <= 0.02 * np.abs(A_true))
+    assert np.all(np.abs(np.array(est["B_hat_est"])[:, :1] - truth_B) <= 0.03 * np.abs(truth_B))
+    np.testing.assert_allclose(est["bias_hat_est"], [0.004, -0.0005], rtol=0.03)
+    assert len(est["segments"]) == 2 and min(est["validation"]["fit_percent"]) > 95.0
     # the same log from the MATLAB file: one matrix, columns by 0-based index, degrees scaled
     d = tomllib.loads(cfg.read_text())
     deg = float(np.pi / 180)
@@ -227,6 +238,7 @@ def test_flight_test_example_from_parquet_and_mat(tmp_path, capsys):
     assert code == 0, err
     est_mat = json.loads((tmp_path / "fit_mat" / "estimates.json").read_text())
     np.testing.assert_allclose(est_mat["A_hat_avg"], est["A_hat_avg"], rtol=1e-9)
+    np.testing.assert_allclose(est_mat["A_hat_est"], est["A_hat_est"], rtol=1e-6)
 
 
 def test_several_files_are_segments(tmp_path, capsys):

@@ -250,7 +250,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         from dataclasses import replace
 
         vr = with_bias_input(cfg, val)
-        fr = replace(fr, validation=validate(fr.A_hat_avg, fr.B_hat_avg, vr.t, vr.u, vr.y, source=val.source))
+        fr = replace(fr, validation=validate(fr.A_est, fr.B_est, vr.t, vr.u, vr.y, source=val.source))
     warnings = []
     for c in fr.design.conditions if fr.design is not None else ():
         if not c.holds and not c.required:  # advisory conditions that fail: say so, the fit still ran
@@ -279,16 +279,22 @@ def cmd_fit(args: argparse.Namespace) -> int:
             return f"{p['pass']}" + (f" ({', '.join(parts)})" if parts else "") + (" <- returned" if p.get("selected") else "")
 
         print("  passes: " + "; ".join(one(p) for p in fr.passes))
+    ref = fr.refinement
+    if ref is not None:
+        print(f"  output-error refinement (u {ref.hold} between samples, {ref.evaluations} simulations): {ref.message}; "
+              f"the estimate is the {'refined' if ref.accepted else 'averaged'} one")
     names = mdl.parameter_names()
-    fin = mdl.theta_of(fr.A_hat, fr.B_hat)
-    avg = mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg)
+    cols = [("final", mdl.theta_of(fr.A_hat, fr.B_hat)), ("average", mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg))]
+    if fr.estimate_kind == "refined":
+        cols.append(("refined", mdl.theta_of(fr.A_est, fr.B_est)))
     w = max(len(n) for n in names)
-    print(f"  {'':{w}}  {'final':>11} {'average':>11}")
-    for n, a, b in zip(names, fin, avg):
-        print(f"  {n:{w}}  {a:11.5g} {b:11.5g}")
+    print(f"  {'':{w}}  " + " ".join(f"{c:>11}" for c, _ in cols))
+    for i, n in enumerate(names):
+        print(f"  {n:{w}}  " + " ".join(f"{v[i]:11.5g}" for _, v in cols))
     err = fr.errors()
     if err is not None:
-        print(f"  max abs error vs [truth]: final {err['final']:.3g}, average {err['average']:.3g}")
+        print(f"  max abs error vs [truth]: final {err['final']:.3g}, average {err['average']:.3g}"
+              + (f", refined {err['estimate']:.3g}" if fr.estimate_kind == "refined" else ""))
     if fr.validation is not None:
         _print_validation(fr.validation, cfg.output_labels(fr.recording.names))
     return 0
@@ -327,7 +333,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
         raise DataError(f"{est}: no such file (give the estimates.json of a fit, or its folder)") from None
     except (OSError, UnicodeDecodeError, ValueError) as e:
         raise DataError(f"{est}: not a readable estimates.json ({e})") from None
-    key = "" if args.final else "_avg"
+    which = "final" if args.final else "average" if args.average else "estimate"
+    key = {"final": "", "average": "_avg", "estimate": "_est"}[which]
+    if which == "estimate" and isinstance(doc, dict) and "A_hat_est" not in doc:
+        which, key = "average", "_avg"  # an estimates.json written before the refinement existed
     mdl = cfg.model
     mats = {}
     for name, shape in ((f"A_hat{key}", (mdl.n, mdl.n)), (f"B_hat{key}", (mdl.n, mdl.m))):
@@ -354,7 +363,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
     part = val if val is not None else (segments[0] if len(segments) == 1 else detrend(rec, cfg.data.detrend))
     part = with_bias_input(cfg, part)
     v = validate(A, B, part.t, part.u, part.y, source=part.source)
-    print(f"validate {est} ({'final' if args.final else 'averaged'} estimates) on {args.data}")
+    label = {"final": "final", "average": "averaged", "estimate": f"returned ({doc.get('estimate', 'average')})"}[which]
+    print(f"validate {est} ({label} estimates) on {args.data}")
     _print_validation(v, cfg.output_labels(rec.names))
     if rec.dropped:
         print(f"adaptid: note: {args.data}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")", file=sys.stderr)
@@ -365,7 +375,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
                 from .plots import plot_validation
 
                 plot_validation(tmp / "validation.png", part.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {part.source}", names=cfg.output_labels(rec.names))
-            write_json(tmp / "validation.json", to_jsonable({"adaptid_version": __version__, "estimates": str(est), "which": "final" if args.final else "average", **v.as_dict()}))
+            write_json(tmp / "validation.json", to_jsonable({"adaptid_version": __version__, "estimates": str(est), "which": which, **v.as_dict()}))
         print(f"  written to {args.out}/ (validation.json{', validation.png' if figure else ''})")
     return 0
 
@@ -506,7 +516,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", help="configuration file (TOML) with [data] columns (data.validation selects the range)")
     p.add_argument("--estimates", required=True, help="estimates.json of a fit, or its folder")
     p.add_argument("--data", required=True, help="the recording to validate on (CSV, Parquet or .mat)")
-    p.add_argument("--final", action="store_true", help="use the final estimates (default: the time-averaged ones)")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--final", action="store_true", help="use the observer's final estimates (default: the estimates the fit returned)")
+    which.add_argument("--average", action="store_true", help="use the observer's time-averaged estimates")
     p.add_argument("--out", default=None, help="output folder (validation.json, validation.png)")
     p.add_argument("--no-plots", action="store_true", help="do not write the figure")
     p.set_defaults(func=cmd_validate)

@@ -22,7 +22,7 @@ from .signals import make_components
 MAX_VALUE = 1e150  # configuration numbers beyond this overflow in the observer's products
 
 _SCHEMA: dict[str, set[str]] = {
-    "": {"model", "observer", "prefilter", "averaging", "passes", "data", "truth", "simulation", "ls", "rls", "ukf"},
+    "": {"model", "observer", "prefilter", "averaging", "passes", "refine", "data", "truth", "simulation", "ls", "rls", "ukf"},
     "model": {"n", "m", "p", "A", "B", "unknown_A", "unknown_B", "sigma_A", "bias"},
     "observer": {
         "A_H", "L1", "Q", "gamma_A", "gamma_B", "robust", "noise_free", "integrator", "input_hold", "coupling",
@@ -32,6 +32,7 @@ _SCHEMA: dict[str, set[str]] = {
     "prefilter": {"method", "cutoff_hz", "order", "window", "inputs", "trim"},
     "averaging": {"fraction", "seconds"},
     "passes": {"count", "tolerance", "gain_factor", "select"},
+    "refine": {"output_error", "hold", "iterations"},
     "ls": {"window", "order"},
     "rls": {"forgetting", "filter_hz", "damping"},
     "ukf": {"measurement_noise", "parameter_noise", "state_noise", "alpha", "beta", "kappa"},
@@ -93,6 +94,19 @@ class PassesSpec:
     select: str = "output-error"
 
 
+@dataclass(frozen=True)
+class RefineSpec:
+    """The output-error refinement after the passes (refine.py). ``output_error``:
+    run it; ``hold``: u between samples in its simulations, "auto" (cubic for a
+    smooth input on a uniform grid, else linear; validate.choose_hold), "linear"
+    or "cubic"; ``iterations``: the search stops after iterations x (q + 1)
+    simulations of the record (about as many Jacobians, q unknowns)."""
+
+    output_error: bool = True
+    hold: str = "auto"
+    iterations: int = 20
+
+
 Column = str | int  # a column name, or its 0-based index
 
 
@@ -150,6 +164,7 @@ class Config:
     truth_B: np.ndarray | None = None
     simulation: SimulationSpec | None = None
     passes: "PassesSpec" = field(default_factory=lambda: PassesSpec())
+    refine: RefineSpec = field(default_factory=RefineSpec)
     method_options: dict = field(default_factory=dict)  # [ls], [rls], [ukf] tables as given
     source: str = "<config>"
 
@@ -496,6 +511,14 @@ def parse(data: dict, source: str = "<config>") -> Config:
             gain_factor=gf,
             select=pst.string("select", "output-error", ("output-error", "last")),
         )
+    refine = RefineSpec()
+    rt = top.table("refine")
+    if rt is not None:
+        refine = RefineSpec(
+            output_error=rt.boolean("output_error", True),
+            hold=rt.string("hold", "auto", ("auto", "linear", "cubic")),
+            iterations=rt.integer("iterations", default=20, minimum=1),
+        )
     method_options = {}
     for key in ("ls", "rls", "ukf"):
         tb = top.table(key)
@@ -619,6 +642,7 @@ def parse(data: dict, source: str = "<config>") -> Config:
         truth_B=truth_B,
         simulation=simulation,
         passes=passes,
+        refine=refine,
         method_options=method_options,
         source=source,
     )

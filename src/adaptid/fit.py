@@ -6,7 +6,11 @@
 3. the gain K (gains.py), with the Gram matrix of the regressor when
    regressor_gain = "whiten";
 4. the observer run over the record (engine.py);
-5. the final estimates and their time averages over the trailing window.
+5. the final estimates and their time averages over the trailing window;
+6. up to four passes (PassesSpec), the one whose model fits best returned;
+7. the output-error refinement of that pass's averaged estimate over the
+   raw record (refine.py, [refine]): the estimate the fit returns, when it
+   fits the record better.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from .batch import Run, run_many
 from .engine import EngineSpec, Observer, ObserverResult, Truth, lyapunov
 from .errors import ConfigError, DataError, DesignError, DivergenceError, FitInterrupted, RunStopped
 from .gains import gain_matrix, gram_matrix, whitening_condition
+from .refine import Refinement, refine
 from .validate import ModelSimulation, Validation, simulate_model
 
 
@@ -50,15 +55,35 @@ class FitResult:
     passes: tuple = ()  # per pass: {"pass", "change", and "error" when the truth is known}
     segments: tuple = ()  # the FitResults of the segments before this one (fit_segments)
     validation: Validation | None = None  # the model against held-out data (validate.py)
+    refinement: Refinement | None = None  # the output-error refinement (refine.py), when it ran
 
-    def to_statespace(self, averaged: bool = True):
+    @property
+    def estimate_kind(self) -> str:
+        """Which estimates the fit returns: "refined" (the output-error refinement, when it ran and
+        fitted better) or "average" (the observer's time-averaged estimates)."""
+        return "refined" if self.refinement is not None and self.refinement.accepted else "average"
+
+    @property
+    def A_est(self) -> np.ndarray:
+        """Â the fit returns (estimate_kind)."""
+        return self.refinement.A if self.estimate_kind == "refined" else self.A_hat_avg
+
+    @property
+    def B_est(self) -> np.ndarray:
+        """B̂ the fit returns (estimate_kind)."""
+        return self.refinement.B if self.estimate_kind == "refined" else self.B_hat_avg
+
+    def to_statespace(self, which: str = "estimate"):
         """The identified model as a python-control ``StateSpace``: x' = A x + B u,
-        y = [I_p 0] x (the averaged estimates by default, else the final ones). With a
+        y = [I_p 0] x. ``which``: "estimate" (A_est, B_est), "average" or "final". With a
         bias column (``[model] bias``) the last input is the constant 1."""
         import control
 
         mdl = self.config.model
-        A, B = (self.A_hat_avg, self.B_hat_avg) if averaged else (self.A_hat, self.B_hat)
+        mats = {"estimate": (self.A_est, self.B_est), "average": (self.A_hat_avg, self.B_hat_avg), "final": (self.A_hat, self.B_hat)}
+        if which not in mats:
+            raise ValueError(f"which must be one of {', '.join(mats)}, got {which!r}")
+        A, B = mats[which]
         C = np.eye(mdl.p, mdl.n)
         return control.ss(A, B, C, np.zeros((mdl.p, mdl.m)))
 
@@ -97,15 +122,18 @@ class FitResult:
         return whitening_condition(self.gram)
 
     def errors(self) -> dict[str, float] | None:
-        """Max abs error of the final and averaged estimates of the unknown entries, when the truth is known."""
+        """Max abs error of the unknown entries, when the truth is known: of the final, the averaged
+        and the returned estimates ("final", "average", "estimate")."""
         cfg = self.config
         if not cfg.has_truth:
             return None
         mdl = cfg.model
         th = mdl.theta_of(cfg.truth_A, cfg.truth_B)
-        fin = mdl.theta_of(self.A_hat, self.B_hat)
-        avg = mdl.theta_of(self.A_hat_avg, self.B_hat_avg)
-        return {"final": float(np.abs(fin - th).max()), "average": float(np.abs(avg - th).max())}
+
+        def err(A, B) -> float:
+            return float(np.abs(mdl.theta_of(A, B) - th).max())
+
+        return {"final": err(self.A_hat, self.B_hat), "average": err(self.A_hat_avg, self.B_hat_avg), "estimate": err(self.A_est, self.B_est)}
 
 
 def make_design(config: Config) -> Design:
@@ -461,7 +489,26 @@ def fit(
         if not passes.fits:
             raise
         raise _after_passes(passes, e) from None
-    return passes.result()
+    return refined(plan.config, passes.result(), [rec], tell)
+
+
+def refined(config: Config, fr: FitResult, records: Sequence[Recording], tell=None) -> FitResult:
+    """fr with the output-error refinement of its averaged estimates over ``records``
+    (refine.py; the constant input of a bias model appended), when [refine] output_error
+    is on. A Ctrl-C during it keeps fr, marked incomplete."""
+    if not config.refine.output_error:
+        return fr
+    if tell is not None:
+        tell("output-error refinement", 1.0)
+    mdl = config.model
+    recs = [(r.t, r.u, r.y) for r in (with_bias_input(config, r) for r in records)]
+    try:
+        ref = refine(mdl, recs, mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg), config.refine)
+    except KeyboardInterrupt:
+        message = "interrupted during the output-error refinement; the result is the observer's averaged estimate"
+        partial = replace(fr, stopped={"reason": "interrupted", "t": float(fr.result.t[-1]), "sample": fr.result.samples, "message": message})
+        raise FitInterrupted(message, fr.result.samples - 1, float(fr.result.t[-1]), partial=partial) from None
+    return replace(fr, refinement=ref)
 
 
 def _after_passes(passes: "_Passes", e: BaseException) -> RunStopped:
@@ -491,7 +538,9 @@ def fit_segments(
     values of the unknown entries, [model] A and B) and from its own initial state:
     x^(0) = [first measurement; 0] (observer.x0_hat, when given, is the initial state
     of the first segment only). Each segment runs its passes. The result is the last
-    segment's, with the earlier ones in ``segments``."""
+    segment's, with the earlier ones in ``segments``, and the output-error refinement
+    (refined) of its averaged estimates over all the segments together, each with its
+    own initial state."""
     if len(segments) == 0:
         raise DataError("no segments to fit")
     if method != "adaptive" and len(segments) > 1:
@@ -500,7 +549,8 @@ def fit_segments(
             f"the record); the {method} baseline fits one record: give one, or use the adaptive method"
         )
     done: list[FitResult] = []
-    cfg = config
+    each = replace(config, refine=replace(config.refine, output_error=False))  # refined once, over all segments
+    cfg = each
     for j, rec in enumerate(segments):
         tell = None
         if progress is not None:
@@ -510,7 +560,7 @@ def fit_segments(
             prev = done[-1]
             mdl = replace(config.model, A=prev.A_hat_avg, B=prev.B_hat_avg)
             x0 = np.concatenate([rec.y[0], np.zeros(mdl.n - mdl.p)])
-            cfg = replace(config, model=mdl, observer=replace(config.observer, x0_hat=x0))
+            cfg = replace(each, model=mdl, observer=replace(config.observer, x0_hat=x0))
         try:
             done.append(fit(cfg, rec, backend=backend, method=method, progress=tell))
         except RunStopped as e:
@@ -525,7 +575,11 @@ def fit_segments(
                 last = done[-1]
                 partial = replace(last, segments=tuple(done[:-1]), stopped={"reason": "stopped", "t": e.t, "sample": e.index + 1, "segment": j + 1, "message": where + str(e)})
             raise type(e)(where + str(e), e.index, e.t, partial=partial, what=e.what) from None
-    return replace(done[-1], segments=tuple(done[:-1]))
+    try:
+        last = done[-1] if method != "adaptive" else refined(config, done[-1], segments, progress)
+    except FitInterrupted as e:
+        raise FitInterrupted(str(e), e.index, e.t, partial=replace(e.partial, segments=tuple(done[:-1]))) from None
+    return replace(last, segments=tuple(done[:-1]))
 
 
 def _relative_change(a: FitResult, b: FitResult) -> float:
@@ -587,9 +641,12 @@ def fit_many(
     *,
     workers: int | None = None,
     backend: str = "c",
+    refine_output_error: bool = True,
 ) -> list[FitResult]:
     """:func:`fit` for many recordings (seeds, manoeuvres), the passes included; the
-    observer runs spread over all cores (batch.run_many). Result i belongs to recordings[i]."""
+    observer runs spread over all cores (batch.run_many), then the output-error refinement
+    of each (refined; with ``refine_output_error = False`` not, whatever [refine] says).
+    Result i belongs to recordings[i]."""
     recordings = [with_bias_input(config, r) for r in recordings]
     plans = [_plan(config, r, None if x_true is None else x_true[i]) for i, r in enumerate(recordings)]
     whiten = isinstance(plans[0].config.observer.regressor_gain, str) and plans[0].config.observer.regressor_gain == "whiten"
@@ -620,7 +677,9 @@ def fit_many(
             passes[i].add(_finish(plans[i], r, averaging=avg))
         todo = [i for i in todo if not passes[i].done]
         k += 1
-    return [ps.result() for ps in passes]
+    if not refine_output_error:
+        return [ps.result() for ps in passes]
+    return [refined(p.config, ps.result(), [r]) for p, ps, r in zip(plans, passes, recordings)]
 
 
 def _time_average(t: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -2,8 +2,10 @@
 
 Each run simulates the [truth] system of the configuration with its own seed
 (measurement and process noise), then fits it; the observer runs spread over
-all cores (fit.fit_many). The result holds the final and time-averaged
-estimates of every run and their errors against the truth.
+all cores (fit.fit_many). The result holds the observer's final and
+time-averaged estimates of every run and their errors against the truth: a
+study of the observer, so the output-error refinement of a fit (refine.py)
+is not run.
 """
 
 from __future__ import annotations
@@ -90,7 +92,7 @@ def montecarlo(config: Config, runs: int, *, seed0: int = 0, workers: int | None
             else:
                 sim = run_simulation(sim_spec, config.truth_A, config.truth_B, mdl.p, seed=int(s), bias=mdl.bias)
             recs.append(Recording(sim.t, sim.u, sim.y, source=f"simulation seed {s}"))
-        for f in fit_many(config, recs, workers=workers, backend=backend):
+        for f in fit_many(config, recs, workers=workers, backend=backend, refine_output_error=False):
             theta_final.append(mdl.theta_of(f.A_hat, f.B_hat))
             theta_avg.append(mdl.theta_of(f.A_hat_avg, f.B_hat_avg))
     return MonteCarloResult(

@@ -187,12 +187,25 @@ def design_dict(d: Design) -> dict:
     return out
 
 
+def refinement_dict(r) -> dict:
+    """The output-error refinement (refine.Refinement) for estimates.json."""
+    return {
+        "accepted": r.accepted,
+        "hold": r.hold,
+        "start_cost": r.start_cost if np.isfinite(r.start_cost) else None,
+        "cost": r.cost if np.isfinite(r.cost) else None,
+        "evaluations": r.evaluations,
+        "message": r.message,
+    }
+
+
 def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
     """Contents of estimates.json for a fit."""
     mdl = fr.config.model
     names = mdl.parameter_names()
     th_fin = mdl.theta_of(fr.A_hat, fr.B_hat)
     th_avg = mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg)
+    th_est = mdl.theta_of(fr.A_est, fr.B_est)
     out: dict[str, Any] = {
         "adaptid_version": __version__,
         "complete": fr.complete,
@@ -207,7 +220,11 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
         "A_hat_avg": fr.A_hat_avg,
         "B_hat_avg": fr.B_hat_avg,
         "average_from": fr.average_from,
-        "parameters": {n: {"final": f, "average": a} for n, f, a in zip(names, th_fin, th_avg)},
+        "estimate": fr.estimate_kind,
+        "A_hat_est": fr.A_est,
+        "B_hat_est": fr.B_est,
+        "parameters": {n: {"final": f, "average": a, "estimate": e} for n, f, a, e in zip(names, th_fin, th_avg, th_est)},
+        "refinement": None if fr.refinement is None else refinement_dict(fr.refinement),
         "method": fr.method,
         "picked": fr.picked,
         "passes": list(fr.passes),
@@ -217,6 +234,7 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
     if mdl.bias:
         out["bias_hat"] = fr.B_hat[:, -1]
         out["bias_hat_avg"] = fr.B_hat_avg[:, -1]
+        out["bias_hat_est"] = fr.B_est[:, -1]
     if fr.validation is not None:
         out["validation"] = fr.validation.as_dict()
     if fr.segments:

@@ -1,8 +1,8 @@
 """One self-contained HTML report of a fit: the figures inlined, no external file or script.
 
 Sections: the record and the method; the design checks (Theorem 2.6, Eq. 12-13, the
-sampling condition); the estimates (final, averaged, the truth when known, the
-excitation index of each entry); the passes; the validation (fit %, residuals);
+sampling condition); the estimates (final, averaged, refined by output error when
+it ran, the truth when known, the excitation index of each entry); the passes; the validation (fit %, residuals);
 the segments; the figures; the configuration used.
 """
 
@@ -93,18 +93,26 @@ def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) ->
         rows = [[_e(c.name), '<span class="ok">holds</span>' if c.holds else ('<span class="bad">fails</span>' if c.required else '<span class="bad">fails (advisory)</span>'), _e(c.detail)] for c in fr.design.conditions]
         parts.append("<h2>Design checks</h2>" + _table(["condition", "", "detail"], rows, left=3))
         parts.append(f"<p>σ* = {_num(fr.design.sigma_star)}</p>" if getattr(fr.design, "sigma_star", None) is not None else "")
-    header = ["entry", "final", f"average (from t = {fr.average_from:.4g} s)"] + (["true", "error of average"] if truth is not None else []) + (["excitation index"] if exc is not None else [])
+    refined = fr.estimate_kind == "refined"
+    est = mdl.theta_of(fr.A_est, fr.B_est)
+    kind = "refined" if refined else "average"
+    header = (["entry", "final", f"average (from t = {fr.average_from:.4g} s)"] + (["refined (output error)"] if refined else [])
+              + (["true", f"error of {kind}"] if truth is not None else []) + (["excitation index"] if exc is not None else []))
     rows = []
     for k, n in enumerate(names):
-        r = [_e(n), _num(fin[k]), _num(avg[k])]
+        r = [_e(n), _num(fin[k]), _num(avg[k])] + ([_num(est[k])] if refined else [])
         if truth is not None:
-            r += [_num(truth[k]), _num(avg[k] - truth[k])]
+            r += [_num(truth[k]), _num(est[k] - truth[k])]
         if exc is not None:
             v = exc.index[k]
             r.append(f'<span class="bad">{v:.2e}</span>' if n in exc.poorly_excited() else f"{v:.3f}")
         rows.append(r)
     parts.append("<h2>Estimates</h2>" + _table(header, rows))
-    parts.append("<h3>Â (averaged)</h3>" + _matrix(fr.A_hat_avg) + "<h3>B̂ (averaged)</h3>" + _matrix(fr.B_hat_avg))
+    if fr.refinement is not None:
+        ref = fr.refinement
+        parts.append(f"<p>Output-error refinement (u {ref.hold} between samples, {ref.evaluations} simulations): {_e(ref.message)}; "
+                     f"the estimate returned is the {kind} one.</p>")
+    parts.append(f"<h3>Â ({kind})</h3>" + _matrix(fr.A_est) + f"<h3>B̂ ({kind})</h3>" + _matrix(fr.B_est))
     if exc is not None:
         parts.append(
             "<h2>Excitation</h2>"

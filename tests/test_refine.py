@@ -1,0 +1,191 @@
+"""The output-error refinement after the passes (refine.py) and the cubic input hold (validate.py)."""
+
+from __future__ import annotations
+
+import importlib
+import json
+
+import numpy as np
+import pytest
+from conftest import A_PAPER, B_PAPER, paper_simulation, partial_state_config
+from test_cli import assert_one_line_error, run_main
+
+from adaptid import Recording, fit, parse_config
+from adaptid.config import RefineSpec
+from adaptid.errors import ConfigError, FitInterrupted
+from adaptid.fit import fit_segments
+from adaptid.refine import refine
+from adaptid.signals import make_components
+from adaptid.simulate import simulate
+from adaptid.validate import choose_hold, simulate_model
+
+DEFAULTS = {
+    "model": {"n": 2, "m": 1, "p": 2, "A": [[0.0, 0.0], [0.0, 0.0]], "B": [[0.0], [0.0]]},
+    "data": {"time": "t", "inputs": ["u"], "outputs": ["x1", "x2"]},
+    "truth": {"A": A_PAPER.tolist(), "B": B_PAPER.tolist()},
+}
+
+
+def truth_theta(cfg):
+    return cfg.model.theta_of(A_PAPER, B_PAPER)
+
+
+def test_cubic_hold_simulates_a_smooth_input_to_its_order():
+    sim = paper_simulation(duration=60.0)  # u = sin t + sin 5t, simulated exactly
+    assert choose_hold(sim.t, sim.u) == "cubic"
+    lin = simulate_model(A_PAPER, B_PAPER, sim.t, sim.u, sim.y, hold="linear")
+    cub = simulate_model(A_PAPER, B_PAPER, sim.t, sim.u, sim.y, hold="cubic")
+    auto = simulate_model(A_PAPER, B_PAPER, sim.t, sim.u, sim.y, hold="auto")
+    e_lin, e_cub = np.abs(lin.y - sim.y).max(), np.abs(cub.y - sim.y).max()
+    assert e_lin > 1e-4 and e_cub < 2e-6, (e_lin, e_cub)
+    np.testing.assert_array_equal(auto.y, cub.y)
+    np.testing.assert_allclose(cub.x0, [1.0, 5.0], atol=1e-5)
+
+
+def test_hold_is_linear_for_steps_noise_and_uneven_samples():
+    t = np.arange(2001) * 0.02
+    step = np.where(t > 10.0, 1.0, 0.0)[:, None]
+    assert choose_hold(t, step) == "linear"
+    smooth = np.sin(t)[:, None]
+    noisy = smooth + 0.01 * np.random.default_rng(0).standard_normal(smooth.shape)
+    assert choose_hold(t, smooth) == "cubic" and choose_hold(t, noisy) == "linear"
+    t2 = t.copy()
+    t2[5:] += 0.005  # one longer interval
+    assert choose_hold(t2, smooth) == "linear"
+    # a constant column (the 1 of a bias model) does not decide
+    assert choose_hold(t, np.hstack([smooth, np.ones_like(smooth)])) == "cubic"
+    # the cubic request on an uneven grid falls back to the linear hold
+    np.testing.assert_array_equal(
+        simulate_model(A_PAPER, B_PAPER, t2, smooth, x0=[1.0, 0.0], hold="cubic").y,
+        simulate_model(A_PAPER, B_PAPER, t2, smooth, x0=[1.0, 0.0], hold="linear").y,
+    )
+
+
+def test_refinement_removes_the_error_of_the_linear_hold_without_noise():
+    sim = paper_simulation(duration=100.0)
+    cfg = parse_config(DEFAULTS)
+    fr = fit(cfg, Recording(sim.t, sim.u, sim.y))
+    assert fr.refinement is not None and fr.refinement.accepted and fr.refinement.hold == "cubic"
+    assert fr.estimate_kind == "refined"
+    assert fr.errors()["estimate"] < 1e-5
+    lin = refine(cfg.model, [(sim.t, sim.u, sim.y)], truth_theta(cfg), RefineSpec(hold="linear"))
+    assert np.abs(lin.theta - truth_theta(cfg)).max() > 1e-3  # u linear between samples biases the optimum
+
+
+def test_refinement_reaches_the_output_error_optimum_and_beats_the_averaged_estimate():
+    cfg = parse_config(DEFAULTS)
+    th = truth_theta(cfg)
+    refined, averaged = [], []
+    for seed in range(4):
+        sim = paper_simulation(noise=0.1, seed=seed)
+        fr = fit(cfg, Recording(sim.t, sim.u, sim.y))
+        ref = fr.refinement
+        assert ref.accepted and ref.cost < ref.start_cost and 0.0 < ref.improvement < 0.01
+        optimum = refine(cfg.model, [(sim.t, sim.u, sim.y)], th).theta  # the same search from the truth
+        est = cfg.model.theta_of(fr.A_est, fr.B_est)
+        assert np.abs(est - optimum).max() < 1e-4
+        refined.append(np.abs(est - th).max())
+        averaged.append(np.abs(cfg.model.theta_of(fr.A_hat_avg, fr.B_hat_avg) - th).max())
+    assert np.sqrt(np.mean(np.square(refined))) < np.sqrt(np.mean(np.square(averaged)))
+
+
+def test_known_entries_stay_and_the_partial_state_model_is_refined():
+    sim = paper_simulation(duration=200.0, p=1, noise=0.02, seed=3)
+    cfg = parse_config(partial_state_config())
+    fr = fit(cfg, Recording(sim.t, sim.u, sim.y))
+    assert fr.refinement.accepted
+    known = ~np.array(cfg.model.unknown_A, dtype=bool)
+    np.testing.assert_array_equal(fr.A_est[known], np.array(cfg.model.A)[known])
+    assert fr.errors()["estimate"] < 0.01
+
+
+def test_an_unstable_start_is_kept_with_a_reason():
+    sim = paper_simulation(duration=20.0)
+    cfg = parse_config(DEFAULTS)
+    th = cfg.model.theta_of(np.array([[1.0, 0.0], [0.0, 2.0]]), B_PAPER)  # grows by e^40 over the record
+    r = refine(cfg.model, [(sim.t, sim.u, sim.y)], th)
+    assert not r.accepted and "unstable" in r.message
+    np.testing.assert_array_equal(r.theta, th)
+
+
+def test_segments_are_refined_together_each_from_its_own_state():
+    a = paper_simulation(duration=60.0, noise=0.05, seed=1)
+    b = paper_simulation(duration=60.0, noise=0.05, seed=2, t=np.arange(3001) / 50.0 + 100.0)
+    cfg = parse_config(DEFAULTS)
+    segs = [Recording(a.t, a.u, a.y, source="a"), Recording(b.t, b.u, b.y, source="b")]
+    fr = fit_segments(cfg, segs)
+    assert fr.segments[0].refinement is None and fr.refinement.accepted
+    joint = refine(cfg.model, [(s.t, s.u, s.y) for s in segs], cfg.model.theta_of(fr.A_hat_avg, fr.B_hat_avg))
+    np.testing.assert_allclose(fr.A_est, joint.A)
+    alone = refine(cfg.model, [(b.t, b.u, b.y)], cfg.model.theta_of(fr.A_hat_avg, fr.B_hat_avg))
+    assert not np.allclose(joint.theta, alone.theta)
+
+
+def test_bias_model_is_refined_with_its_constant_input():
+    t = np.arange(6001) / 50.0
+    bias = np.array([0.5, -1.0])
+    comps = make_components([{"type": "sine", "omega": 1.0}, {"type": "sine", "omega": 5.0}, {"type": "step", "time": 0.0, "amplitude": 1.0, "channel": 2}], 2, 0.0, 120.0)
+    sim = simulate(A_PAPER, np.hstack([B_PAPER, bias[:, None]]), comps, t, [1.0, 5.0], measurement_noise=0.01, seed=4)
+    cfg = parse_config({**DEFAULTS, "model": {**DEFAULTS["model"], "bias": True}, "truth": {"A": A_PAPER.tolist(), "B": np.hstack([B_PAPER, bias[:, None]]).tolist()}})
+    fr = fit(cfg, Recording(t, sim.u[:, :1], sim.y))
+    assert fr.refinement.accepted and fr.B_est.shape == (2, 2)
+    np.testing.assert_allclose(fr.B_est[:, -1], bias, atol=5e-3)
+
+
+def test_refinement_off_and_config_errors():
+    sim = paper_simulation(duration=20.0)
+    fr = fit(parse_config({**DEFAULTS, "refine": {"output_error": False}}), Recording(sim.t, sim.u, sim.y))
+    assert fr.refinement is None and fr.estimate_kind == "average"
+    np.testing.assert_array_equal(fr.A_est, fr.A_hat_avg)
+    with pytest.raises(ConfigError, match="refine.hold"):
+        parse_config({**DEFAULTS, "refine": {"hold": "spline"}})
+    with pytest.raises(ConfigError, match="refine"):
+        parse_config({**DEFAULTS, "refine": {"output-error": True}})
+    with pytest.raises(ConfigError, match="refine.iterations"):
+        parse_config({**DEFAULTS, "refine": {"iterations": 0}})
+
+
+def test_baselines_are_not_refined():
+    sim = paper_simulation(duration=20.0)
+    fr = fit(parse_config(DEFAULTS), Recording(sim.t, sim.u, sim.y), method="ls")
+    assert fr.refinement is None
+
+
+def test_ctrl_c_in_the_refinement_keeps_the_observer_estimate(monkeypatch):
+    sim = paper_simulation(duration=20.0)
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(importlib.import_module("adaptid.fit"), "refine", interrupted)
+    with pytest.raises(FitInterrupted, match="output-error refinement") as e:
+        fit(parse_config(DEFAULTS), Recording(sim.t, sim.u, sim.y))
+    p = e.value.partial
+    assert not p.complete and p.estimate_kind == "average" and p.result.samples == len(p.result.t)
+
+
+def test_cli_reports_the_refinement_and_validate_uses_the_returned_estimate(tmp_path, capsys):
+    sim = paper_simulation(duration=60.0, noise=0.05, seed=5)
+    data = tmp_path / "d.csv"
+    np.savetxt(data, np.column_stack([sim.t, sim.u, sim.y]), delimiter=",", header="t,u,x1,x2", comments="")
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[model]\nn = 2\nm = 1\np = 2\nA = [[0.0, 0.0], [0.0, 0.0]]\nB = [[0.0], [0.0]]\n'
+                   '[data]\ntime = "t"\ninputs = ["u"]\noutputs = ["x1", "x2"]\n')
+    code, out, err = run_main(["fit", cfg, "--data", data, "--out", tmp_path / "r", "--no-plots"], capsys)
+    assert code == 0, err
+    assert "output-error refinement (u cubic between samples" in out
+    assert any(line.split() == ["final", "average", "refined"] for line in out.splitlines()), out
+    doc = json.loads((tmp_path / "r" / "estimates.json").read_text())
+    assert doc["estimate"] == "refined" and doc["refinement"]["accepted"] and doc["refinement"]["hold"] == "cubic"
+    assert doc["A_hat_est"] != doc["A_hat_avg"]
+    assert doc["parameters"]["A[1,1]"]["estimate"] == doc["A_hat_est"][0][0]
+    fits = {}
+    for flag in ([], ["--average"], ["--final"]):
+        code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "r", "--data", data, *flag], capsys)
+        assert code == 0, err
+        fits[tuple(flag)] = out
+    assert "returned (refined) estimates" in fits[()] and "averaged estimates" in fits[("--average",)]
+    with pytest.raises(SystemExit) as ei:
+        run_main(["validate", cfg, "--estimates", tmp_path / "r", "--data", data, "--final", "--average"], capsys)
+    assert ei.value.code == 2
+    assert_one_line_error(capsys.readouterr().err, "not allowed with argument")
