@@ -5,8 +5,10 @@
 Systems: the paper's two examples and four published linear models of real
 plants (sources below). Noise: white measurement noise of 0, 1 %, 5 % and 10 %
 of each measured signal's standard deviation. For every system, noise level,
-seed and method: the max relative parameter error of the (time-averaged)
-estimates, the relative state RMSE over the second half of the record, and
+seed and method: the max relative parameter error of the estimates the fit
+returns (FitResult.A_est: for adaptid the observer's time-averaged estimates
+refined by output error, for the baselines their own), the relative state
+RMSE over the second half of the record (for adaptid the observer's x^), and
 the time per sample. Methods: adaptid's default pipeline (a configuration
 with only [model] and [data]: every choice made from the data), equation-error
 least squares, recursive least squares, an augmented-state UKF
@@ -239,7 +241,7 @@ def one_case(args) -> list[dict]:
         if method == "adaptive":
             loop = observer_loop_us(cfg, rec)
         out.append({"system": si, "noise": noise, "seed": seed, "method": method,
-                    "error": rel_param_error(cfg, fr.A_hat_avg, fr.B_hat_avg), "rmse": rmse,
+                    "error": rel_param_error(cfg, fr.A_est, fr.B_est), "rmse": rmse,
                     "us": sec / len(sim.t) * 1e6, "loop_us": loop})
     return out
 
@@ -318,7 +320,7 @@ def main() -> int:
     out("## Time per sample (µs), median over all runs of a system")
     out()
     out("Whole fit: `fit()` from the record to the estimates, every set-up step included (for adaptid: the")
-    out("prefilter, the automatic choices, the design, the passes over the record, the averages). Estimator")
+    out("prefilter, the automatic choices, the design, the passes over the record, the averages, the output-error refinement). Estimator")
     out("loop: for adaptid one pass of the observer (the C core), for the UKF its filter over the record")
     out("(a NumPy implementation, its set-up included: a few ms).")
     out()

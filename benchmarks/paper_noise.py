@@ -1,39 +1,51 @@
 """Noisy paper example (Sec. IV.1, sigma = 0.1, 200 s): accuracy of pipelines over seeds.
 
-    python benchmarks/paper_noise.py [--seeds 10]
+    python benchmarks/paper_noise.py [--seeds 100] [--first 0] [--workers 2]
 
-Prints, for each pipeline, the median and range over the seeds of the max abs
-error of the final and of the time-averaged estimates. The first rows are the
-shipped paper configuration (examples/full_state.toml, the paper's gains) and
-variants of it; then adaptid's default pipeline (examples/defaults.toml: only
-[model] and [data], every choice from the data) and the baselines on the same
-configuration. A last reference row: the output-error estimate (the model whose
-simulation, from its least-squares initial state, fits the raw measurements best:
-the maximum-likelihood estimate for white measurement noise), found by
-Levenberg-Marquardt from the default pipeline's estimate. RMS errors are printed
-beside the medians. Asserts that the shipped pipeline's median averaged error is
+(100 seeds take about 4 minutes on 2 cores; ten seeds do not separate estimators
+that all approach the Cramér-Rao bound, see the reference row.)
+
+Prints, for each pipeline, the median, range and RMS over the seeds of the max
+abs error of the final estimates and of the estimates the fit returns (the
+time-averaged ones, or, where the output-error refinement ran, the refined ones:
+FitResult.A_est). The first rows are the shipped paper configuration
+(examples/full_state.toml, the paper's gains, no refinement) and variants of it;
+then adaptid's default pipeline (examples/defaults.toml: only [model] and [data],
+every choice from the data, the observer's averaged estimate refined by output
+error), the same without the refinement, and the baselines on the same
+configuration. Two reference rows: the output-error optimum found from the true
+parameters, and how far the default pipeline's estimate lies from it; and the
+Cramér-Rao bound: the max abs error of an unbiased estimator whose error is
+N(0, J^-1), J the Fisher information of theta in the noise-free record (the
+initial state a nuisance parameter), drawn 100,000 times. Then, per baseline
+and per estimate of it (final, returned), the paired comparison with the
+default pipeline on the same seeds: the mean difference of the errors with its
+standard error, and the share of seeds on which the default is better. Asserts that the shipped pipeline's median error is
 <= 0.15 and the default pipeline's <= 0.10.
 """
 
 from __future__ import annotations
 
 import argparse
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
-from pathlib import Path
-
-from adaptid.config import load
+from adaptid.config import RefineSpec, load
 from adaptid.data import Recording
 from adaptid.fit import fit
 from adaptid.prefilter import PrefilterSpec
+from adaptid.refine import refine
 from adaptid.reproduce import example_config
 from adaptid.simulate import run_simulation
 from adaptid.validate import simulate_model
 
 
 DEFAULTS = Path(__file__).resolve().parents[1] / "src" / "adaptid" / "examples" / "defaults.toml"
+DEFAULT = "default pipeline (examples/defaults.toml)"
+REFERENCE = "reference: output-error optimum from the truth"
 
 
 def pipelines(base):
@@ -48,59 +60,90 @@ def pipelines(base):
     yield "causal Butterworth 2 Hz on y and u, u2 on", replace(base, prefilter=PrefilterSpec("causal-butterworth", cutoff_hz=2.0)), "adaptive"
     yield "causal Butterworth 2 Hz on y only, u2 on", replace(base, prefilter=PrefilterSpec("causal-butterworth", cutoff_hz=2.0, inputs=False)), "adaptive"
     defaults = load(DEFAULTS)
-    yield "default pipeline (examples/defaults.toml)", defaults, "adaptive"
+    yield DEFAULT, defaults, "adaptive"
+    yield "same, observer only ([refine] output_error = false)", replace(defaults, refine=RefineSpec(output_error=False)), "adaptive"
     yield "baseline: least squares (--method ls)", defaults, "ls"
     yield "baseline: RLS (--method rls)", defaults, "rls"
     yield "baseline: UKF (--method ukf)", defaults, "ukf"
 
 
-def output_error_estimate(mdl, sim, theta0: np.ndarray) -> np.ndarray:
-    """Levenberg-Marquardt on y - y_sim(theta) (validate.simulate_model) from theta0."""
-    from scipy.optimize import least_squares
+def one_seed(seed: int) -> dict[str, tuple[float, float]]:
+    """label -> (max abs error of the final, of the returned estimates) on one seed's record;
+    the reference row: (distance of the default's estimate from the optimum, error of the optimum)."""
+    base = example_config("full-state")
+    sim = run_simulation(base.simulation, base.truth_A, base.truth_B, 2, seed=seed)
+    rec = Recording(sim.t, sim.u, sim.y)
+    out, theta = {}, None
+    for label, cfg, method in pipelines(base):
+        fr = fit(cfg, rec, method=method)
+        e = fr.errors()
+        out[label] = (e["final"], e["estimate"])
+        if label == DEFAULT:
+            theta = cfg.model.theta_of(fr.A_est, fr.B_est)
+    mdl = load(DEFAULTS).model
+    th_true = mdl.theta_of(base.truth_A, base.truth_B)
+    opt = refine(mdl, [(sim.t, sim.u, sim.y)], th_true).theta
+    out[REFERENCE] = (float(np.abs(theta - opt).max()), float(np.abs(opt - th_true).max()))
+    return out
 
-    def residual(th):
-        A, B = mdl.matrices_of(th)
-        return (sim.y - simulate_model(A, B, sim.t, sim.u, sim.y).y).ravel()
 
-    return least_squares(residual, theta0, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12, diff_step=1e-5).x
+def cramer_rao(draws: int = 100_000) -> np.ndarray:
+    """Max abs errors of draws from N(0, J^-1) (module docstring), J from central differences of
+    the outputs simulated from their least-squares initial state (validate.simulate_model)."""
+    base = example_config("full-state")
+    clean = run_simulation(replace(base.simulation, measurement_noise=0.0), base.truth_A, base.truth_B, 2)
+    mdl = load(DEFAULTS).model
+    th = mdl.theta_of(base.truth_A, base.truth_B)
+
+    def outputs(theta):
+        A, B = mdl.matrices_of(theta)
+        return simulate_model(A, B, clean.t, clean.u, clean.y, hold="cubic").y.ravel()
+
+    d = 1e-6
+    J = np.column_stack([(outputs(th + d * e) - outputs(th - d * e)) / (2 * d) for e in np.eye(mdl.q)])
+    crb = np.linalg.inv(J.T @ J / float(base.simulation.measurement_noise) ** 2)
+    draws = np.random.default_rng(0).multivariate_normal(np.zeros(mdl.q), crb, size=draws)
+    return np.abs(draws).max(axis=1)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--seeds", type=int, default=100)
+    ap.add_argument("--first", type=int, default=0, help="the first seed")
+    ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
-    base = example_config("full-state")
-    sims = [run_simulation(base.simulation, base.truth_A, base.truth_B, 2, seed=s) for s in range(args.seeds)]
-    print(f"noisy full-state example, sigma = 0.1, 200 s, {args.seeds} seeds: max abs error of (A^, B^)")
-    print(f"{'pipeline':48} {'final median':>13} {'averaged median':>16} {'averaged range':>18}")
-    medians = {}
-    default_theta = []
-    for label, cfg, method in pipelines(base):
-        fin, avg = [], []
-        for sim in sims:
-            fr = fit(cfg, Recording(sim.t, sim.u, sim.y), method=method)
-            e = fr.errors()
-            fin.append(e["final"])
-            avg.append(e["average"])
-            if label.startswith("default"):
-                default_theta.append(cfg.model.theta_of(fr.A_hat_avg, fr.B_hat_avg))
-        medians[label] = float(np.median(avg))
-        rms = float(np.sqrt(np.mean(np.square(avg))))
-        print(f"{label:48} {np.median(fin):13.4f} {medians[label]:16.4f}   [{min(avg):.4f}, {max(avg):.4f}]  rms {rms:.4f}", flush=True)
-    mdl = load(DEFAULTS).model
-    th_true = mdl.theta_of(base.truth_A, base.truth_B)
-    oe, dist = [], []
-    for sim, th0 in zip(sims, default_theta):
-        th = output_error_estimate(mdl, sim, th0)
-        oe.append(float(np.abs(th - th_true).max()))
-        dist.append(float(np.abs(th - th0).max()))
-    print(f"{'reference: output-error estimate (max. likelihood)':48} {'':13} {np.median(oe):16.4f}   [{min(oe):.4f}, {max(oe):.4f}]  "
-          f"rms {np.sqrt(np.mean(np.square(oe))):.4f}; median distance from the default's estimate {np.median(dist):.4f}")
+    seeds = list(range(args.first, args.first + args.seeds))
+    with ProcessPoolExecutor(args.workers) as ex:
+        runs = list(ex.map(one_seed, seeds))
+    print(f"noisy full-state example, sigma = 0.1, 200 s, seeds {seeds[0]}..{seeds[-1]}: max abs error of (A^, B^)")
+    print(f"{'pipeline':52} {'final median':>13} {'returned median':>16} {'returned range':>18}")
+    est = {label: np.array([r[label][1] for r in runs]) for label in runs[0]}
+    for label in runs[0]:
+        if label == REFERENCE:
+            continue
+        fin = np.array([r[label][0] for r in runs])
+        v = est[label]
+        print(f"{label:52} {np.median(fin):13.4f} {np.median(v):16.4f}   [{v.min():.4f}, {v.max():.4f}]  rms {np.sqrt(np.mean(v**2)):.4f}")
+    ref = est[REFERENCE]
+    dist = np.array([r[REFERENCE][0] for r in runs])
+    print(f"{REFERENCE:52} {'':13} {np.median(ref):16.4f}   [{ref.min():.4f}, {ref.max():.4f}]  rms {np.sqrt(np.mean(ref**2)):.4f}; "
+          f"the default's estimate lies a median {np.median(dist):.1e} from it")
+    cr = cramer_rao()
+    print(f"{'reference: the Cramér-Rao bound (unbiased, efficient)':52} {'':13} {np.median(cr):16.4f}   "
+          f"[{np.percentile(cr, 5):.4f}, {np.percentile(cr, 95):.4f}] (5-95 %)  rms {np.sqrt(np.mean(cr**2)):.4f}")
     print("paper's reported estimates (one run): 0.561")
-    shipped = medians["shipped: Butterworth 2 Hz on y and u, u2 on"]
-    default = medians["default pipeline (examples/defaults.toml)"]
-    best = min((v, k) for k, v in medians.items() if k.startswith("baseline"))
-    print(f"default pipeline / best baseline ({best[1]}): {default / best[0]:.2f}")
+    d = est[DEFAULT]
+    print("paired with the default pipeline on the same seeds (error of the default minus the baseline's):")
+    for label in est:
+        if label.startswith("baseline"):
+            for which, k in (("final", 0), ("returned", 1)):
+                b = np.array([r[label][k] for r in runs])
+                diff = d - b
+                print(f"  {label[10:]:32} {which:8} mean {diff.mean():+.4f} +- {diff.std(ddof=1) / np.sqrt(len(diff)):.4f} (standard error); "
+                      f"the default better on {np.mean(diff < 0) * 100:.0f} % of the seeds; medians {np.median(d):.4f} vs {np.median(b):.4f}, "
+                      f"rms {np.sqrt(np.mean(d**2)):.4f} vs {np.sqrt(np.mean(b**2)):.4f}")
+    shipped = float(np.median(est["shipped: Butterworth 2 Hz on y and u, u2 on"]))
+    default = float(np.median(d))
     assert shipped <= 0.15, f"shipped pipeline median {shipped:.3f} > 0.15"
     assert default <= 0.10, f"default pipeline median {default:.3f} > 0.10"
 

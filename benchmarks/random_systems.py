@@ -8,9 +8,10 @@ all states measured, A a Gaussian matrix shifted to be stable with a margin of
 0.02..1.5 Hz; 120 s at 50 Hz from x(0) = 0, with white measurement noise of
 ``--noise`` times each output's standard deviation. The configuration gives only
 [model] (zeros, every entry unknown) and [data]: every choice comes from the
-data. Prints the max relative error max|theta^ - theta| / max|theta| of the
-averaged estimates per trial and their median; asserts that every noise-free
-trial is within 1e-2.
+data. Prints the max relative error max|theta^ - theta| / max|theta| per trial
+of the estimates the fit returns (refined by output error) and of the observer's
+averaged estimates, and their medians; asserts that every noise-free trial is
+within 1e-2.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from adaptid.signals import make_components
 from adaptid.simulate import simulate
 
 
-def trial(rng: np.random.Generator, noise: float) -> tuple[int, int, float]:
+def trial(rng: np.random.Generator, noise: float) -> tuple[int, int, float, float]:
     n, m = int(rng.integers(2, 6)), int(rng.integers(1, 3))
     M = rng.standard_normal((n, n))
     A = M - (np.linalg.eigvals(M).real.max() + rng.uniform(0.2, 2.0)) * np.eye(n)
@@ -40,7 +41,11 @@ def trial(rng: np.random.Generator, noise: float) -> tuple[int, int, float]:
     })
     fr = fit(cfg, Recording(t, clean.u, y))
     truth = np.hstack([A, B])
-    return n, m, float(np.abs(np.hstack([fr.A_hat_avg, fr.B_hat_avg]) - truth).max() / np.abs(truth).max())
+
+    def rel(A_hat, B_hat) -> float:
+        return float(np.abs(np.hstack([A_hat, B_hat]) - truth).max() / np.abs(truth).max())
+
+    return n, m, rel(fr.A_est, fr.B_est), rel(fr.A_hat_avg, fr.B_hat_avg)
 
 
 def main() -> int:
@@ -50,13 +55,15 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=42)
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
-    errs = []
+    errs, avgs = [], []
     print(f"random stable plants, 120 s at 50 Hz, noise {args.noise:g} x std(y), no gain given")
     for k in range(args.trials):
-        n, m, e = trial(rng, args.noise)
+        n, m, e, a = trial(rng, args.noise)
         errs.append(e)
-        print(f"  trial {k:2d}: n = {n}, m = {m}: max relative error {e:.2e}", flush=True)
-    print(f"median {np.median(errs):.2e}, max {max(errs):.2e}")
+        avgs.append(a)
+        print(f"  trial {k:2d}: n = {n}, m = {m}: max relative error {e:.2e} (observer's averaged estimate {a:.2e})", flush=True)
+    print(f"returned estimates: median {np.median(errs):.2e}, max {max(errs):.2e}; "
+          f"observer's averaged: median {np.median(avgs):.2e}, max {max(avgs):.2e}")
     if args.noise == 0.0:
         assert max(errs) <= 1e-2, f"a noise-free trial is off by {max(errs):.2e} > 1e-2"
     return 0
