@@ -228,7 +228,7 @@ def one_case(args) -> list[dict]:
         try:
             fr = fit(cfg, rec, method=method)
         except AdaptidError as e:
-            out.append({"system": si, "noise": noise, "seed": seed, "method": method, "error": float("nan"),
+            out.append({"system": si, "noise": noise, "seed": seed, "method": method, "error": float("nan"), "error_final": float("nan"),
                         "rmse": float("nan"), "us": float("nan"), "loop_us": float("nan"), "failed": str(e)[:120]})
             continue
         sec = time.perf_counter() - t0
@@ -241,16 +241,25 @@ def one_case(args) -> list[dict]:
         if method == "adaptive":
             loop = observer_loop_us(cfg, rec)
         out.append({"system": si, "noise": noise, "seed": seed, "method": method,
-                    "error": rel_param_error(cfg, fr.A_est, fr.B_est), "rmse": rmse,
+                    "error": rel_param_error(cfg, fr.A_est, fr.B_est), "error_final": rel_param_error(cfg, fr.A_hat, fr.B_hat), "rmse": rmse,
                     "us": sec / len(sim.t) * 1e6, "loop_us": loop})
     return out
 
 
 def summarise(rows: list[dict]):
+    """(system, noise, method) -> rows. A baseline is scored by the better (lower median) of its
+    time-averaged and its final estimates (a UKF's natural estimate is its last); such a cell is
+    marked "final" (FINAL)."""
     table = {}
     for r in rows:
         table.setdefault((r["system"], r["noise"], r["method"]), []).append(r)
+    for (si, noise, method), cell in table.items():
+        if method != "adaptive" and np.nanmedian([r["error_final"] for r in cell]) < np.nanmedian([r["error"] for r in cell]):
+            table[(si, noise, method)] = [{**r, "error": r["error_final"], "final": True} for r in cell]
     return table
+
+
+FINAL = " (final)"
 
 
 def fmt_err(v: list[float]) -> str:
@@ -303,7 +312,7 @@ def main() -> int:
     out("|---|---|" + "---|" * len(METHODS))
     for si, s in enumerate(SYSTEMS):
         for noise in NOISE:
-            cells = [fmt_err([r["error"] for r in table[(si, noise, m)]]) for m in METHODS]
+            cells = [fmt_err([r["error"] for r in table[(si, noise, m)]]) + (FINAL if table[(si, noise, m)][0].get("final") else "") for m in METHODS]
             best = int(np.nanargmin([np.nanmedian([r["error"] for r in table[(si, noise, m)]]) for m in METHODS]))
             cells[best] = f"**{cells[best]}**"
             out(f"| {s.name} | {noise:.0%} | " + " | ".join(cells) + " |")
@@ -357,8 +366,10 @@ def main() -> int:
             "Every method sees the same simulated records and the same grey-box masks. adaptid runs its default",
             "pipeline: a configuration with only [model] and [data], every choice made from the data (auto.py);",
             "for p < n with `coupling = true`, the README's recommendation. The baselines are",
-            "`adaptid fit --method ls|rls|ukf` with their defaults (adaptid/baselines.py). Lower is better; the",
-            "best median of each row is in bold.",
+            "`adaptid fit --method ls|rls|ukf` with their defaults (adaptid/baselines.py), each scored by the better",
+            "(lower median) of its time-averaged and its final estimates, marked (final) where that is the final one;",
+            "adaptid by the estimates it returns (the observer's averaged estimates refined by output error).",
+            "Lower is better; the best median of each row is in bold.",
             "",
             f"![max relative parameter error against noise]({args.write.with_suffix('.png').name})",
             "",
