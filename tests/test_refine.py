@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import importlib
 import json
 
@@ -72,13 +73,19 @@ def test_refinement_removes_the_error_of_the_linear_hold_without_noise():
     assert np.abs(lin.theta - truth_theta(cfg)).max() > 1e-3  # u linear between samples biases the optimum
 
 
-def test_refinement_reaches_the_output_error_optimum_and_beats_the_averaged_estimate():
+@functools.lru_cache(maxsize=1)
+def noisy_paper_fits(seeds: int = 20):
+    """(record, fit) of the noisy paper example (sigma = 0.1, 200 s) with the defaults, seeds 0.."""
     cfg = parse_config(DEFAULTS)
+    sims = [paper_simulation(noise=0.1, seed=seed) for seed in range(seeds)]
+    return cfg, [(sim, fit(cfg, Recording(sim.t, sim.u, sim.y))) for sim in sims]
+
+
+def test_refinement_reaches_the_output_error_optimum_and_beats_the_averaged_estimate():
+    cfg, fits = noisy_paper_fits()
     th = truth_theta(cfg)
     refined, averaged = [], []
-    for seed in range(4):
-        sim = paper_simulation(noise=0.1, seed=seed)
-        fr = fit(cfg, Recording(sim.t, sim.u, sim.y))
+    for sim, fr in fits[:4]:
         ref = fr.refinement
         assert ref.accepted and ref.cost < ref.start_cost and 0.0 < ref.improvement < 0.01
         optimum = refine(cfg.model, [(sim.t, sim.u, sim.y)], th).theta  # the same search from the truth
@@ -174,11 +181,12 @@ def test_cli_reports_the_refinement_and_validate_uses_the_returned_estimate(tmp_
     code, out, err = run_main(["fit", cfg, "--data", data, "--out", tmp_path / "r", "--no-plots"], capsys)
     assert code == 0, err
     assert "output-error refinement (u cubic between samples" in out
-    assert any(line.split() == ["final", "average", "refined"] for line in out.splitlines()), out
+    assert any(line.split() == ["final", "average", "refined", "std.", "error"] for line in out.splitlines()), out
     doc = json.loads((tmp_path / "r" / "estimates.json").read_text())
     assert doc["estimate"] == "refined" and doc["refinement"]["accepted"] and doc["refinement"]["hold"] == "cubic"
     assert doc["A_hat_est"] != doc["A_hat_avg"]
     assert doc["parameters"]["A[1,1]"]["estimate"] == doc["A_hat_est"][0][0]
+    assert doc["parameters"]["A[1,1]"]["std_error"] == doc["refinement"]["std_errors"][0] > 0
     fits = {}
     for flag in ([], ["--average"], ["--final"]):
         code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "r", "--data", data, *flag], capsys)
@@ -189,3 +197,25 @@ def test_cli_reports_the_refinement_and_validate_uses_the_returned_estimate(tmp_
         run_main(["validate", cfg, "--estimates", tmp_path / "r", "--data", data, "--final", "--average"], capsys)
     assert ei.value.code == 2
     assert_one_line_error(capsys.readouterr().err, "not allowed with argument")
+
+
+def test_standard_errors_match_the_spread_over_seeds():
+    """The output-error standard errors against the spread of the refined estimates over 20
+    noise seeds (white noise: they should agree; the spread of 20 seeds is itself uncertain by
+    some 16 %), and the coverage of +-2 standard errors."""
+    cfg, fits = noisy_paper_fits()
+    th = truth_theta(cfg)
+    est = np.array([cfg.model.theta_of(fr.A_est, fr.B_est) for _, fr in fits])
+    se = np.array([fr.std_errors for _, fr in fits])
+    ratio = se.mean(axis=0) / est.std(axis=0, ddof=1)
+    assert np.all((ratio > 0.6) & (ratio < 1.7)), ratio
+    assert np.mean(np.abs(est - th) <= 2 * se) >= 0.85
+
+
+def test_standard_errors_are_infinite_where_the_jacobian_is_singular():
+    from adaptid.refine import standard_errors
+
+    J = np.array([[1.0, 2.0], [2.0, 4.0], [3.0, 6.0]])
+    assert np.all(np.isinf(standard_errors(J, np.ones(3), 2)))
+    se = standard_errors(np.eye(3)[:, :2] * 2.0, np.array([1.0, -1.0, 1.0]), 2)
+    np.testing.assert_allclose(se, np.sqrt(3.0) / 2.0)

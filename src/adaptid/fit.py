@@ -64,6 +64,12 @@ class FitResult:
         return "refined" if self.refinement is not None and self.refinement.accepted else "average"
 
     @property
+    def std_errors(self) -> np.ndarray | None:
+        """(q,) standard errors of the refined unknown entries (refine.standard_errors); None when
+        the estimate returned is not the refined one."""
+        return self.refinement.std_errors if self.estimate_kind == "refined" else None
+
+    @property
     def A_est(self) -> np.ndarray:
         """Â the fit returns (estimate_kind)."""
         return self.refinement.A if self.estimate_kind == "refined" else self.A_hat_avg

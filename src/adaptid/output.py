@@ -196,6 +196,7 @@ def refinement_dict(r) -> dict:
         "cost": r.cost if np.isfinite(r.cost) else None,
         "evaluations": r.evaluations,
         "message": r.message,
+        "std_errors": r.std_errors,
     }
 
 
@@ -206,6 +207,7 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
     th_fin = mdl.theta_of(fr.A_hat, fr.B_hat)
     th_avg = mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg)
     th_est = mdl.theta_of(fr.A_est, fr.B_est)
+    se = fr.std_errors
     out: dict[str, Any] = {
         "adaptid_version": __version__,
         "complete": fr.complete,
@@ -223,7 +225,10 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
         "estimate": fr.estimate_kind,
         "A_hat_est": fr.A_est,
         "B_hat_est": fr.B_est,
-        "parameters": {n: {"final": f, "average": a, "estimate": e} for n, f, a, e in zip(names, th_fin, th_avg, th_est)},
+        "parameters": {
+            n: {"final": f, "average": a, "estimate": e, "std_error": None if se is None else se[k]}
+            for k, (n, f, a, e) in enumerate(zip(names, th_fin, th_avg, th_est))
+        },
         "refinement": None if fr.refinement is None else refinement_dict(fr.refinement),
         "method": fr.method,
         "picked": fr.picked,

@@ -18,7 +18,11 @@ grey-box masks only, from θ̄, with forward-difference Jacobians.
 
 The refined estimate is kept only when its simulation is stable and fits better
 than the start's; otherwise the fit returns the observer's estimate and says
-why. theory.md §15 gives the measurements and why this is not in the paper.
+why. Its standard errors are those of the output-error method, the square
+roots of the diagonal of s² (JᵀJ)⁻¹ (J the Jacobian of the weighted residuals
+at θ*, s² their mean square per degree of freedom): right for white residuals,
+too small for coloured ones (process noise, a model too simple). theory.md §15
+gives the measurements and why this is not in the paper.
 """
 
 from __future__ import annotations
@@ -48,6 +52,7 @@ class Refinement:
     hold: str  # how u was taken between samples: "linear" or "cubic"
     evaluations: int  # simulations of the records
     message: str
+    std_errors: np.ndarray | None = None  # (q,) of theta when accepted (module docstring); inf where J is singular
 
     @property
     def improvement(self) -> float:
@@ -116,7 +121,18 @@ def refine(mdl: ModelStructure, records: Sequence[Record], theta0: np.ndarray, s
     if not end < start:
         return keep("the output-error search found no better fit than the observer's", start, evaluations)
     A, B = mdl.matrices_of(sol.x)
-    return Refinement(sol.x, A, B, start, end, True, hold, evaluations, f"output error {100 * (1 - end / start):.2g} % lower")
+    message = f"output error {100 * (1 - end / start):.2g} % lower"
+    return Refinement(sol.x, A, B, start, end, True, hold, evaluations, message, standard_errors(sol.jac, r / sigma, mdl.q))
 
 
-__all__ = ["Refinement", "refine"]
+def standard_errors(J: np.ndarray, r: np.ndarray, q: int) -> np.ndarray:
+    """sqrt(diag(s² (JᵀJ)⁻¹)), s² = Σ r² / (len(r) - q); inf for directions J does not determine."""
+    dof = max(r.size - q, 1)
+    s2 = float(np.sum(r**2)) / dof
+    U, sv, Vt = np.linalg.svd(np.asarray(J, dtype=float), full_matrices=False)
+    if sv.size == 0 or sv[-1] <= sv[0] * 1e-12:
+        return np.full(q, np.inf)
+    return np.sqrt(s2 * np.sum((Vt.T / sv) ** 2, axis=1))
+
+
+__all__ = ["Refinement", "refine", "standard_errors"]
