@@ -43,10 +43,10 @@ def test_cubic_hold_simulates_a_smooth_input_to_its_order():
     np.testing.assert_allclose(cub.x0, [1.0, 5.0], atol=1e-5)
 
 
-def test_hold_is_linear_for_steps_noise_and_uneven_samples():
+def test_hold_is_zoh_for_steps_linear_for_noise_and_uneven_samples():
     t = np.arange(2001) * 0.02
     step = np.where(t > 10.0, 1.0, 0.0)[:, None]
-    assert choose_hold(t, step) == "linear"
+    assert choose_hold(t, step) == "zoh"
     smooth = np.sin(t)[:, None]
     noisy = smooth + 0.01 * np.random.default_rng(0).standard_normal(smooth.shape)
     assert choose_hold(t, smooth) == "cubic" and choose_hold(t, noisy) == "linear"
@@ -150,6 +150,8 @@ def test_refinement_off_and_config_errors():
         parse_config({**DEFAULTS, "refine": {"output-error": True}})
     with pytest.raises(ConfigError, match="refine.iterations"):
         parse_config({**DEFAULTS, "refine": {"iterations": 0}})
+    with pytest.raises(ConfigError, match="refine.iterations must be <= 1000"):
+        parse_config({**DEFAULTS, "refine": {"iterations": 10**9}})
 
 
 def test_baselines_are_not_refined():
@@ -219,3 +221,85 @@ def test_standard_errors_are_infinite_where_the_jacobian_is_singular():
     assert np.all(np.isinf(standard_errors(J, np.ones(3), 2)))
     se = standard_errors(np.eye(3)[:, :2] * 2.0, np.array([1.0, -1.0, 1.0]), 2)
     np.testing.assert_allclose(se, np.sqrt(3.0) / 2.0)
+    # one undetermined entry does not hide the others
+    se = standard_errors(np.array([[1.0, 0, 0], [0, 1, 0], [1, 0, 0], [0, 1, 0]]), np.array([1.0, -1, 1, -1]), 3)
+    assert np.all(np.isfinite(se[:2])) and np.isinf(se[2])
+
+
+def test_time_budget_skips_or_stops_the_search(monkeypatch):
+    sim = paper_simulation(duration=60.0, noise=0.05, seed=2)
+    rec = Recording(sim.t, sim.u, sim.y)
+    fr = fit(parse_config({**DEFAULTS, "refine": {"seconds": 1e-9}}), rec)
+    assert fr.estimate_kind == "average" and fr.refinement.message.startswith("skipped: one Jacobian (7 simulations")
+    assert fr.std_errors is None
+
+    clock = iter(range(10**6))  # a clock that advances one second per reading
+    refine_module = importlib.import_module("adaptid.refine")
+    monkeypatch.setattr(refine_module.time, "perf_counter", lambda: float(next(clock)))
+    fr = fit(parse_config({**DEFAULTS, "refine": {"seconds": 12}}), rec)
+    ref = fr.refinement
+    assert ref.message.startswith("stopped at refine.seconds = 12; output error") and ref.accepted
+    assert ref.cost < ref.start_cost and ref.evaluations < 14 and fr.std_errors is None
+    with pytest.raises(ConfigError, match="refine.seconds"):
+        parse_config({**DEFAULTS, "refine": {"seconds": 0}})
+
+
+def test_a_start_far_from_the_optimum_ends_in_another_minimum():
+    """The criterion is not convex: from a wrong start the search fits better than that start,
+    at a model far from the truth (why the observer's estimate is the start)."""
+    sim = paper_simulation(duration=20.0)
+    cfg = parse_config(DEFAULTS)
+    far = cfg.model.theta_of(np.zeros((2, 2)), B_PAPER)  # A = 0: a neutral start
+    r = refine(cfg.model, [(sim.t, sim.u, sim.y)], far)
+    assert r.accepted and r.cost < r.start_cost
+    assert np.abs(r.theta - truth_theta(cfg)).max() > 0.5
+
+
+def test_piecewise_constant_inputs_are_refined_with_a_zero_order_hold():
+    """A PRBS switching at sample times: u is held between samples, and the refinement with
+    the hold chosen from the record (zoh) recovers the system; a linear hold would bias it."""
+    t = np.arange(6001) / 50.0
+    comps = make_components([{"type": "prbs", "hold": 0.5, "seed": 3}], 1, 0.0, 120.0)
+    sim = simulate(A_PAPER, B_PAPER, comps, t, [1.0, 5.0])
+    assert choose_hold(t, sim.u) == "zoh"
+    cfg = parse_config(DEFAULTS)
+    fr = fit(cfg, Recording(t, sim.u, sim.y))
+    assert fr.refinement.hold == "zoh" and fr.estimate_kind == "refined"
+    assert fr.errors()["estimate"] < 1e-5
+    lin = refine(cfg.model, [(t, sim.u, sim.y)], truth_theta(cfg), RefineSpec(hold="linear"))
+    assert np.abs(lin.theta - truth_theta(cfg)).max() > 1e-2
+
+
+def test_the_search_starts_from_the_final_estimate_when_it_fits_better():
+    """A slightly unstable plant (growth e^10 over the record): the observer's average lags its
+    final estimate, whose simulation fits far better, so the search starts there."""
+    A = np.array([[0.0, 1.0], [-4.0, 0.1]])
+    t = np.arange(10001) / 50.0
+    comps = make_components([{"type": "sine", "omega": 1.0}, {"type": "sine", "omega": 5.0}], 1, 0.0, 200.0)
+    sim = simulate(A, B_PAPER, comps, t, [0.1, 0.1], measurement_noise=0.1, seed=0)
+    cfg = parse_config({**DEFAULTS, "truth": {"A": A.tolist(), "B": B_PAPER.tolist()}})
+    fr = fit(cfg, Recording(t, sim.u, sim.y))
+    assert fr.refinement.start == "final" and "from the final estimate" in fr.refinement.message
+    e = fr.errors()
+    assert e["estimate"] < 0.01 and e["average"] > 0.3
+
+
+def test_iterations_cap_the_simulations_and_the_hold_reported_is_the_one_used():
+    sim = paper_simulation(duration=30.0)
+    cfg = parse_config(DEFAULTS)
+    far = cfg.model.theta_of(np.zeros((2, 2)), B_PAPER)
+    r = refine(cfg.model, [(sim.t, sim.u, sim.y)], far, RefineSpec(iterations=1))
+    assert r.evaluations <= cfg.model.q + 1 and "refine.iterations = 1 (7 simulations)" in r.message
+    uneven = sim.t.copy()
+    uneven[10:] += 0.001
+    r = refine(cfg.model, [(uneven, sim.u, sim.y)], truth_theta(cfg), RefineSpec(hold="cubic"))
+    assert r.hold == "linear"  # cubic needs a uniform grid
+    r = refine(cfg.model, [(sim.t, sim.u, sim.y), (uneven, sim.u, sim.y)], truth_theta(cfg))
+    assert r.hold == "mixed: cubic, linear"
+
+
+def test_segments_result_keeps_the_configured_refinement():
+    a = paper_simulation(duration=40.0, noise=0.05, seed=1)
+    segs = [Recording(a.t[:1000], a.u[:1000], a.y[:1000]), Recording(a.t[1000:], a.u[1000:], a.y[1000:])]
+    fr = fit_segments(parse_config(DEFAULTS), segs)
+    assert fr.config.refine.output_error and fr.estimate_kind == "refined"

@@ -286,7 +286,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
     names = mdl.parameter_names()
     cols = [("final", mdl.theta_of(fr.A_hat, fr.B_hat)), ("average", mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg))]
     if fr.estimate_kind == "refined":
-        cols += [("refined", mdl.theta_of(fr.A_est, fr.B_est)), ("std. error", fr.std_errors)]
+        cols.append(("refined", mdl.theta_of(fr.A_est, fr.B_est)))
+        if fr.std_errors is not None:
+            cols.append(("std. error", fr.std_errors))
     w = max(len(n) for n in names)
     print(f"  {'':{w}}  " + " ".join(f"{c:>11}" for c, _ in cols))
     for i, n in enumerate(names):

@@ -32,7 +32,7 @@ _SCHEMA: dict[str, set[str]] = {
     "prefilter": {"method", "cutoff_hz", "order", "window", "inputs", "trim"},
     "averaging": {"fraction", "seconds"},
     "passes": {"count", "tolerance", "gain_factor", "select"},
-    "refine": {"output_error", "hold", "iterations"},
+    "refine": {"output_error", "hold", "iterations", "seconds"},
     "ls": {"window", "order"},
     "rls": {"forgetting", "filter_hz", "damping"},
     "ukf": {"measurement_noise", "parameter_noise", "state_noise", "alpha", "beta", "kappa"},
@@ -100,11 +100,14 @@ class RefineSpec:
     run it; ``hold``: u between samples in its simulations, "auto" (cubic for a
     smooth input on a uniform grid, else linear; validate.choose_hold), "linear"
     or "cubic"; ``iterations``: the search stops after iterations x (q + 1)
-    simulations of the record (about as many Jacobians, q unknowns)."""
+    simulations of the record (about as many Jacobians, q unknowns);
+    ``seconds``: its time budget (skipped when one Jacobian would take longer,
+    else stopped there with the best model found)."""
 
     output_error: bool = True
     hold: str = "auto"
     iterations: int = 20
+    seconds: float = 60.0
 
 
 Column = str | int  # a column name, or its 0-based index
@@ -250,7 +253,7 @@ class _Table:
             raise ConfigError(f"{self._key(key)} must be a table")
         return _Table(v, self._key(key))
 
-    def integer(self, key: str, default: int | None = None, minimum: int | None = None) -> int:
+    def integer(self, key: str, default: int | None = None, minimum: int | None = None, maximum: int | None = None) -> int:
         if key not in self.data:
             if default is None:
                 raise ConfigError(f"missing key {self._key(key)}")
@@ -260,6 +263,8 @@ class _Table:
             raise ConfigError(f"{self._key(key)} must be an integer, got {v!r}")
         if minimum is not None and v < minimum:
             raise ConfigError(f"{self._key(key)} must be >= {minimum}, got {v}")
+        if maximum is not None and v > maximum:
+            raise ConfigError(f"{self._key(key)} must be <= {maximum}, got {v}")
         return v
 
     def number(self, key: str, default: float | None = None, positive: bool = False, nonneg: bool = False) -> float | None:
@@ -516,8 +521,9 @@ def parse(data: dict, source: str = "<config>") -> Config:
     if rt is not None:
         refine = RefineSpec(
             output_error=rt.boolean("output_error", True),
-            hold=rt.string("hold", "auto", ("auto", "linear", "cubic")),
-            iterations=rt.integer("iterations", default=20, minimum=1),
+            hold=rt.string("hold", "auto", ("auto", "linear", "cubic", "zoh")),
+            iterations=rt.integer("iterations", default=20, minimum=1, maximum=1000),
+            seconds=rt.number("seconds", 60.0, positive=True),
         )
     method_options = {}
     for key in ("ls", "rls", "ukf"):

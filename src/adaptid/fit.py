@@ -499,17 +499,21 @@ def fit(
 
 
 def refined(config: Config, fr: FitResult, records: Sequence[Recording], tell=None) -> FitResult:
-    """fr with the output-error refinement of its averaged estimates over ``records``
-    (refine.py; the constant input of a bias model appended), when [refine] output_error
-    is on. A Ctrl-C during it keeps fr, marked incomplete."""
-    if not config.refine.output_error:
+    """fr with the output-error refinement over ``records`` (refine.py; the constant input of a
+    bias model appended) from its averaged estimates, or from its final ones when they fit
+    better, when [refine] output_error is on. With hold = "auto" and observer.input_hold =
+    "zoh" the refinement holds u too. A Ctrl-C during it keeps fr, marked incomplete."""
+    spec = config.refine
+    if not spec.output_error:
         return fr
+    if spec.hold == "auto" and config.observer.input_hold == "zoh":
+        spec = replace(spec, hold="zoh")
     if tell is not None:
         tell("output-error refinement", 1.0)
     mdl = config.model
     recs = [(r.t, r.u, r.y) for r in (with_bias_input(config, r) for r in records)]
     try:
-        ref = refine(mdl, recs, mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg), config.refine)
+        ref = refine(mdl, recs, mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg), spec, alternative=mdl.theta_of(fr.A_hat, fr.B_hat))
     except KeyboardInterrupt:
         message = "interrupted during the output-error refinement; the result is the observer's averaged estimate"
         partial = replace(fr, stopped={"reason": "interrupted", "t": float(fr.result.t[-1]), "sample": fr.result.samples, "message": message})
@@ -581,8 +585,9 @@ def fit_segments(
                 last = done[-1]
                 partial = replace(last, segments=tuple(done[:-1]), stopped={"reason": "stopped", "t": e.t, "sample": e.index + 1, "segment": j + 1, "message": where + str(e)})
             raise type(e)(where + str(e), e.index, e.t, partial=partial, what=e.what) from None
+    last = replace(done[-1], config=replace(done[-1].config, refine=config.refine))  # as configured
     try:
-        last = done[-1] if method != "adaptive" else refined(config, done[-1], segments, progress)
+        last = last if method != "adaptive" else refined(config, last, segments, progress)
     except FitInterrupted as e:
         raise FitInterrupted(str(e), e.index, e.t, partial=replace(e.partial, segments=tuple(done[:-1]))) from None
     return replace(last, segments=tuple(done[:-1]))

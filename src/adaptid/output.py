@@ -191,6 +191,7 @@ def refinement_dict(r) -> dict:
     """The output-error refinement (refine.Refinement) for estimates.json."""
     return {
         "accepted": r.accepted,
+        "start": r.start,
         "hold": r.hold,
         "start_cost": r.start_cost if np.isfinite(r.start_cost) else None,
         "cost": r.cost if np.isfinite(r.cost) else None,

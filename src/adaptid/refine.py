@@ -27,6 +27,7 @@ gives the measurements and why this is not in the paper.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -34,9 +35,15 @@ import numpy as np
 
 from .config import RefineSpec
 from .model import ModelStructure
-from .validate import choose_hold, simulate_model
+from .validate import effective_hold, simulate_model
 
 PENALTY = 1e3  # residual scale (in sigmas) of a model whose simulation blows up: pushes the search back
+MIN_GAIN = 1e-8  # a search stopped by its budget keeps its best model only when it lowered the output error
+# by more than this share (the probes of a finite-difference Jacobian move it by less)
+
+
+class _Stop(Exception):
+    """The search reached RefineSpec.seconds or its simulation count."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,10 +56,12 @@ class Refinement:
     start_cost: float  # mean over outputs of (residual / sigma)^2 at the start (1 when sigma fits)
     cost: float  # the same at theta
     accepted: bool
-    hold: str  # how u was taken between samples: "linear" or "cubic"
+    hold: str  # how u was taken between samples: "linear", "cubic", "zoh", or per record "mixed: ..."
     evaluations: int  # simulations of the records
     message: str
-    std_errors: np.ndarray | None = None  # (q,) of theta when accepted (module docstring); inf where J is singular
+    std_errors: np.ndarray | None = None  # (q,) of theta when accepted after a complete search (module
+    # docstring); inf for an entry J does not determine; None when the search was stopped early
+    start: str = "average"  # the start of the search: "average" or "final" (refine)
 
     @property
     def improvement(self) -> float:
@@ -75,43 +84,87 @@ def _residuals(mdl: ModelStructure, records: Sequence[Record], theta: np.ndarray
     return np.vstack(out)
 
 
-def refine(mdl: ModelStructure, records: Sequence[Record], theta0: np.ndarray, spec: RefineSpec = RefineSpec()) -> Refinement:
-    """The output-error estimate (module docstring) from theta0, over one or more records."""
+def _likelihood(r: np.ndarray | None) -> float:
+    """-2 log L / N of white Gaussian residuals with unknown per-output variances: sum_i log mean(r_i^2)."""
+    if r is None:
+        return float("inf")
+    with np.errstate(divide="ignore"):
+        return float(np.sum(np.log(np.mean(r**2, axis=0))))
+
+
+def refine(
+    mdl: ModelStructure,
+    records: Sequence[Record],
+    theta0: np.ndarray,
+    spec: RefineSpec = RefineSpec(),
+    alternative: np.ndarray | None = None,
+) -> Refinement:
+    """The output-error estimate (module docstring) over one or more records, from theta0 (the
+    observer's averaged estimate) or from ``alternative`` (its final estimate) when that one's
+    simulation fits the records better (_likelihood)."""
     from scipy.optimize import least_squares
 
+    began = time.perf_counter()
+    holds = [effective_hold(t, u, spec.hold) for t, u, _ in records]
+    hold = holds[0] if len(set(holds)) == 1 else "mixed: " + ", ".join(holds)
     theta0 = np.asarray(theta0, dtype=float)
-    holds = [choose_hold(t, u) if spec.hold == "auto" else spec.hold for t, u, _ in records]
-    hold = "cubic" if all(h == "cubic" for h in holds) else "linear"
+    start_kind = "average"
+    r0 = _residuals(mdl, records, theta0, holds) if mdl.q else None
+    if alternative is not None and mdl.q:
+        alternative = np.asarray(alternative, dtype=float)
+        r1 = _residuals(mdl, records, alternative, holds)
+        if _likelihood(r1) < _likelihood(r0):
+            theta0, r0, start_kind = alternative, r1, "final"
     A0, B0 = mdl.matrices_of(theta0)
 
     def keep(message: str, start_cost: float = float("nan"), evaluations: int = 1) -> Refinement:
-        return Refinement(theta0, A0, B0, start_cost, start_cost, False, hold, evaluations, message)
+        return Refinement(theta0, A0, B0, start_cost, start_cost, False, hold, evaluations, message, start=start_kind)
 
     if mdl.q == 0:
         return keep("no unknown entries")
-    r0 = _residuals(mdl, records, theta0, holds)
     if r0 is None:
         return keep("the observer's model is unstable over the record: no output-error search")
     sigma = np.sqrt(np.mean(r0**2, axis=0))
     if not np.all(sigma > 0):
         return keep("the observer's model fits the record exactly", 0.0)
-    evaluations = 1
-    y_scale = np.vstack([y for _, _, y in records]) / sigma
-
-    def fun(theta):
-        nonlocal evaluations
-        evaluations += 1
-        r = _residuals(mdl, records, theta, holds)
-        if r is None:  # an unstable model: a large residual, so that the search backs off
-            return PENALTY * (1.0 + np.abs(y_scale)).ravel()
-        return (r / sigma).ravel()
 
     def cost(r: np.ndarray) -> float:
         return float(np.mean(r**2))
 
     start = cost(r0 / sigma)
+    one = (time.perf_counter() - began) / (2 if alternative is not None else 1)  # about one simulation
+    if (mdl.q + 1) * one > spec.seconds:
+        return keep(f"skipped: one Jacobian ({mdl.q + 1} simulations of the record) would take about {(mdl.q + 1) * one:.3g} s, "
+                    f"more than refine.seconds = {spec.seconds:g}", start)
+    budget = spec.iterations * (mdl.q + 1)
+    evaluations = 0
+    best = [start, theta0]  # the lowest output error seen: the result of a search stopped early
+    y_scale = np.vstack([y for _, _, y in records]) / sigma
+
+    def fun(theta):
+        nonlocal evaluations
+        if evaluations >= budget or time.perf_counter() - began > spec.seconds:
+            raise _Stop
+        evaluations += 1
+        r = _residuals(mdl, records, theta, holds)
+        if r is None:  # an unstable model: a large residual, so that the search backs off
+            return PENALTY * (1.0 + np.abs(y_scale)).ravel()
+        r = (r / sigma).ravel()
+        c = cost(r)
+        if c < best[0]:
+            best[:] = [c, np.array(theta, dtype=float)]
+        return r
+
+    source = "" if start_kind == "average" else " (from the final estimate, which fits better than the averaged one)"
     try:
-        sol = least_squares(fun, theta0, method="lm", x_scale="jac", max_nfev=spec.iterations * (mdl.q + 1))
+        sol = least_squares(fun, theta0, method="lm", x_scale="jac", max_nfev=budget)
+    except _Stop:
+        why = f"refine.seconds = {spec.seconds:g}" if evaluations < budget else f"refine.iterations = {spec.iterations} ({budget} simulations)"
+        if not best[0] < start * (1.0 - MIN_GAIN):
+            return keep(f"stopped at {why} before it found a better fit than the observer's", start, evaluations)
+        A, B = mdl.matrices_of(best[1])
+        message = f"stopped at {why}; output error {100 * (1 - best[0] / start):.2g} % lower{source}"
+        return Refinement(best[1], A, B, start, best[0], True, hold, evaluations, message, start=start_kind)
     except (ValueError, np.linalg.LinAlgError) as e:
         return keep(f"the output-error search failed ({e})", start, evaluations)
     r = _residuals(mdl, records, sol.x, holds)
@@ -121,18 +174,23 @@ def refine(mdl: ModelStructure, records: Sequence[Record], theta0: np.ndarray, s
     if not end < start:
         return keep("the output-error search found no better fit than the observer's", start, evaluations)
     A, B = mdl.matrices_of(sol.x)
-    message = f"output error {100 * (1 - end / start):.2g} % lower"
-    return Refinement(sol.x, A, B, start, end, True, hold, evaluations, message, standard_errors(sol.jac, r / sigma, mdl.q))
+    message = f"output error {100 * (1 - end / start):.2g} % lower{source}"
+    return Refinement(sol.x, A, B, start, end, True, hold, evaluations, message, standard_errors(sol.jac, r / sigma, mdl.q), start_kind)
 
 
 def standard_errors(J: np.ndarray, r: np.ndarray, q: int) -> np.ndarray:
-    """sqrt(diag(s² (JᵀJ)⁻¹)), s² = Σ r² / (len(r) - q); inf for directions J does not determine."""
+    """sqrt(diag(s² (JᵀJ)⁻¹)), s² = Σ r² / (len(r) - q), through the SVD of J; inf for an entry
+    with a component along a direction J does not determine (a singular value below 1e-12 of
+    the largest)."""
     dof = max(r.size - q, 1)
     s2 = float(np.sum(r**2)) / dof
-    U, sv, Vt = np.linalg.svd(np.asarray(J, dtype=float), full_matrices=False)
-    if sv.size == 0 or sv[-1] <= sv[0] * 1e-12:
+    _, sv, Vt = np.linalg.svd(np.asarray(J, dtype=float), full_matrices=False)
+    if sv.size == 0 or not sv[0] > 0:
         return np.full(q, np.inf)
-    return np.sqrt(s2 * np.sum((Vt.T / sv) ** 2, axis=1))
+    kept = sv > sv[0] * 1e-12
+    se = np.sqrt(s2 * np.sum((Vt[kept].T / sv[kept]) ** 2, axis=1))
+    null = np.abs(Vt[~kept]).max(axis=0) if (~kept).any() else np.zeros(q)
+    return np.where(null > 1e-8, np.inf, se)
 
 
 __all__ = ["Refinement", "refine", "standard_errors"]

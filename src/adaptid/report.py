@@ -96,11 +96,13 @@ def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) ->
     refined = fr.estimate_kind == "refined"
     est = mdl.theta_of(fr.A_est, fr.B_est)
     kind = "refined" if refined else "average"
-    header = (["entry", "final", f"average (from t = {fr.average_from:.4g} s)"] + (["refined (output error)", "std. error"] if refined else [])
+    se = fr.std_errors
+    header = (["entry", "final", f"average (from t = {fr.average_from:.4g} s)"] + (["refined (output error)"] if refined else [])
+              + (["std. error"] if se is not None else [])
               + (["true", f"error of {kind}"] if truth is not None else []) + (["excitation index"] if exc is not None else []))
     rows = []
     for k, n in enumerate(names):
-        r = [_e(n), _num(fin[k]), _num(avg[k])] + ([_num(est[k]), _num(fr.std_errors[k])] if refined else [])
+        r = [_e(n), _num(fin[k]), _num(avg[k])] + ([_num(est[k])] if refined else []) + ([_num(se[k])] if se is not None else [])
         if truth is not None:
             r += [_num(truth[k]), _num(est[k] - truth[k])]
         if exc is not None:

@@ -2,11 +2,12 @@
 
 The model x' = A x + B u, y = C x (C = [I_p 0]) is simulated over a record
 with u linear between samples (exact discretization of the first-order hold,
-through the matrix exponential of an augmented system), or, for a smooth
-input on a uniform grid, cubic between samples (``hold = "cubic"``: the cubic
-through the four nearest samples, discretized exactly in the same way; see
-``choose_hold``), from the initial state that fits the record best in least
-squares. This is what MATLAB's
+through the matrix exponential of an augmented system), held between samples
+for a piecewise-constant input (``hold = "zoh"``), or, for a smooth input on a
+uniform grid, cubic between samples (``hold = "cubic"``: the cubic through the
+four nearest samples, discretized exactly in the same way); ``choose_hold``
+picks one from the record. The initial state is the one that fits the record
+best in least squares. This is what MATLAB's
 ``compare`` does; the fit % of each output is
 
     fit = 100 (1 - ||y - y_sim|| / ||y - mean(y)||).
@@ -71,7 +72,8 @@ def _discretize(A: np.ndarray, B: np.ndarray, h: float, order: int = 1) -> tuple
     return (E[:n, :n],) + tuple(E[:n, n + j * m : n + (j + 1) * m] for j in range(K))
 
 
-HOLDS = ("linear", "cubic")
+HOLDS = ("linear", "cubic", "zoh")
+FLAT_SHARE = 0.5  # an input that does not move over at least this share of the intervals is piecewise constant
 SMOOTH_RATIO = 0.1  # an input whose third differences stay below this share of its first differences is smooth
 
 
@@ -92,16 +94,37 @@ def uniform_grid(t: np.ndarray) -> bool:
 
 
 def choose_hold(t: np.ndarray, u: np.ndarray) -> str:
-    """"cubic" when the grid is uniform and every input is smooth at the sample rate (its largest third
-    difference under SMOOTH_RATIO of its largest first difference: sines, multisines, chirps well
-    below the Nyquist frequency), else "linear" (steps, PRBS, noisy inputs, non-uniform samples).
-    Cubic interpolation is O(h^4) accurate on a smooth input, linear O(h^2); on a jump it rings."""
+    """u between samples, from the record: "zoh" when every input that moves is piecewise constant
+    (it does not move over at least FLAT_SHARE of the intervals: steps, PRBS, a digital
+    controller's output); "cubic" when the grid is uniform and every input is smooth at the sample
+    rate (its largest third difference under SMOOTH_RATIO of its largest first difference: sines,
+    multisines, chirps well below the Nyquist frequency); else "linear" (noisy or mixed inputs).
+    Constant inputs (the 1 of a bias model) do not decide. Cubic interpolation is O(h^4) accurate
+    on a smooth input, linear O(h^2); on a jump the cubic rings and the linear ramps."""
     u = np.asarray(u, dtype=float).reshape(len(t), -1)
+    if len(t) < 2:
+        return "linear"
+    d = np.abs(np.diff(u, axis=0))
+    moves = d.max(axis=0) > 0
+    if not moves.any():
+        return "linear"
+    flat = np.mean(d <= 1e-12 * np.maximum(np.abs(u).max(axis=0), 1e-300), axis=0)
+    if bool(np.all(flat[moves] >= FLAT_SHARE)):
+        return "zoh"
     if len(t) < 8 or not uniform_grid(t):
         return "linear"
-    d1 = np.abs(np.diff(u, axis=0)).max(axis=0)
     d3 = np.abs(np.diff(u, 3, axis=0)).max(axis=0)
-    return "cubic" if bool(np.all(d3 <= SMOOTH_RATIO * d1)) else "linear"
+    return "cubic" if bool(np.all(d3[moves] <= SMOOTH_RATIO * d.max(axis=0)[moves])) else "linear"
+
+
+def effective_hold(t: np.ndarray, u: np.ndarray, hold: str) -> str:
+    """The hold a simulation uses for ``hold``: "auto" chosen from the record (choose_hold), "cubic"
+    only on a uniform grid of at least 4 samples (else "linear")."""
+    if hold == "auto":
+        return choose_hold(t, u)
+    if hold == "cubic" and (len(t) < 4 or not uniform_grid(t)):
+        return "linear"
+    return hold
 
 
 def _steps(t, A, B):
@@ -134,21 +157,24 @@ def _gram_sum(F: np.ndarray, Q: np.ndarray, N: int) -> np.ndarray:
 def _simulate(A, B, t, u, y, x0, hold="linear"):
     """States (N, n) and x0; x0 fitted to y (N, p) in least squares when None. None when a mode grows
     beyond GROWTH_LIMIT over the record. ``hold``: u between samples, "linear" or "cubic" (a uniform
-    grid only; choose_hold)."""
+    grid only), or "zoh" (effective_hold)."""
     from .cbackend import lti
 
     n = A.shape[0]
     N = len(t)
+    hold = effective_hold(t, u, hold)
     if uniform_grid(t):
         h = float(np.median(np.diff(t)))
-        if hold == "cubic" and N >= 4:
+        if hold == "cubic":
             F, *G = _discretize(A, B, h, order=3)
             # the forcing of each interval (N-1, n); einsum, not BLAS: these tall products woke BLAS threads
             # that then competed with the rest of the simulation (2.5 times slower on 2 cores)
             w = sum(np.einsum("kj,ij->ki", c, Gj) for c, Gj in zip(_cubic_terms(u), G))
         else:
             F, G0, G1 = _discretize(A, B, h)
-            w = np.einsum("kj,ij->ki", u[:-1], G0) + np.einsum("kj,ij->ki", np.diff(u, axis=0), G1)
+            w = np.einsum("kj,ij->ki", u[:-1], G0)
+            if hold == "linear":
+                w += np.einsum("kj,ij->ki", np.diff(u, axis=0), G1)
         if np.any(np.abs(np.linalg.eigvals(F)) ** (N - 1) > GROWTH_LIMIT):
             return None
         if x0 is None:
@@ -165,7 +191,8 @@ def _simulate(A, B, t, u, y, x0, hold="linear"):
     # a non-uniform grid: one discretization per distinct interval, a loop over the intervals
     steps = _steps(t, A, B)
     Fs = [F for F, _, _ in steps]
-    w = np.array([G0 @ u[k] + G1 @ (u[k + 1] - u[k]) for k, (_, G0, G1) in enumerate(steps)])
+    slope = 0.0 if hold == "zoh" else 1.0
+    w = np.array([G0 @ u[k] + slope * (G1 @ (u[k + 1] - u[k])) for k, (_, G0, G1) in enumerate(steps)])
     forced = np.zeros((N, n))
     for k, F in enumerate(Fs):
         forced[k + 1] = F @ forced[k] + w[k]
@@ -200,7 +227,8 @@ def simulate_model(
     hold: str = "linear",
 ) -> ModelSimulation:
     """Simulate x' = A x + B u over the samples t (u (N, m) between them as ``hold`` says:
-    "linear", "cubic" (uniform grids; else linear) or "auto" (choose_hold)).
+    "linear", "cubic" (uniform grids; else linear), "zoh" (u[k] held over [t_k, t_k+1)) or
+    "auto" (choose_hold)).
 
     The initial state is ``x0`` when given, else the least-squares fit to the
     measured outputs ``y`` (N, p), the first p states.
@@ -218,8 +246,6 @@ def simulate_model(
     r = None
     if np.isfinite(A).all() and np.isfinite(B).all() and len(t) >= 2:
         with np.errstate(all="ignore"):
-            if hold == "auto":
-                hold = choose_hold(t, u)
             r = _simulate(A, B, t, u, y, None if x0 is None else np.asarray(x0, dtype=float), hold)
     if r is None or not np.isfinite(r[0]).all():
         nan = np.full((len(t), n), np.nan)
@@ -312,4 +338,4 @@ def validate(
     return Validation(source, sim, y, sim.fit_percent(y), res)
 
 
-__all__ = ["HOLDS", "ModelSimulation", "Residuals", "Validation", "choose_hold", "fit_percent", "residual_statistics", "simulate_model", "validate"]
+__all__ = ["HOLDS", "ModelSimulation", "Residuals", "Validation", "choose_hold", "effective_hold", "fit_percent", "residual_statistics", "simulate_model", "validate"]
