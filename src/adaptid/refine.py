@@ -163,7 +163,7 @@ def refine(
         if not best[0] < start * (1.0 - MIN_GAIN):
             return keep(f"stopped at {why} before it found a better fit than the observer's", start, evaluations)
         A, B = mdl.matrices_of(best[1])
-        message = f"stopped at {why}; output error {100 * (1 - best[0] / start):.2g} % lower{source}"
+        message = f"stopped at {why}; output error {100 * (1 - best[0] / start):.3g} % lower{source}"
         return Refinement(best[1], A, B, start, best[0], True, hold, evaluations, message, start=start_kind)
     except (ValueError, np.linalg.LinAlgError) as e:
         return keep(f"the output-error search failed ({e})", start, evaluations)
@@ -174,7 +174,7 @@ def refine(
     if not end < start:
         return keep("the output-error search found no better fit than the observer's", start, evaluations)
     A, B = mdl.matrices_of(sol.x)
-    message = f"output error {100 * (1 - end / start):.2g} % lower{source}"
+    message = f"output error {100 * (1 - end / start):.3g} % lower{source}"
     return Refinement(sol.x, A, B, start, end, True, hold, evaluations, message, standard_errors(sol.jac, r / sigma, mdl.q), start_kind)
 
 
