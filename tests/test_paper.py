@@ -42,8 +42,11 @@ def test_partial_state_example_matches_measured_bias():
 def test_reproduce_writes_results_and_the_papers_values(tmp_path):
     runs = run_example("full-state", tmp_path, plots=True)
     data = json.loads((tmp_path / "estimates.json").read_text())
-    assert set(data["variants"]) == {"noisy", "noise-free"}
+    assert set(data["variants"]) == {"noisy", "noise-free", "noisy, default pipeline"}
     assert data["variants"]["noisy"]["paper_reported"]["A"][0][0] == -1.429
+    assert data["variants"]["noisy"]["estimate"] == "average"  # the paper's observer alone
+    dp = data["variants"]["noisy, default pipeline"]
+    assert dp["estimate"] == "refined" and dp["truth"]["max_abs_error"]["estimate"] < 0.03
     assert data["variants"]["noise-free"]["truth"]["max_abs_error"]["final"] <= 1e-3
     for name in ("trajectories.csv", "fig1_states.png", "fig1_states_noise_free.png", "parameters_noisy.png"):
         assert (tmp_path / name).stat().st_size > 1000
@@ -51,3 +54,4 @@ def test_reproduce_writes_results_and_the_papers_values(tmp_path):
     assert header[:3] == ["t", "x1", "x2"] and "A1_1_hat" in header and "V" in header
     text = summary("full-state", runs)
     assert "paper's reported (noisy)" in text and "-1.4290" in text
+    assert "adaptid noisy, default pipeline, refined" in text

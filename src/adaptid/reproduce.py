@@ -11,6 +11,10 @@ partial-state (Sec. IV.2)
     ``noisy``, ``noise-free`` as above (Sec. III), and the same two with the
     known coupling A_2 x^_2 kept in the observer (NOTES §4), plus coupling
     with Gamma_A = 100, Gamma_B = 10: noise-free, and noisy with u2 off.
+both
+    ``noisy, default pipeline``  the same noisy record with every choice left
+                    to adaptid (a configuration with only [model] and [data];
+                    coupling on for p < n), refined by output error.
 
 The paper does not state the simulated duration; the examples use 200 s.
 """
@@ -70,6 +74,16 @@ def noise_free(cfg: Config) -> Config:
     return replace(cfg, observer=ob, prefilter=PrefilterSpec(), simulation=sim)
 
 
+def default_pipeline(cfg: Config) -> Config:
+    """The example's model and record with every choice left to adaptid (auto.py), as a
+    configuration with only [model] and [data] gets, the output-error refinement included;
+    for p < n with coupling = true (README)."""
+    full = cfg.model.full_state
+    ob = cfgmod.ObserverConfig(coupling=not full, projection=None if full else "auto")
+    return replace(cfg, observer=ob, prefilter=PrefilterSpec("auto"), averaging=cfgmod.AveragingSpec(),
+                   passes=cfgmod.PassesSpec(), refine=cfgmod.RefineSpec())
+
+
 def variants(name: str) -> list[tuple[str, Config]]:
     base = example_config(name)
     out = [("noisy", base), ("noise-free", noise_free(base))]
@@ -79,6 +93,7 @@ def variants(name: str) -> list[tuple[str, Config]]:
         fast = replace(coup, observer=replace(coup.observer, gamma_A=100.0, gamma_B=10.0))
         out.append(("noise-free, coupling, gamma x10", noise_free(fast)))
         out.append(("noisy, coupling, gamma x10, u2 off", replace(fast, observer=replace(fast.observer, robust=False))))
+    out.append(("noisy, default pipeline", default_pipeline(base)))
     return out
 
 
@@ -156,6 +171,8 @@ def summary(name: str, runs: list[Variant]) -> str:
             rows.append((f"paper's reported ({r.name})", mdl.theta_of(np.array(rep["A"]), np.array(rep["B"]))))
         rows.append((f"adaptid {r.name}, final", mdl.theta_of(r.fit.A_hat, r.fit.B_hat)))
         rows.append((f"adaptid {r.name}, averaged", mdl.theta_of(r.fit.A_hat_avg, r.fit.B_hat_avg)))
+        if r.fit.estimate_kind == "refined":
+            rows.append((f"adaptid {r.name}, refined", mdl.theta_of(r.fit.A_est, r.fit.B_est)))
     w = max(len(label) for label, _ in rows)
     sim = runs[0].config.simulation
     f0 = runs[0].fit
