@@ -20,7 +20,9 @@ N(0, J^-1), J the Fisher information of theta in the noise-free record (the
 initial state a nuisance parameter), drawn 100,000 times. Then, per baseline
 and per estimate of it (final, returned), the paired comparison with the
 default pipeline on the same seeds: the mean difference of the errors with its
-standard error, and the share of seeds on which the default is better. Asserts that the shipped pipeline's median error is
+standard error, and the share of seeds on which the default is better. Also
+the calibration of the default's standard errors: their mean over the seeds
+against the spread of the estimates, and the share within two of the truth. Asserts that the shipped pipeline's median error is
 <= 0.15 and the default pipeline's <= 0.10.
 """
 
@@ -67,24 +69,26 @@ def pipelines(base):
     yield "baseline: UKF (--method ukf)", defaults, "ukf"
 
 
-def one_seed(seed: int) -> dict[str, tuple[float, float]]:
-    """label -> (max abs error of the final, of the returned estimates) on one seed's record;
-    the reference row: (distance of the default's estimate from the optimum, error of the optimum)."""
+def one_seed(seed: int) -> tuple[dict[str, tuple[float, float]], np.ndarray, np.ndarray]:
+    """label -> (max abs error of the final, of the returned estimates) on one seed's record, the
+    reference row: (distance of the default's estimate from the optimum, error of the optimum);
+    and the default's error per unknown entry with its reported standard errors."""
     base = example_config("full-state")
     sim = run_simulation(base.simulation, base.truth_A, base.truth_B, 2, seed=seed)
     rec = Recording(sim.t, sim.u, sim.y)
-    out, theta = {}, None
+    out, theta, se = {}, None, None
     for label, cfg, method in pipelines(base):
         fr = fit(cfg, rec, method=method)
         e = fr.errors()
         out[label] = (e["final"], e["estimate"])
         if label == DEFAULT:
             theta = cfg.model.theta_of(fr.A_est, fr.B_est)
+            se = fr.std_errors
     mdl = load(DEFAULTS).model
     th_true = mdl.theta_of(base.truth_A, base.truth_B)
     opt = refine(mdl, [(sim.t, sim.u, sim.y)], th_true).theta
     out[REFERENCE] = (float(np.abs(theta - opt).max()), float(np.abs(opt - th_true).max()))
-    return out
+    return out, theta - th_true, se
 
 
 def cramer_rao(draws: int = 100_000) -> np.ndarray:
@@ -114,7 +118,10 @@ def main() -> None:
     args = ap.parse_args()
     seeds = list(range(args.first, args.first + args.seeds))
     with ProcessPoolExecutor(args.workers) as ex:
-        runs = list(ex.map(one_seed, seeds))
+        results = list(ex.map(one_seed, seeds))
+    runs = [r for r, _, _ in results]
+    dev = np.array([d for _, d, _ in results])  # the default's error per entry (seeds, q)
+    se = np.array([s for _, _, s in results])
     print(f"noisy full-state example, sigma = 0.1, 200 s, seeds {seeds[0]}..{seeds[-1]}: max abs error of (A^, B^)")
     print(f"{'pipeline':52} {'final median':>13} {'returned median':>16} {'returned range':>18}")
     est = {label: np.array([r[label][1] for r in runs]) for label in runs[0]}
@@ -132,6 +139,9 @@ def main() -> None:
     print(f"{'reference: the Cramér-Rao bound (unbiased, efficient)':52} {'':13} {np.median(cr):16.4f}   "
           f"[{np.percentile(cr, 5):.4f}, {np.percentile(cr, 95):.4f}] (5-95 %)  rms {np.sqrt(np.mean(cr**2)):.4f}")
     print("paper's reported estimates (one run): 0.561")
+    ratio = se.mean(axis=0) / dev.std(axis=0, ddof=1)
+    print(f"standard errors of the default's estimates: mean reported / spread over the seeds per entry "
+          f"{np.array2string(ratio, precision=2)}; within 2 standard errors of the truth: {np.mean(np.abs(dev) <= 2 * se) * 100:.0f} %")
     d = est[DEFAULT]
     print("paired with the default pipeline on the same seeds (error of the default minus the baseline's):")
     for label in est:

@@ -97,9 +97,9 @@ class PassesSpec:
 @dataclass(frozen=True)
 class RefineSpec:
     """The output-error refinement after the passes (refine.py). ``output_error``:
-    run it; ``hold``: u between samples in its simulations, "auto" (cubic for a
-    smooth input on a uniform grid, else linear; validate.choose_hold), "linear"
-    or "cubic"; ``iterations``: the search stops after iterations x (q + 1)
+    run it; ``hold``: u between samples in its simulations, "auto" (from the record,
+    validate.choose_hold: held for piecewise-constant inputs, cubic for a smooth
+    input on a uniform grid, else linear), "linear", "cubic" or "zoh"; ``iterations``: the search stops after iterations x (q + 1)
     simulations of the record (about as many Jacobians, q unknowns);
     ``seconds``: its time budget (skipped when one Jacobian would take longer,
     else stopped there with the best model found)."""

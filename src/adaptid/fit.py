@@ -462,6 +462,7 @@ def fit(
     backend: str = "c",
     method: str = "adaptive",
     progress: Callable[[str, float], None] | None = None,
+    refine_output_error: bool = True,
 ) -> FitResult:
     """Run the configured observer (or a baseline method) over a recording.
 
@@ -475,7 +476,8 @@ def fit(
     p < n. ``backend``: "c" (compiled core) or "numpy". ``method``: "adaptive"
     (the observer) or a baseline, "ls", "rls" or "ukf" (baselines.py).
     ``progress``, when given, is told what runs next and the share of the
-    passes done: ("pass 2 of 4", 0.25).
+    passes done: ("pass 2 of 4", 0.25). Then the output-error refinement (refined), unless
+    ``refine_output_error`` is False or [refine] output_error is off.
     """
     rec = with_bias_input(config, rec)
     if method != "adaptive":
@@ -495,7 +497,7 @@ def fit(
         if not passes.fits:
             raise
         raise _after_passes(passes, e) from None
-    return refined(plan.config, passes.result(), [rec], tell)
+    return refined(plan.config, passes.result(), [rec], tell) if refine_output_error else passes.result()
 
 
 def refined(config: Config, fr: FitResult, records: Sequence[Recording], tell=None) -> FitResult:
@@ -559,8 +561,7 @@ def fit_segments(
             f"the record); the {method} baseline fits one record: give one, or use the adaptive method"
         )
     done: list[FitResult] = []
-    each = replace(config, refine=replace(config.refine, output_error=False))  # refined once, over all segments
-    cfg = each
+    cfg = config
     for j, rec in enumerate(segments):
         tell = None
         if progress is not None:
@@ -570,9 +571,9 @@ def fit_segments(
             prev = done[-1]
             mdl = replace(config.model, A=prev.A_hat_avg, B=prev.B_hat_avg)
             x0 = np.concatenate([rec.y[0], np.zeros(mdl.n - mdl.p)])
-            cfg = replace(each, model=mdl, observer=replace(config.observer, x0_hat=x0))
-        try:
-            done.append(fit(cfg, rec, backend=backend, method=method, progress=tell))
+            cfg = replace(config, model=mdl, observer=replace(config.observer, x0_hat=x0))
+        try:  # refined once below, over all the segments
+            done.append(fit(cfg, rec, backend=backend, method=method, progress=tell, refine_output_error=False))
         except RunStopped as e:
             if len(segments) == 1:
                 raise
@@ -585,9 +586,8 @@ def fit_segments(
                 last = done[-1]
                 partial = replace(last, segments=tuple(done[:-1]), stopped={"reason": "stopped", "t": e.t, "sample": e.index + 1, "segment": j + 1, "message": where + str(e)})
             raise type(e)(where + str(e), e.index, e.t, partial=partial, what=e.what) from None
-    last = replace(done[-1], config=replace(done[-1].config, refine=config.refine))  # as configured
     try:
-        last = last if method != "adaptive" else refined(config, last, segments, progress)
+        last = done[-1] if method != "adaptive" else refined(config, done[-1], segments, progress)
     except FitInterrupted as e:
         raise FitInterrupted(str(e), e.index, e.t, partial=replace(e.partial, segments=tuple(done[:-1]))) from None
     return replace(last, segments=tuple(done[:-1]))
