@@ -8,6 +8,6 @@ set(ADAPTID_FLOAT OFF CACHE BOOL "" FORCE) # the binding moves float64 buffers
 add_subdirectory(core)
 
 find_package(Python COMPONENTS Interpreter Development.Module REQUIRED)
-Python_add_library(_core MODULE src/adaptid/_core.c WITH_SOABI)
+Python_add_library(_core MODULE src/adaptid/observer/_core.c WITH_SOABI)
 target_link_libraries(_core PRIVATE adaptid_core)
-install(TARGETS _core DESTINATION adaptid)
+install(TARGETS _core DESTINATION adaptid/observer)

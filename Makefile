@@ -12,7 +12,7 @@ VECTORS := $(CURDIR)/$(BUILD)/vectors
 
 .PHONY: demo test test-c test-python bench clean
 
-$(STAMP): pyproject.toml CMakeLists.txt core/CMakeLists.txt core/src/adaptid.c core/include/adaptid/adaptid.h src/adaptid/_core.c
+$(STAMP): pyproject.toml CMakeLists.txt core/CMakeLists.txt core/src/adaptid.c core/include/adaptid/adaptid.h src/adaptid/observer/_core.c
 	$(PYTHON) -c 'import sys; sys.exit("adaptid needs Python >= 3.11, found " + sys.version.split()[0]) if sys.version_info < (3, 11) else None'
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
@@ -24,7 +24,7 @@ demo: $(STAMP)
 
 test: test-c test-python
 
-$(VECTORS)/index.txt: $(STAMP) tests/vectors/generate.py src/adaptid/engine.py
+$(VECTORS)/index.txt: $(STAMP) tests/vectors/generate.py src/adaptid/observer/reference.py
 	$(BIN)/python tests/vectors/generate.py $(VECTORS)
 
 test-c: $(STAMP) $(VECTORS)/index.txt

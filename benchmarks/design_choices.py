@@ -17,10 +17,10 @@ from dataclasses import replace
 import numpy as np
 
 from adaptid import Recording, fit, parse_config
-from adaptid.prefilter import PrefilterSpec
-from adaptid.reproduce import example_config, noise_free
-from adaptid.signals import make_components
-from adaptid.simulate import run_simulation, simulate
+from adaptid.observer.prefilter import PrefilterSpec
+from adaptid.apps.reproduce import example_config, noise_free
+from adaptid.simulation.signals import make_components
+from adaptid.simulation.truth import run_simulation, simulate
 
 
 def duration_sweep() -> None:

@@ -35,14 +35,14 @@ from pathlib import Path
 
 import numpy as np
 
-from adaptid.config import RefineSpec, load
-from adaptid.data import Recording
-from adaptid.fit import fit
-from adaptid.prefilter import PrefilterSpec
-from adaptid.refine import refine
-from adaptid.reproduce import example_config
-from adaptid.simulate import run_simulation
-from adaptid.validate import simulate_model
+from adaptid.inputs.config import RefineSpec, load
+from adaptid.inputs.recording import Recording
+from adaptid.identify.pipeline import fit
+from adaptid.observer.prefilter import PrefilterSpec
+from adaptid.identify.refine import refine
+from adaptid.apps.reproduce import example_config
+from adaptid.simulation.truth import run_simulation
+from adaptid.simulation.lti import simulate_model
 
 
 DEFAULTS = Path(__file__).resolve().parents[1] / "src" / "adaptid" / "examples" / "defaults.toml"

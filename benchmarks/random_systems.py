@@ -21,8 +21,8 @@ import argparse
 import numpy as np
 
 from adaptid import Recording, fit, parse_config
-from adaptid.signals import make_components
-from adaptid.simulate import simulate
+from adaptid.simulation.signals import make_components
+from adaptid.simulation.truth import simulate
 
 
 def trial(rng: np.random.Generator, noise: float) -> tuple[int, int, float, float]:

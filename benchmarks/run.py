@@ -10,7 +10,7 @@ Measures, on fixed data, after checking that the results agree:
 2. time per sample against n (n = 2, 8, 32, 128, m = max(1, n/8), all states
    measured, every entry unknown);
 3. Monte Carlo throughput: 1,000 runs x 10,000 samples of the paper's example
-   (adaptid.batch.run_many, all cores);
+   (adaptid.run_many, all cores);
 4. `adaptid stream` through a pipe, samples per second.
 
 With --write the table and the machine go into the given Markdown file.
@@ -31,13 +31,14 @@ from pathlib import Path
 import numpy as np
 
 import adaptid
-from adaptid.batch import Run, run_many
-from adaptid.design import design
-from adaptid.engine import EngineSpec, Observer
-from adaptid.gains import gain_matrix
-from adaptid.model import ModelStructure
-from adaptid.signals import make_components
-from adaptid.simulate import simulate
+from adaptid.observer.batch import Run, run_many
+from adaptid.model.design import design
+from adaptid.observer.spec import EngineSpec
+from adaptid.observer.observer import Observer
+from adaptid.model.gains import gain_matrix
+from adaptid.model.structure import ModelStructure
+from adaptid.simulation.signals import make_components
+from adaptid.simulation.truth import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 A_PAPER = np.array([[-1.0, 1.0], [-4.0, -2.0]])
@@ -85,7 +86,7 @@ def time_core(spec: EngineSpec, sim, repeat: int = 5) -> tuple[float, np.ndarray
 
 
 def time_numpy(spec: EngineSpec, sim, repeat: int = 2) -> tuple[float, np.ndarray]:
-    from adaptid.engine import NumpyCore
+    from adaptid.observer.reference import NumpyCore
 
     core = NumpyCore(spec)
     out = {}
@@ -158,7 +159,7 @@ def stream_throughput(N: int, every: int, causal: bool = False) -> float:
             '[data]\ntime = "t"\ninputs = ["u"]\noutputs = ["x1", "x2"]\n'
             + ('[prefilter]\nmethod = "causal-butterworth"\ncutoff_hz = 2.0\n' if causal else '[prefilter]\nmethod = "none"\n')
         )
-        cmd = f"cat {data} | {sys.executable} -m adaptid.cli stream {cfg} --every {every} > /dev/null 2> {tmp}/err"
+        cmd = f"cat {data} | {sys.executable} -m adaptid stream {cfg} --every {every} > /dev/null 2> {tmp}/err"
         t0 = time.perf_counter()
         subprocess.run(cmd, shell=True, check=True)
         sec = time.perf_counter() - t0
@@ -250,7 +251,7 @@ def main() -> int:
     out()
     runs, N = (200, 10_000) if args.quick else (1000, 10_000)
     sec, cores = monte_carlo(runs, N)
-    out("## Monte Carlo throughput (adaptid.batch.run_many)")
+    out("## Monte Carlo throughput (adaptid.run_many)")
     out()
     out(f"{runs} runs x {N} samples of the paper's full-state example on {cores} cores: {sec:.2f} s "
         f"({runs * N / sec / 1e6:.1f} M samples/s), the records simulated beforehand (the observer runs only; "

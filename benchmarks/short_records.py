@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from adaptid.config import PassesSpec, load
-from adaptid.data import Recording
-from adaptid.fit import fit
-from adaptid.simulate import run_simulation
-from adaptid.validate import validate
+from adaptid.inputs.config import PassesSpec, load
+from adaptid.inputs.recording import Recording
+from adaptid.identify.pipeline import fit
+from adaptid.simulation.truth import run_simulation
+from adaptid.identify.validation import validate
 
 DEFAULTS = Path(__file__).resolve().parents[1] / "src" / "adaptid" / "examples" / "defaults.toml"
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from adaptid.signals import make_components
-from adaptid.simulate import simulate
+from adaptid.simulation.signals import make_components
+from adaptid.simulation.truth import simulate
 
 A_PAPER = np.array([[-1.0, 1.0], [-4.0, -2.0]])
 B_PAPER = np.array([[1.0], [2.0]])

@@ -108,7 +108,7 @@ def test_catalogue_has_at_least_20_cases():
 def test_bad_input_through_the_api(tmp_path, name):
     cfg_path, data_path, out, frags = materialise(tmp_path, name)
     if name == "output folder cannot be written":
-        from adaptid.output import OutputDir
+        from adaptid.outputs.files import OutputDir
 
         with pytest.raises(AdaptidError) as ei:
             with OutputDir(out):

@@ -11,7 +11,7 @@ import pytest
 from conftest import paper_simulation
 
 from adaptid import Recording, fit, parse_config
-from adaptid.cli import main
+from adaptid.apps.cli import main
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import accuracy  # noqa: E402  (the benchmark's systems and metric)

@@ -9,13 +9,14 @@ import pytest
 from conftest import full_state_config, paper_simulation
 
 from adaptid import DataError, Recording, parse_config
-from adaptid.batch import Run, run_many
-from adaptid.cli import main
-from adaptid.design import design
-from adaptid.engine import EngineSpec, Observer
-from adaptid.fit import fit, fit_many
-from adaptid.gains import gain_matrix
-from adaptid.model import ModelStructure
+from adaptid.observer.batch import Run, run_many
+from adaptid.apps.cli import main
+from adaptid.model.design import design
+from adaptid.observer.spec import EngineSpec
+from adaptid.observer.observer import Observer
+from adaptid.identify.pipeline import fit, fit_many
+from adaptid.model.gains import gain_matrix
+from adaptid.model.structure import ModelStructure
 
 
 def specs():

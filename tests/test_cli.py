@@ -20,7 +20,7 @@ import pytest
 from conftest import A_PAPER, B_PAPER, PAPER_INPUT, full_state_config, partial_state_config
 
 import adaptid
-from adaptid.cli import main
+from adaptid.apps.cli import main
 
 EXAMPLES = Path(adaptid.__file__).parent / "examples"
 
@@ -140,7 +140,7 @@ def assert_no_output(out_dir: Path) -> None:
 
 def run_cli_subprocess(*args, cwd=None):
     return subprocess.run(
-        [sys.executable, "-m", "adaptid.cli", *map(str, args)],
+        [sys.executable, "-m", "adaptid", *map(str, args)],
         capture_output=True,
         text=True,
         cwd=cwd,

@@ -16,7 +16,7 @@ from conftest import A_PAPER, B_PAPER, PAPER_INPUT, full_state_config, partial_s
 
 import adaptid
 from adaptid import AdaptidError, ConfigError, DesignError, load_config, parse_config
-from adaptid.fit import make_design
+from adaptid.identify.configure import make_design
 
 EXAMPLES = Path(adaptid.__file__).parent / "examples"
 

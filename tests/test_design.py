@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from adaptid import DesignError
-from adaptid.design import design
-from adaptid.model import ModelStructure
+from adaptid.model.design import design
+from adaptid.model.structure import ModelStructure
 
 
 def full_model(n=2, m=1):

@@ -7,10 +7,11 @@ import pytest
 from conftest import A_PAPER, B_PAPER, full_state_config, paper_simulation, partial_state_config
 
 from adaptid import DataError, Recording, Truth, fit, make_observer, parse_config
-from adaptid.design import design
-from adaptid.engine import EngineSpec, Observer
-from adaptid.gains import gain_matrix
-from adaptid.model import ModelStructure
+from adaptid.model.design import design
+from adaptid.observer.spec import EngineSpec
+from adaptid.observer.observer import Observer
+from adaptid.model.gains import gain_matrix
+from adaptid.model.structure import ModelStructure
 
 
 def paper_spec(integrator="rk4", robust=False):
@@ -53,8 +54,8 @@ def test_lyapunov_non_increasing_noise_free(paper_noise_free):
 def test_lyapunov_partial_state_without_coupling_term():
     """Eq. (23) is non-increasing when A_2 = 0 (then phi = 0 and the proof is exact)."""
     A = np.array([[-1.0, 0.0], [-4.0, -2.0]])
-    from adaptid.signals import make_components
-    from adaptid.simulate import simulate
+    from adaptid.simulation.signals import make_components
+    from adaptid.simulation.truth import simulate
 
     t = np.arange(0, 200.0 + 1e-9, 0.02)
     comps = make_components([{"type": "sine", "omega": 1.0}, {"type": "sine", "omega": 5.0}], 1, 0, 200)
@@ -182,8 +183,8 @@ def test_zero_order_hold_inputs_are_recovered():
     """PRBS inputs are piecewise constant: with input_hold = "zoh" RK4 holds u over
     each interval and the estimates are exact to O(h^2); linear interpolation of
     the jumps leaves an O(h) bias."""
-    from adaptid.signals import make_components
-    from adaptid.simulate import simulate
+    from adaptid.simulation.signals import make_components
+    from adaptid.simulation.truth import simulate
 
     rng = np.random.default_rng(4)
     M = rng.standard_normal((3, 3))

@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 
 from adaptid import DataError, DesignError, Truth
-from adaptid.design import design
-from adaptid.engine import EngineSpec, Observer
-from adaptid.gains import gain_matrix, gram_matrix
-from adaptid.model import ModelStructure
-from adaptid.signals import make_components
-from adaptid.simulate import simulate
+from adaptid.model.design import design
+from adaptid.observer.spec import EngineSpec
+from adaptid.observer.observer import Observer
+from adaptid.model.gains import gain_matrix, gram_matrix
+from adaptid.model.structure import ModelStructure
+from adaptid.simulation.signals import make_components
+from adaptid.simulation.truth import simulate
 
 
 def test_scalar_gains_are_eq_4():

@@ -16,8 +16,8 @@ CHILD = textwrap.dedent(
     """
     import os, signal, sys, threading, json
     import numpy as np
-    import adaptid, adaptid.readers
-    from adaptid.cli import main
+    import adaptid, adaptid.inputs.readers
+    from adaptid.apps.cli import main
 
     n, m, N = 128, 1, 150_000
     t = np.arange(N) * 0.01
@@ -33,7 +33,7 @@ CHILD = textwrap.dedent(
     }
     mode, out = sys.argv[1], sys.argv[2]
     # Ctrl-C half a second after the observer's run starts (whatever the set-up took)
-    import adaptid.cbackend as cb
+    import adaptid.observer.compiled as cb
     run = cb.CCore.run
     def run_then_interrupt(self, *a, **k):
         threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
@@ -56,7 +56,7 @@ CHILD = textwrap.dedent(
             f.write('[observer]\\nA_H = -10.0\\nQ = 20.0\\ngamma_A = 1.0\\ngamma_B = 1.0\\nrobust = false\\n')
             f.write('[prefilter]\\nmethod = "none"\\n')
             f.write('[data]\\ntime = "t"\\ninputs = %s\\noutputs = %s\\n' % (json.dumps(cfg["data"]["inputs"]), json.dumps(cfg["data"]["outputs"])))
-        adaptid.readers.read_recording = lambda path, spec: rec
+        adaptid.inputs.readers.read_recording = lambda path, spec: rec
         sys.exit(main(["fit", path, "--data", "long.csv", "--out", out, "--no-plots"]))
     """
 )

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from adaptid import fit, parse_config, read_csv
-from adaptid.config import DataSpec
-from adaptid.data import write_csv
-from adaptid.prefilter import PrefilterSpec
-from adaptid.signals import make_components
-from adaptid.simulate import simulate
+from adaptid.inputs.config import DataSpec
+from adaptid.inputs.recording import write_csv
+from adaptid.observer.prefilter import PrefilterSpec
+from adaptid.simulation.signals import make_components
+from adaptid.simulation.truth import simulate
 
 INPUTS = [
     {"type": "multisine", "channel": 1, "frequencies_hz": [0.05, 0.13, 0.31, 0.7, 1.1, 1.7]},

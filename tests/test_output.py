@@ -10,7 +10,7 @@ import pytest
 from test_cli import assert_one_line_error, run_main, small_config, write_config
 
 from adaptid import AdaptidError
-from adaptid.output import OutputDir
+from adaptid.outputs.files import OutputDir
 
 
 def test_failure_inside_removes_the_folder_it_created(tmp_path):
@@ -105,7 +105,7 @@ def test_closed_pipe_on_stdout_is_quiet(tmp_path, capsys):
     header = ",".join(["t", "u", "x1", "x2"])
     feed = "\n".join([header] + [",".join(line.split(",")[:4]) for line in lines[1:]]) + "\n"
     p = subprocess.run(
-        f"{sys.executable} -m adaptid.cli stream {cfg} | head -n 2",
+        f"{sys.executable} -m adaptid stream {cfg} | head -n 2",
         shell=True,
         input=feed,
         capture_output=True,

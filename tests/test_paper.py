@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from adaptid.reproduce import PAPER_REPORTED, example_config, noise_free, run_example, run_variant, summary
+from adaptid.apps.reproduce import PAPER_REPORTED, example_config, noise_free, run_example, run_variant, summary
 
 
 def test_noisy_full_state_example_median_over_10_seeds():

@@ -18,8 +18,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent / "vectors"))
 import generate  # noqa: E402
 
-from adaptid import _core  # noqa: E402
-from adaptid.cbackend import FLAG_CLIPPED, FLAG_PROJECTION  # noqa: E402
+from adaptid.observer import _core  # noqa: E402
+from adaptid.observer.compiled import FLAG_CLIPPED, FLAG_PROJECTION  # noqa: E402
 
 REL_TOL = 1e-12
 
@@ -95,7 +95,7 @@ def test_c_core_matches_numpy_reference(vector_dir):
 
 def test_public_api_backends_agree_on_the_paper_example():
     case = generate.paper_cases()[1]  # noisy, u2 on, prefiltered
-    from adaptid.engine import Observer
+    from adaptid.observer.observer import Observer
 
     a = Observer(case.spec, backend="numpy").run(case.t, case.y, case.u, y_f=case.y_f)
     b = Observer(case.spec, backend="c").run(case.t, case.y, case.u, y_f=case.y_f)

@@ -8,7 +8,7 @@ import scipy.signal
 from scipy.integrate import solve_ivp
 
 from adaptid import ConfigError, DataError
-from adaptid.prefilter import CausalButterworth, PrefilterSpec, apply
+from adaptid.observer.prefilter import CausalButterworth, PrefilterSpec, apply
 
 
 def _noisy_sine(t, seed=0, sigma=0.1):

@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from adaptid.design import design
-from adaptid.engine import EngineSpec, Observer, projection
-from adaptid.gains import gain_matrix
-from adaptid.model import ModelStructure
-from adaptid.signals import make_components
-from adaptid.simulate import simulate
+from adaptid.model.design import design
+from adaptid.observer.spec import EngineSpec
+from adaptid.observer.observer import Observer
+from adaptid.observer.reference import projection
+from adaptid.model.gains import gain_matrix
+from adaptid.model.structure import ModelStructure
+from adaptid.simulation.signals import make_components
+from adaptid.simulation.truth import simulate
 
 
 def _spec_with_K(K, theta_max=1.0, epsilon=0.5):

@@ -10,8 +10,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from adaptid import AdaptidError, DivergenceError, Recording, fit, parse_config, read_csv
-from adaptid.config import DataSpec
-from adaptid.stream import run_stream
+from adaptid.inputs.config import DataSpec
+from adaptid.apps.stream import run_stream
 
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

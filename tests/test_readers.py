@@ -10,8 +10,8 @@ import scipy.io
 from conftest import full_state_config, paper_simulation
 
 from adaptid import DataError, from_table, parse_config, read_recording, split
-from adaptid.config import DataSpec
-from adaptid.data import write_csv
+from adaptid.inputs.config import DataSpec
+from adaptid.inputs.recording import write_csv
 
 SIM = paper_simulation(duration=4.0)
 SPEC = DataSpec("t", ("u",), ("x1", "x2"))
@@ -166,7 +166,7 @@ def _both(text: str, spec: DataSpec):
     import csv
     import io
 
-    from adaptid.readers import _parse_csv, read_csv
+    from adaptid.inputs.readers import _parse_csv, read_csv
 
     out = []
     for how in ("read", "careful"):

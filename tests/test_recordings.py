@@ -12,11 +12,11 @@ from conftest import A_PAPER, B_PAPER, full_state_config, paper_simulation
 from test_cli import run_main, write_config
 
 from adaptid import Recording, fit, fit_segments, parse_config, split
-from adaptid.config import DataSpec
-from adaptid.data import write_csv
-from adaptid.excitation import excitation
-from adaptid.model import ModelStructure
-from adaptid.validate import residual_statistics, validate
+from adaptid.inputs.config import DataSpec
+from adaptid.inputs.recording import write_csv
+from adaptid.identify.excitation import excitation
+from adaptid.model.structure import ModelStructure
+from adaptid.identify.validation import residual_statistics, validate
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -257,8 +257,8 @@ def test_several_files_are_segments(tmp_path, capsys):
 
 def test_validate_a_bias_model_through_the_api():
     A, B = A_PAPER, np.hstack([B_PAPER, [[0.5], [-1.0]]])
-    from adaptid.simulate import simulate
-    from adaptid.signals import PiecewiseConstant, make_components
+    from adaptid.simulation.truth import simulate
+    from adaptid.simulation.signals import PiecewiseConstant, make_components
 
     t = np.arange(0, 30.0001, 0.02)
     comps = make_components([{"type": "sine", "omega": 1.0}], 2, 0.0, 30.0) + [PiecewiseConstant(1, np.array([0.0]), np.array([1.0]), 0.0)]
@@ -303,7 +303,7 @@ def test_clock_times_baselines_and_time_ranges(tmp_path, capsys):
 
 
 def test_plot_thinning_keeps_the_envelope():
-    from adaptid.plots import MAX_POINTS, _thin
+    from adaptid.outputs.plots import MAX_POINTS, _thin
 
     t = np.linspace(0, 100, 1_000_001)
     v = np.sin(t) + (np.arange(len(t)) == 123_457) * 5.0  # one spike

@@ -12,13 +12,13 @@ from conftest import A_PAPER, B_PAPER, paper_simulation, partial_state_config
 from test_cli import assert_one_line_error, run_main
 
 from adaptid import Recording, fit, parse_config
-from adaptid.config import RefineSpec
+from adaptid.inputs.config import RefineSpec
 from adaptid.errors import ConfigError, FitInterrupted
-from adaptid.fit import fit_segments
-from adaptid.refine import refine
-from adaptid.signals import make_components
-from adaptid.simulate import simulate
-from adaptid.validate import choose_hold, simulate_model
+from adaptid.identify.pipeline import fit_segments
+from adaptid.identify.refine import refine
+from adaptid.simulation.signals import make_components
+from adaptid.simulation.truth import simulate
+from adaptid.simulation.lti import choose_hold, simulate_model
 
 DEFAULTS = {
     "model": {"n": 2, "m": 1, "p": 2, "A": [[0.0, 0.0], [0.0, 0.0]], "B": [[0.0], [0.0]]},
@@ -166,7 +166,7 @@ def test_ctrl_c_in_the_refinement_keeps_the_observer_estimate(monkeypatch):
     def interrupted(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(importlib.import_module("adaptid.fit"), "refine", interrupted)
+    monkeypatch.setattr(importlib.import_module("adaptid.identify.pipeline"), "refine", interrupted)
     with pytest.raises(FitInterrupted, match="output-error refinement") as e:
         fit(parse_config(DEFAULTS), Recording(sim.t, sim.u, sim.y))
     p = e.value.partial
@@ -215,7 +215,7 @@ def test_standard_errors_match_the_spread_over_seeds():
 
 
 def test_standard_errors_are_infinite_where_the_jacobian_is_singular():
-    from adaptid.refine import standard_errors
+    from adaptid.identify.refine import standard_errors
 
     J = np.array([[1.0, 2.0], [2.0, 4.0], [3.0, 6.0]])
     assert np.all(np.isinf(standard_errors(J, np.ones(3), 2)))
@@ -234,7 +234,7 @@ def test_time_budget_skips_or_stops_the_search(monkeypatch):
     assert fr.std_errors is None
 
     clock = iter(range(10**6))  # a clock that advances one second per reading
-    refine_module = importlib.import_module("adaptid.refine")
+    refine_module = importlib.import_module("adaptid.identify.refine")
     monkeypatch.setattr(refine_module.time, "perf_counter", lambda: float(next(clock)))
     fr = fit(parse_config({**DEFAULTS, "refine": {"seconds": 12}}), rec)
     ref = fr.refinement

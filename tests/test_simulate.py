@@ -8,8 +8,8 @@ import scipy.linalg
 from scipy.integrate import solve_ivp
 
 from adaptid import ConfigError
-from adaptid.signals import evaluate, lfsr_sequence, make_components
-from adaptid.simulate import simulate
+from adaptid.simulation.signals import evaluate, lfsr_sequence, make_components
+from adaptid.simulation.truth import simulate
 
 A = np.array([[-1.0, 1.0], [-4.0, -2.0]])
 B = np.array([[1.0], [2.0]])
@@ -119,7 +119,7 @@ def test_partial_measurement_and_bad_input():
 
 
 def test_measurement_noise_only_equals_simulate_with_that_seed():
-    from adaptid.simulate import measurement_noise_only
+    from adaptid.simulation.truth import measurement_noise_only
 
     t = np.arange(0, 50.0 + 1e-9, 0.02)
     comps = make_components([{"type": "sine", "omega": 1.0}, {"type": "prbs", "amplitude": 0.5, "hold": 0.3}], 1, 0, 50)
@@ -131,10 +131,10 @@ def test_measurement_noise_only_equals_simulate_with_that_seed():
         np.testing.assert_array_equal(got.x, ref.x)
 
 
-def test_modal_recursion_matches_the_loop():
-    # a uniform grid takes the modal path (one transition matrix); the same data on a grid
-    # with one interval perturbed takes the loop; away from the perturbation they agree
-    from adaptid.simulate import _recursion
+def test_fast_recursion_matches_the_loop():
+    # one transition matrix takes the fast path (the recursion in C); the same data with a
+    # second, equal matrix for the last interval takes the loop; they agree
+    from adaptid.simulation.lti import recursion_varying as _recursion
 
     rng = np.random.default_rng(3)
     Phi = scipy.linalg.expm(np.array([[-1.0, 1.0], [-4.0, -2.0]]) * 0.02)

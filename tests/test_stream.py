@@ -10,9 +10,9 @@ import numpy as np
 from conftest import full_state_config, paper_simulation
 
 from adaptid import parse_config
-from adaptid.engine import Observer
-from adaptid.fit import make_observer
-from adaptid.stream import run_stream
+from adaptid.observer.observer import Observer
+from adaptid.identify.configure import make_observer
+from adaptid.apps.stream import run_stream
 
 
 def csv_lines(sim, start=0, stop=None):
@@ -76,7 +76,7 @@ def test_every_k_and_resume_from_a_state_file(tmp_path):
 
 
 def run_cli(args, stdin: str):
-    return subprocess.run([sys.executable, "-m", "adaptid.cli", *args], input=stdin, capture_output=True, text=True, timeout=120)
+    return subprocess.run([sys.executable, "-m", "adaptid", *args], input=stdin, capture_output=True, text=True, timeout=120)
 
 
 def test_stream_command_through_a_pipe(tmp_path):
@@ -136,7 +136,7 @@ def test_ctrl_c_saves_a_state_that_resumes_exactly(tmp_path):
     assert whole.returncode == 0
     state = tmp_path / "state.json"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "adaptid.cli", "stream", str(cfg_path), "--every", "3", "--save", str(state)],
+        [sys.executable, "-m", "adaptid", "stream", str(cfg_path), "--every", "3", "--save", str(state)],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     proc.stdin.write("\n".join(["t,u,x1,x2"] + lines[:1200]) + "\n")

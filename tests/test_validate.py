@@ -9,7 +9,7 @@ from scipy.signal import StateSpace, lsim
 
 from adaptid import Recording, fit, parse_config
 from adaptid.errors import ConfigError
-from adaptid.validate import fit_percent, simulate_model
+from adaptid.simulation.lti import fit_percent, simulate_model
 
 A3 = np.array([[-0.5, 1.0, 0.0], [-1.0, -0.4, 0.3], [0.2, 0.0, -2.0]])
 B3 = np.array([[1.0, 0.0], [0.0, 0.5], [0.3, 1.0]])

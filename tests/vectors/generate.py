@@ -19,14 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-from adaptid.cbackend import config_arrays
-from adaptid.design import design
-from adaptid.engine import EngineSpec, NumpyCore
-from adaptid.gains import gain_matrix, gram_matrix
-from adaptid.model import ModelStructure
-from adaptid.prefilter import PrefilterSpec, prepare
-from adaptid.signals import make_components
-from adaptid.simulate import simulate
+from adaptid.observer.compiled import config_arrays
+from adaptid.model.design import design
+from adaptid.observer.spec import EngineSpec
+from adaptid.observer.reference import NumpyCore
+from adaptid.model.gains import gain_matrix, gram_matrix
+from adaptid.model.structure import ModelStructure
+from adaptid.observer.prefilter import PrefilterSpec, prepare
+from adaptid.simulation.signals import make_components
+from adaptid.simulation.truth import simulate
 
 A_PAPER = np.array([[-1.0, 1.0], [-4.0, -2.0]])
 B_PAPER = np.array([[1.0], [2.0]])

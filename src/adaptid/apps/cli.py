@@ -1,0 +1,579 @@
+"""Command-line tool ``adaptid``: design, simulate, fit, reproduce.
+
+Errors in the user's input are printed as one line, ``adaptid: error: ...``,
+with exit status 2 and no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..errors import AdaptidError
+
+
+def _fmt(M: np.ndarray, indent: str = "    ") -> str:
+    s = np.array2string(np.asarray(M) + 0.0, precision=6, suppress_small=True, max_line_width=100)
+    return "\n".join(indent + line for line in s.splitlines())
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    from ..inputs.config import load
+    from ..identify.configure import make_design
+
+    cfg = load(args.config)
+    d = make_design(cfg)
+    mdl = cfg.model
+    sec = "Section II: all states measured" if mdl.full_state else "Section III: the first p states measured"
+    print(f"{args.config}: {sec} (n = {mdl.n}, m = {mdl.m}, p = {mdl.p})")
+    print(f"unknowns ({mdl.q}): {' '.join(mdl.parameter_names())}")
+    if not mdl.full_state:
+        print("A_bar (Remark 3.5" + (", coupling A2 kept" if d.coupling else ", A2 in phi") + "):")
+        print(_fmt(d.A_bar))
+        print("B_bar:")
+        print(_fmt(d.B_bar))
+        print("L = [L1; -A3] (Fact 3.12):")
+        print(_fmt(d.L))
+    print("A_H:" if mdl.full_state else "A_H = A_bar + L C:")
+    print(_fmt(d.A_H))
+    print(f"eig(A_H): {np.array2string(np.linalg.eigvals(d.A_H), precision=6)}")
+    print("Q:")
+    print(_fmt(d.Q))
+    print("P (Eq. 3):" if mdl.full_state else "P~ (Eq. 18):")
+    print(_fmt(d.P_tilde))
+    if not mdl.full_state:
+        print("P = C P~ C^T (Eq. 21):")
+        print(_fmt(d.P))
+    print(f"sigma_bar_P = {d.sigma_P:.6g}" if mdl.full_state else f"sigma_bar_P~ = sigma_max(P~) = {d.sigma_P:.6g} (Remark 3.11)")
+    if mdl.full_state:
+        if d.sigma_star is not None:
+            print(f"sigma* = 2 sigma_bar_P (sigma_bar_A + 2) = {d.sigma_star:.6g}  (sigma_bar_A = {d.sigma_A:g})")
+        else:
+            print("sigma*: not computed (model.sigma_A not given)")
+    else:
+        print(f"sigma~* = sigma_bar_P~ (||A0 - L|| + 2) = {d.sigma_tilde_star:.6g} at the initial estimate")
+    print("conditions:")
+    for c in d.conditions:
+        mark = "holds" if c.holds else ("FAILS" if c.required else "does not hold")
+        print(f"  [{mark}] {c.name}: {c.detail}")
+    print("the observer can run" if d.ok else "the observer cannot run: a required condition fails")
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from ..inputs.config import load
+    from ..inputs.recording import write_csv
+    from ..errors import ConfigError
+    from ..simulation.truth import run_simulation
+
+    cfg = load(args.config)
+    if cfg.simulation is None:
+        raise ConfigError(f"{args.config}: no [simulation] table")
+    if args.seed is not None and args.seed < 0:
+        raise ConfigError(f"--seed must be an integer >= 0, got {args.seed}")
+    sim = run_simulation(cfg.simulation, cfg.truth_A, cfg.truth_B, cfg.model.p, seed=args.seed, bias=cfg.model.bias)
+    mdl = cfg.model
+    named = cfg.data is not None and all(isinstance(c, str) for c in (cfg.data.time,) + cfg.data.inputs + cfg.data.outputs)
+    if named:
+        tname, unames, ynames = cfg.data.time, list(cfg.data.inputs), list(cfg.data.outputs)
+    else:  # no [data], or columns given by index: default names in that order
+        tname, unames, ynames = "t", [f"u{i + 1}" for i in range(mdl.inputs)], [f"y{i + 1}" for i in range(mdl.p)]
+    header = [tname] + unames + ynames + [f"x{i + 1}_true" for i in range(mdl.n)]
+    u = sim.u[:, : mdl.inputs]  # without the constant input of a bias column
+    out = Path(args.out)
+    if str(args.out).strip() == "":
+        raise ConfigError("--out: empty file name")
+    if out.is_symlink():
+        out = out.resolve()  # write the file the link points to, keep the link
+    if out.is_dir():
+        raise ConfigError(f"{out}: is a directory; --out needs a file name")
+    if out.exists() and not out.is_file():
+        raise ConfigError(f"{out}: is not a regular file; --out needs a file name")
+    tmp = out.with_name(f".{out.name}.tmp")
+    try:
+        write_csv(tmp, header, np.hstack([sim.t[:, None], u, sim.y, sim.x]))
+        tmp.replace(out)
+    except OSError as e:
+        raise AdaptidError(f"{out}: cannot write ({e.strerror})") from None
+    finally:
+        tmp.unlink(missing_ok=True)  # gone after the rename; left only by a failure or Ctrl-C
+    print(f"wrote {out}: {len(sim.t)} samples over {sim.t[-1] - sim.t[0]:g} s (seed {cfg.simulation.seed if args.seed is None else args.seed})")
+    return 0
+
+
+def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None) -> None:
+    """estimates.json, trajectories.csv, figures and report.html of a fit, all or nothing."""
+    from ..inputs.recording import write_csv
+    from ..outputs.files import OutputDir, estimates_dict, trajectory_table, write_json
+
+    cfg = fr.config
+    with OutputDir(out) as tmp:
+        header, cols = trajectory_table(fr)
+        write_csv(tmp / "trajectories.csv", header, cols)
+        if plots:
+            from ..outputs.plots import plot_diagnostics, plot_parameters, plot_states, plot_validation
+            from ..outputs.report import render
+
+            res = fr.result
+            y = fr.prefiltered.y[: res.samples]
+            plot_states(tmp / "states.png", res.t, res.x_hat, y, reference_label="measured", title="measured (solid) and estimated (dotted) states")
+            truth = cfg.model.theta_of(cfg.truth_A, cfg.truth_B) if cfg.has_truth else None
+            plot_parameters(tmp / "parameters.png", res.t, res.theta, cfg.model.parameter_names(), truth=truth, average_from=fr.average_from)
+            if res.samples >= 2:
+                plot_diagnostics(tmp / "diagnostics.png", res.t, res.error, res.V, fr.excitation())
+            v = fr.validation
+            if v is not None and v.simulation.stable:
+                plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}", names=cfg.output_labels(fr.recording.names))
+            (tmp / "report.html").write_text(render(fr, data, tmp, list(warnings)), encoding="utf-8")
+        write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data, **(extra or {})}))
+
+
+def _say_ignored(cfg, what: str) -> None:
+    """A note for the [data] keys that apply to recorded files only."""
+    d = cfg.data
+    if d is None:
+        return
+    keys = [k for k, on in (("segments", bool(d.segments)), ("validation", d.validation is not None), ("detrend", d.detrend != "none")) if on]
+    if keys:
+        print(f"adaptid: note: {what} does not use data.{', data.'.join(keys)} (they apply to recorded files in fit and validate)", file=sys.stderr)
+
+
+def _write_fit_held(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None) -> bool:
+    """_write_fit with Ctrl-C held until the result is written; False when one came meanwhile."""
+    from ..outputs.files import sigint_deferred
+
+    try:
+        with sigint_deferred():
+            _write_fit(out, fr, data, plots, warnings, extra)
+    except KeyboardInterrupt:
+        return False
+    return True
+
+
+def _picked_text(picked: dict) -> str:
+    parts = []
+    pre = picked.get("prefilter")
+    if pre:
+        parts.append(
+            "prefilter " + (f"butterworth {pre['cutoff_hz']:.3g} Hz" if pre["method"] == "butterworth" else "none")
+            + f" (noise/signal {pre['noise_to_signal']:.2g})"
+        )
+    for key in ("A_H", "L1", "Q", "regressor_gain", "gamma_A", "gamma_B"):
+        if key in picked:
+            v = picked[key]
+            if isinstance(v, (list, tuple, np.ndarray)):
+                v = np.array2string(np.asarray(v, dtype=float), precision=4, separator=", ").replace("\n", "")
+            parts.append(f"{key} = {v:.4g}" if isinstance(v, float) else f"{key} = {v}")
+    if "projection" in picked:
+        parts.append(f"theta_max = {picked['projection']['theta_max']:.3g}")
+    return "; ".join(parts)
+
+
+class _Progress:
+    """A progress bar on a terminal's standard error, rewritten in place: the share of the
+    passes (and segments) done, what runs, the time so far; a fit not on a terminal writes none."""
+
+    def __init__(self, what: str) -> None:
+        import time
+
+        self.what, self.t0, self.width = what, time.perf_counter(), 0
+
+    def __call__(self, stage: str, done: float) -> None:
+        import time
+
+        k = int(round(20 * min(max(done, 0.0), 1.0)))
+        line = f"{self.what} [{'#' * k}{'.' * (20 - k)}] {100 * done:3.0f} %  {stage}  {time.perf_counter() - self.t0:.1f} s"
+        sys.stderr.write("\r" + line.ljust(self.width))
+        sys.stderr.flush()
+        self.width = len(line)
+
+    def done(self) -> None:
+        sys.stderr.write("\r" + " " * self.width + "\r")
+        sys.stderr.flush()
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    from ..inputs.config import load
+    from ..errors import ConfigError, DivergenceError, RunStopped
+    from ..identify.pipeline import fit_segments
+    from ..identify.plan import with_bias_input
+    from ..inputs.readers import detrend, read_recording, split
+    from ..identify.validation import validate
+
+    cfg = load(args.config)
+    if cfg.data is None:
+        raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs columns)")
+    segments, val = [], None
+    notes: list[str] = []  # said once the fit has run (an error is one line)
+    dropped: dict[str, int] = {}
+    for path in args.data:  # several files: their segments in the order given
+        rec = read_recording(path, cfg.data)
+        if rec.dropped:
+            notes.append(f"{path}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")")
+            dropped[str(path)] = rec.dropped
+        segs, v = split(rec, cfg.data)
+        segments += segs
+        if v is not None:
+            if val is not None:
+                raise ConfigError(f"{args.config}: data.validation selects a range in each of the {len(args.data)} files; give one file, or --validate FILE")
+            val = v
+    data_name = ", ".join(map(str, args.data))
+    if args.validate is not None:
+        if val is not None:
+            raise ConfigError(f"{args.config}: data.validation and --validate both name validation data; give one")
+        vrec = read_recording(args.validate, cfg.data)
+        if vrec.dropped:
+            notes.append(f"{args.validate}: {vrec.dropped} data rows with missing values left out (data.missing = \"drop\")")
+            dropped[str(args.validate)] = vrec.dropped
+        val = detrend(vrec, cfg.data.detrend)
+    progress = _Progress(f"fit {data_name}") if sys.stderr.isatty() else None
+    try:
+        fr = fit_segments(cfg, segments, method=args.method, progress=progress)
+    except RunStopped as e:
+        if progress:
+            progress.done()
+        message = str(e)
+        if e.partial is not None:
+            _write_fit_held(args.out, e.partial, data_name, not args.no_plots, notes, {"dropped_rows": dropped})
+            message += f"; the results up to t = {e.partial.result.t[-1]:.12g} s are in {args.out}/, marked incomplete"
+        else:
+            message += "; nothing was written (it stopped before two samples were processed)"
+        print(f"adaptid: error: {message}", file=sys.stderr)
+        return 3 if isinstance(e, DivergenceError) else 130
+    if progress:
+        progress.done()
+    if val is not None:
+        from dataclasses import replace
+
+        vr = with_bias_input(cfg, val)
+        fr = replace(fr, validation=validate(fr.A_est, fr.B_est, vr.t, vr.u, vr.y, source=val.source))
+    warnings = []
+    for c in fr.design.conditions if fr.design is not None else ():
+        if not c.holds and not c.required:  # advisory conditions that fail: say so, the fit still ran
+            warnings.append(f"{c.name} does not hold: {c.detail}")
+    exc_warning = fr.excitation().warning()
+    if exc_warning:
+        warnings.append(exc_warning)
+    if not _write_fit_held(args.out, fr, data_name, not args.no_plots, notes + warnings, {"dropped_rows": dropped}):
+        print(f"adaptid: error: interrupted; the complete result was written to {args.out}/ first", file=sys.stderr)
+        return 130
+    for w in notes:
+        print(f"adaptid: note: {w}", file=sys.stderr)
+    for w in warnings:
+        print(f"adaptid: warning: {w}", file=sys.stderr)
+    mdl = cfg.model
+    what = f"{len(fr.segments) + 1} segments, the last" if fr.segments else "one record"
+    print(f"fit {data_name} ({fr.method}, {what}): {fr.samples} samples over {fr.duration:g} s; estimates in {args.out}/estimates.json"
+          + ("" if args.no_plots else f", report in {args.out}/report.html"))
+    if fr.picked and fr.method == "adaptive":
+        print("  picked from the data: " + _picked_text(fr.picked))
+    if len(fr.passes) > 1:
+        def one(p):
+            parts = [] if p["change"] is None else [f"change {p['change']:.2g}"]
+            if p.get("fit_percent"):
+                parts.append("fit " + "/".join(f"{v:.1f}" for v in p["fit_percent"]) + " %")
+            return f"{p['pass']}" + (f" ({', '.join(parts)})" if parts else "") + (" <- returned" if p.get("selected") else "")
+
+        print("  passes: " + "; ".join(one(p) for p in fr.passes))
+    ref = fr.refinement
+    if ref is not None:
+        print(f"  output-error refinement (u {ref.hold} between samples, {ref.evaluations} simulations): {ref.message}; "
+              f"the estimate is the {'refined' if ref.accepted else 'averaged'} one")
+    names = mdl.parameter_names()
+    cols = [("final", mdl.theta_of(fr.A_hat, fr.B_hat)), ("average", mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg))]
+    if fr.estimate_kind == "refined":
+        cols.append(("refined", mdl.theta_of(fr.A_est, fr.B_est)))
+        if fr.std_errors is not None:
+            cols.append(("std. error", fr.std_errors))
+    w = max(len(n) for n in names)
+    print(f"  {'':{w}}  " + " ".join(f"{c:>11}" for c, _ in cols))
+    for i, n in enumerate(names):
+        print(f"  {n:{w}}  " + " ".join(f"{v[i]:11.5g}" for _, v in cols))
+    err = fr.errors()
+    if err is not None:
+        print(f"  max abs error vs [truth]: final {err['final']:.3g}, average {err['average']:.3g}"
+              + (f", refined {err['estimate']:.3g}" if fr.estimate_kind == "refined" else ""))
+    if fr.validation is not None:
+        _print_validation(fr.validation, cfg.output_labels(fr.recording.names))
+    return 0
+
+
+def _print_validation(v, names: list[str]) -> None:
+    fits = ", ".join(f"{names[i]} {f:.1f} %" for i, f in enumerate(v.fit_percent))
+    print(f"  validation on {v.source} ({len(v.y)} samples): fit {fits}" + ("" if v.simulation.stable else " (the model is unstable)"))
+    for i, r in enumerate(v.residuals):
+        print(f"    residual {names[i]}: bias {r.bias:.3g}, std {r.std:.3g}, {100 * r.whiteness_outside:.0f} % of autocorrelations outside the 95 % band"
+              f" ({'white' if r.white else 'not white'}; Ljung-Box p = {r.ljung_box_p:.2g})")
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from ..inputs.config import load
+    from ..errors import ConfigError, DataError
+    from ..identify.plan import with_bias_input
+    from ..outputs.files import OutputDir, to_jsonable, write_json
+    from ..inputs.readers import detrend, read_recording, split
+    from ..identify.validation import validate
+
+    cfg = load(args.config)
+    if cfg.data is None:
+        raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs columns)")
+    est = Path(args.estimates)
+    if est.is_dir():
+        est = est / "estimates.json"
+    if args.out is not None and (Path(args.out) / "estimates.json").exists():
+        raise ConfigError(f"--out {args.out}: holds a fit (estimates.json), which a validation result would replace; give another folder")
+    try:
+        doc = json.loads(est.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DataError(f"{est}: no such file (give the estimates.json of a fit, or its folder)") from None
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise DataError(f"{est}: not a readable estimates.json ({e})") from None
+    which = "final" if args.final else "average" if args.average else "estimate"
+    key = {"final": "", "average": "_avg", "estimate": "_est"}[which]
+    if which == "estimate" and isinstance(doc, dict) and "A_hat_est" not in doc:
+        which, key = "average", "_avg"  # an estimates.json written before the refinement existed
+    mdl = cfg.model
+    mats = {}
+    for name, shape in ((f"A_hat{key}", (mdl.n, mdl.n)), (f"B_hat{key}", (mdl.n, mdl.m))):
+        raw = doc.get(name) if isinstance(doc, dict) else None
+        if raw is None:
+            raise DataError(f"{est}: no {name} matrix (is it the estimates.json of a fit?)")
+        try:
+            if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in np.array(raw, dtype=object).ravel()):
+                raise ValueError
+            M = np.array(raw, dtype=float)
+        except (TypeError, ValueError):
+            raise DataError(f"{est}: {name} must be a {shape[0]}x{shape[1]} matrix of numbers") from None
+        if M.shape != shape:
+            got = "x".join(map(str, M.shape)) or "a single number"
+            raise DataError(f"{est}: {name} is {got}; the configuration needs {shape[0]}x{shape[1]}")
+        if not np.all(np.isfinite(M)):
+            i = np.argwhere(~np.isfinite(M))[0]
+            raise DataError(f"{est}: {name}[{i[0] + 1},{i[1] + 1}] is not finite ({M[tuple(i)]})")
+        mats[name] = M
+    A, B = mats[f"A_hat{key}"], mats[f"B_hat{key}"]
+    rec = read_recording(args.data, cfg.data)
+    segments, val = split(rec, cfg.data)
+    # the validation range; else the record (one segment: as fitted, detrended like it)
+    part = val if val is not None else (segments[0] if len(segments) == 1 else detrend(rec, cfg.data.detrend))
+    part = with_bias_input(cfg, part)
+    v = validate(A, B, part.t, part.u, part.y, source=part.source)
+    label = {"final": "final", "average": "averaged", "estimate": f"returned ({doc.get('estimate', 'average')})"}[which]
+    print(f"validate {est} ({label} estimates) on {args.data}")
+    _print_validation(v, cfg.output_labels(rec.names))
+    if rec.dropped:
+        print(f"adaptid: note: {args.data}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")", file=sys.stderr)
+    if args.out is not None:
+        figure = not args.no_plots and v.simulation.stable
+        with OutputDir(args.out) as tmp:
+            if figure:
+                from ..outputs.plots import plot_validation
+
+                plot_validation(tmp / "validation.png", part.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {part.source}", names=cfg.output_labels(rec.names))
+            write_json(tmp / "validation.json", to_jsonable({"adaptid_version": __version__, "estimates": str(est), "which": which, **v.as_dict()}))
+        print(f"  written to {args.out}/ (validation.json{', validation.png' if figure else ''})")
+    return 0
+
+
+def cmd_montecarlo(args: argparse.Namespace) -> int:
+    import time
+
+    from ..inputs.config import load
+    from ..inputs.recording import write_csv
+    from .montecarlo import montecarlo
+    from ..outputs.files import OutputDir, to_jsonable, write_json
+
+    cfg = load(args.config)
+    _say_ignored(cfg, "a Monte Carlo study (each seed is one simulated record)")
+    t0 = time.perf_counter()
+    from ..errors import DivergenceError, RunStopped
+
+    try:
+        mc = montecarlo(cfg, args.runs, seed0=args.seed, workers=args.workers)
+    except RunStopped as e:
+        print(f"adaptid: error: {e}; nothing was written", file=sys.stderr)
+        return 3 if isinstance(e, DivergenceError) else 130
+    elapsed = time.perf_counter() - t0
+    summ = mc.summary()
+    with OutputDir(args.out) as tmp:
+        names = [n.replace("[", "").replace("]", "").replace(",", "_") for n in mc.names]
+        header = ["seed"] + [f"{n}_final" for n in names] + [f"{n}_avg" for n in names] + ["max_abs_error_final", "max_abs_error_avg"]
+        cols = np.column_stack([mc.seeds, mc.theta_final, mc.theta_avg, mc.error_final, mc.error_avg])
+        write_csv(tmp / "runs.csv", header, cols)
+        write_json(tmp / "montecarlo.json", to_jsonable({"adaptid_version": __version__, "config": str(args.config), "seconds": elapsed, **summ}))
+    ef, ea = summ["max_abs_error_final"], summ["max_abs_error_average"]
+    print(f"{args.runs} runs (seeds {args.seed} .. {args.seed + args.runs - 1}) in {elapsed:.2f} s; results in {args.out}/")
+    print(f"  max abs error, final:    median {ef['median']:.3g}  [p05 {ef['p05']:.3g}, p95 {ef['p95']:.3g}]")
+    print(f"  max abs error, averaged: median {ea['median']:.3g}  [p05 {ea['p05']:.3g}, p95 {ea['p95']:.3g}]")
+    return 0
+
+
+def cmd_stream(args: argparse.Namespace) -> int:
+    import signal
+
+    from ..inputs.config import load
+    from ..errors import DivergenceError
+    from .stream import StreamControl, run_stream
+
+    cfg = load(args.config)
+    _say_ignored(cfg, "a stream")
+    control = StreamControl()
+
+    def on_sigint(signum, frame):  # noqa: ARG001
+        if control.idle:  # waiting for input: nothing is half done
+            raise KeyboardInterrupt
+        control.stop = True  # finish the block in hand, write its estimates, then stop
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        stats = run_stream(
+            cfg, sys.stdin.buffer, sys.stdout, sys.stderr, every=args.every, resume=args.resume, save=args.save,
+            control=control,
+        )
+    except DivergenceError as e:
+        print(f"adaptid: error: {e}" + (f"; state saved to {args.save}" if args.save else ""), file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("adaptid: error: stream interrupted" + (f"; state saved to {args.save}" if args.save else ""), file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if stats.interrupted:
+        print(
+            f"adaptid: error: stream interrupted after {stats.accepted} samples"
+            + (f"; state saved to {args.save}" if args.save else ""),
+            file=sys.stderr,
+        )
+        return 130
+    print(
+        f"adaptid: stream: {stats.accepted} samples, {stats.skipped} lines skipped, {stats.written} estimates written",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import EXAMPLES, run_example, summary
+
+    names = list(EXAMPLES) if args.example == "all" else [args.example]
+    out = Path(args.out)
+    for name in names:
+        dest = out / name if len(names) > 1 else out
+        runs = run_example(name, dest, plots=not args.no_plots)
+        print(summary(name, runs))
+        print(f"  written to {dest}/ (estimates.json, trajectories.csv{', figures' if not args.no_plots else ''})")
+        print()
+    return 0
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``adaptid: error: ...`` and exit status 2."""
+
+    def error(self, message: str):  # noqa: D102
+        self.exit(2, f"adaptid: error: {message} (see '{self.prog} --help')\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(
+        prog="adaptid",
+        description="Adaptive parameter identification and state estimation of x' = Ax + Bu + w "
+        "(Lyapunov-based adaptive observers, Mallikarjunan & Madyastha).",
+    )
+    ap.add_argument("--version", action="version", version=f"adaptid {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
+
+    p = sub.add_parser("design", help="print the observer design (P, sigma*, conditions) of a configuration")
+    p.add_argument("config", help="configuration file (TOML)")
+    p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser("simulate", help="simulate the [truth] system of a configuration into a CSV file")
+    p.add_argument("config", help="configuration file (TOML) with [truth] and [simulation]")
+    p.add_argument("--out", required=True, help="CSV file to write")
+    p.add_argument("--seed", type=int, default=None, help="noise seed (default: simulation.seed)")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("fit", help="run the adaptive observer on a recording (CSV, Parquet or .mat)")
+    p.add_argument("config", help="configuration file (TOML) with [data] columns")
+    p.add_argument("--data", required=True, nargs="+", metavar="FILE",
+                   help="the recording: CSV with a header row, Parquet (.parquet) or MATLAB v5 (.mat); several files are fitted in turn as segments")
+    p.add_argument("--out", required=True, help="output folder (estimates.json, trajectories.csv, figures, report.html)")
+    p.add_argument("--validate", default=None, metavar="FILE", help="a second recording to validate the identified model on (fit %%, residuals)")
+    p.add_argument("--no-plots", action="store_true", help="do not write figures or the report")
+    p.add_argument(
+        "--method",
+        choices=["adaptive", "ls", "rls", "ukf"],
+        default="adaptive",
+        help="the adaptive observer (default) or a baseline: least squares, recursive least squares, unscented Kalman filter",
+    )
+    p.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser("validate", help="simulate identified estimates on a recording: fit %% per output and residual statistics")
+    p.add_argument("config", help="configuration file (TOML) with [data] columns (data.validation selects the range)")
+    p.add_argument("--estimates", required=True, help="estimates.json of a fit, or its folder")
+    p.add_argument("--data", required=True, help="the recording to validate on (CSV, Parquet or .mat)")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--final", action="store_true", help="use the observer's final estimates (default: the estimates the fit returned)")
+    which.add_argument("--average", action="store_true", help="use the observer's time-averaged estimates")
+    p.add_argument("--out", default=None, help="output folder (validation.json, validation.png)")
+    p.add_argument("--no-plots", action="store_true", help="do not write the figure")
+    p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("montecarlo", help="simulate and fit the [truth] system over many noise seeds, on all cores")
+    p.add_argument("config", help="configuration file (TOML) with [truth] and [simulation]")
+    p.add_argument("--runs", type=int, required=True, help="number of seeds")
+    p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    p.add_argument("--out", required=True, help="output folder (montecarlo.json, runs.csv)")
+    p.set_defaults(func=cmd_montecarlo)
+
+    p = sub.add_parser("stream", help="estimate from CSV samples on standard input, line by line")
+    p.add_argument("config", help="configuration file (TOML) with [data]; prefilter none or causal-butterworth")
+    p.add_argument("--every", type=int, default=1, help="write the estimates every k accepted samples (default 1)")
+    p.add_argument("--resume", default=None, help="start from an observer state file (see --save)")
+    p.add_argument("--save", default=None, help="write the observer state to this file at the end of the stream")
+    p.set_defaults(func=cmd_stream)
+
+    p = sub.add_parser("reproduce", help="reproduce the paper's Section IV examples")
+    p.add_argument("example", choices=["full-state", "partial-state", "all"])
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--no-plots", action="store_true", help="do not write figures")
+    p.set_defaults(func=cmd_reproduce)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        # floating-point trouble is caught where it matters (non-finite checks with
+        # messages); numpy's own warnings would only add lines to stderr
+        with np.errstate(all="ignore"):
+            return args.func(args)
+    except AdaptidError as e:
+        print(f"adaptid: error: {e}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # the reader of our output went away (`| head`): stop quietly, as cat does
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except OSError:
+            pass
+        return 141
+    except OSError as e:  # a file-system problem not caught where the file was named
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"adaptid: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("adaptid: error: interrupted; nothing was written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,104 @@
+"""Monte Carlo studies: the configured observer over many noise seeds.
+
+Each run simulates the [truth] system of the configuration with its own seed
+(measurement and process noise), then fits it; the observer runs spread over
+all cores (fit.fit_many). The result holds the observer's final and
+time-averaged estimates of every run and their errors against the truth: a
+study of the observer, so the output-error refinement of a fit (identify/refine.py)
+is not run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..inputs.config import Config
+from ..inputs.recording import Recording
+from ..errors import ConfigError
+from ..identify.pipeline import fit_many
+from ..simulation.truth import measurement_noise_only, run_simulation
+
+
+@dataclass(frozen=True, eq=False)
+class MonteCarloResult:
+    """Estimates of R runs; rows follow ``seeds``."""
+
+    names: list[str]
+    truth: np.ndarray  # (q,)
+    seeds: np.ndarray  # (R,)
+    theta_final: np.ndarray  # (R, q)
+    theta_avg: np.ndarray  # (R, q)
+
+    @property
+    def error_final(self) -> np.ndarray:
+        """(R,) max abs error of the final estimates."""
+        return np.abs(self.theta_final - self.truth).max(axis=1)
+
+    @property
+    def error_avg(self) -> np.ndarray:
+        """(R,) max abs error of the time-averaged estimates."""
+        return np.abs(self.theta_avg - self.truth).max(axis=1)
+
+    def summary(self) -> dict:
+        def stats(v: np.ndarray) -> dict:
+            return {
+                "median": float(np.median(v)),
+                "p05": float(np.percentile(v, 5)),
+                "p95": float(np.percentile(v, 95)),
+                "max": float(np.max(v)),
+            }
+
+        return {
+            "runs": int(len(self.seeds)),
+            "max_abs_error_final": stats(self.error_final),
+            "max_abs_error_average": stats(self.error_avg),
+            "parameters": {
+                n: {"true": float(self.truth[k]), "average_median": float(np.median(self.theta_avg[:, k])),
+                    "average_std": float(np.std(self.theta_avg[:, k]))}
+                for k, n in enumerate(self.names)
+            },
+        }
+
+
+CHUNK = 256  # runs simulated and fitted together
+
+
+def montecarlo(config: Config, runs: int, *, seed0: int = 0, workers: int | None = None, backend: str = "c") -> MonteCarloResult:
+    """Simulate and fit ``runs`` seeds, seed0 .. seed0 + runs - 1."""
+    if config.simulation is None or not config.has_truth:
+        raise ConfigError("a Monte Carlo study needs [truth] and [simulation] in the configuration")
+    if runs < 1:
+        raise ConfigError(f"--runs must be >= 1, got {runs}")
+    if seed0 < 0:
+        raise ConfigError(f"--seed must be >= 0, got {seed0}")
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    mdl = config.model
+    seeds = np.arange(seed0, seed0 + runs)
+    sim_spec = config.simulation
+    clean = None
+    if not np.any(np.asarray(sim_spec.process_noise, dtype=float)):
+        # without process noise the states are the same for every seed: simulate them
+        # once and add each seed's measurement noise (the same numbers simulate draws)
+        clean = run_simulation(replace(sim_spec, measurement_noise=0.0), config.truth_A, config.truth_B, mdl.p, bias=mdl.bias)
+    theta_final, theta_avg = [], []
+    for chunk in np.array_split(seeds, -(-runs // CHUNK)):  # bounded memory: only the estimates are kept
+        recs = []
+        for s in chunk:
+            if clean is not None:
+                sim = measurement_noise_only(clean, sim_spec.measurement_noise, int(s))
+            else:
+                sim = run_simulation(sim_spec, config.truth_A, config.truth_B, mdl.p, seed=int(s), bias=mdl.bias)
+            recs.append(Recording(sim.t, sim.u, sim.y, source=f"simulation seed {s}"))
+        for f in fit_many(config, recs, workers=workers, backend=backend, refine_output_error=False):
+            theta_final.append(mdl.theta_of(f.A_hat, f.B_hat))
+            theta_avg.append(mdl.theta_of(f.A_hat_avg, f.B_hat_avg))
+    return MonteCarloResult(
+        names=mdl.parameter_names(),
+        truth=mdl.theta_of(config.truth_A, config.truth_B),
+        seeds=seeds,
+        theta_final=np.array(theta_final),
+        theta_avg=np.array(theta_avg),
+    )

@@ -1,0 +1,343 @@
+"""Streaming from a pipe: ``adaptid stream CONFIG`` reads CSV samples from
+standard input and writes the estimates to standard output.
+
+The first line is the header (the column names of [data]); every further
+line is one sample. A line that cannot be used is reported on standard error
+with its line number and skipped, and the stream goes on:
+
+* a wrong number of fields, a cell that is not a number, a value that is not
+  finite or beyond 1e150 (where the observer's products overflow);
+* a time that does not increase;
+* a time that jumps ahead of the next line's (a single outlier, such as a
+  corrupted time stamp, is dropped instead of holding the stream at its time).
+
+Lines are read and checked in blocks as they arrive (whatever one read of the
+pipe returns, so a slow logger's samples come out at once) and each block runs
+through the compiled core in one call.
+
+A gap between samples longer than the integrator's stable step (RK4: 2.78 /
+the observer's fastest mode) is not integrated across: the estimates are held
+and the observer goes on from the sample after the gap (reported on standard
+error). When the estimates diverge the stream writes the estimates up to the
+sample before, reports the line and stops (DivergenceError).
+
+Output: a header ``t,x_hat1..,<unknowns>`` then one line every ``every``
+accepted samples with the current t, x^ and the unknown entries (12
+significant digits). A :class:`StreamControl` lets a signal handler stop the
+stream after a block whose estimates have all been written, so that a saved
+state and the written output always agree.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import warnings
+from dataclasses import dataclass
+from typing import BinaryIO, TextIO
+
+import numpy as np
+
+from ..inputs.config import Config
+from ..inputs.recording import MAX_VALUE
+from ..errors import DataError, DivergenceError
+from ..identify.configure import longest_stable_step, make_observer
+from ..inputs.readers import column_indices, scale_factors
+
+BOM = b"\xef\xbb\xbf"
+
+
+@dataclass
+class StreamControl:
+    """Shared with a signal handler: ``stop`` asks the stream to end after the block in
+    hand; ``idle`` is true while it waits for input (nothing half done: a handler may
+    then raise KeyboardInterrupt)."""
+
+    stop: bool = False
+    idle: bool = False
+
+
+@dataclass
+class StreamStats:
+    lines: int = 0  # data lines read
+    accepted: int = 0
+    skipped: int = 0
+    written: int = 0
+    already: int = 0  # lines at or before a resumed state's time, passed over quietly
+    interrupted: bool = False
+
+
+class Stream:
+    """Feeds CSV lines to a streaming observer, block by block."""
+
+    def __init__(self, config: Config, out: TextIO, err: TextIO, every: int = 1) -> None:
+        if config.data is None:
+            raise DataError("the configuration has no [data] table (time, inputs, outputs column names)")
+        if every < 1:
+            raise DataError(f"--every must be >= 1, got {every}")
+        self.config = config
+        self.obs = make_observer(config)
+        self.h_max = longest_stable_step(self.obs.spec)
+        self.out, self.err = out, err
+        self.every = every
+        self.stats = StreamStats()
+        self.cols: np.ndarray | None = None  # positions of time, inputs, outputs in a line
+        self.nfields = 0
+        self.last_t = -np.inf
+        self.resume_t = -np.inf  # lines at or before this time were processed before a resume
+        self.since = 0  # accepted samples since the last written estimate (the phase of --every)
+        self._notes: list[tuple[int, str]] = []
+        mdl = config.model
+        self._m, self._p = mdl.m, mdl.p
+
+    # -- header ---------------------------------------------------------------
+    def header(self, line: bytes, lineno: int) -> None:
+        spec = self.config.data
+        text = line[len(BOM) :] if line.startswith(BOM) else line
+        names = [c.strip().strip('"') for c in text.decode("utf-8", errors="replace").strip().split(",")]
+        self.cols = np.array(column_indices(names, spec, f"<stdin>: line {lineno}"))
+        self.scale = scale_factors(spec)
+        self.nfields = len(names)
+        mdl = self.config.model
+        params = [n.replace("[", "").replace("]", "").replace(",", "_") for n in mdl.parameter_names()]
+        self.out.write(",".join(["t"] + [f"x_hat{i + 1}" for i in range(mdl.n)] + params) + "\n")
+
+    def _skip(self, lineno: int, why: str) -> None:
+        self.stats.skipped += 1
+        self._notes.append((lineno, f"{why}; skipped"))
+
+    def _report(self) -> None:
+        """The notes of a block (skipped lines, gaps), in line order, on standard error."""
+        for lineno, what in sorted(self._notes):
+            self.err.write(f"adaptid: <stdin> line {lineno}: {what}\n")
+        self._notes.clear()
+        self.err.flush()
+
+    # -- one block --------------------------------------------------------------
+    def lines(self, lines: list[bytes], first_lineno: int) -> None:
+        """Parse, check and run a block of data lines."""
+        try:
+            self._lines(lines, first_lineno)
+        finally:
+            self._report()
+
+    def _lines(self, lines: list[bytes], first_lineno: int) -> None:
+        self.stats.lines += len(lines)
+        try:  # fast path: every line well formed (numpy's C parser)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # "input contained no data" for a block of blank lines
+                vals = np.loadtxt(io.BytesIO(b"\n".join(lines)), delimiter=",", ndmin=2, comments=None, dtype=float)
+            if vals.shape != (len(lines), self.nfields):
+                raise ValueError("lines were skipped")
+        except ValueError:
+            vals, rows, ok = self._parse_line_by_line(lines, first_lineno)
+        else:
+            rows = np.arange(len(lines))
+            ok = np.ones(len(lines), dtype=bool)
+        if len(rows):
+            self._accept(vals, first_lineno + rows, ok)
+
+    def _parse_line_by_line(self, lines: list[bytes], first_lineno: int):
+        """The slow path for a block with a bad line: find and report each."""
+        rows: list[int] = []
+        vals: list[np.ndarray] = []
+        for i, raw in enumerate(lines):
+            line = raw.rstrip(b"\r\n")
+            if not line.strip() or line.lstrip().startswith(b"#"):
+                continue
+            cells = line.split(b",")
+            if len(cells) != self.nfields:
+                self._skip(first_lineno + i, f"{len(cells)} fields, the header has {self.nfields}")
+                continue
+            try:
+                vals.append(np.array([float(c.strip().strip(b'"')) for c in cells]))
+            except ValueError:
+                bad = next((c for c in cells if not _is_float(c.strip().strip(b'"'))), b"")
+                self._skip(first_lineno + i, f"not a number: {bad.decode('utf-8', 'replace').strip()[:40]!r}")
+                continue
+            rows.append(i)
+        if not rows:
+            return np.empty((0, self.nfields)), np.array([], dtype=int), np.zeros(0, dtype=bool)
+        return np.array(vals), np.array(rows, dtype=int), np.ones(len(rows), dtype=bool)
+
+    def _accept(self, vals: np.ndarray, lineno: np.ndarray, ok: np.ndarray) -> None:
+        """Check values and times, run the accepted samples, write the estimates."""
+        sel = vals[:, self.cols] * self.scale
+        finite = np.all(np.isfinite(sel), axis=1)
+        for j in np.nonzero(ok & ~finite)[0]:
+            self._skip(int(lineno[j]), "a value is not finite")
+        ok &= finite
+        big = np.any(np.abs(sel[:, 1:]) > MAX_VALUE, axis=1) & ok
+        for j in np.nonzero(big)[0]:
+            self._skip(int(lineno[j]), f"a value is beyond {MAX_VALUE:.0e}, where the observer overflows")
+        ok &= ~big
+        t = sel[:, 0]
+        # after a resume, lines up to the state's time were processed before: pass over them quietly
+        old = ok & (t <= self.resume_t)
+        self.stats.already += int(old.sum())
+        ok &= ~old
+        # a sample is accepted if its time exceeds every accepted time before it; rejected
+        # ones never raise that maximum, so it is the running maximum of the valid times
+        prev = np.maximum.accumulate(np.concatenate([[self.last_t], np.where(ok, t, -np.inf)]))[:-1]
+        inc = t > prev
+        for j in np.nonzero(ok & ~inc)[0]:
+            self._skip(int(lineno[j]), f"time {t[j]:g} does not increase (after {prev[j]:g})")
+        ok &= inc
+        # a time that jumps ahead of the next valid line's is an outlier, not a gap
+        idx = np.nonzero(ok)[0]
+        if len(idx) > 1:
+            ahead = t[idx[:-1]] > t[idx[1:]]
+            for j in idx[:-1][ahead]:
+                self._skip(int(lineno[j]), f"time {t[j]:g} jumps ahead of the next line's; dropped as an outlier")
+            ok[idx[:-1][ahead]] = False
+        if not ok.any():
+            return
+        self._run(sel[ok], lineno[ok])
+
+    def _run(self, sel: np.ndarray, lineno: np.ndarray) -> None:
+        mdl = self.config.model
+        t = sel[:, 0]
+        mi = mdl.inputs  # measured inputs; the observer appends the 1 of a bias column
+        u = sel[:, 1 : 1 + mi]
+        y = sel[:, 1 + mi : 1 + mi + self._p]
+        h = np.diff(np.concatenate([[self.last_t], t]))
+        gaps = list(np.nonzero(h > self.h_max)[0]) if np.isfinite(self.last_t) else list(np.nonzero(h[1:] > self.h_max)[0] + 1)
+        xs = np.empty((len(t), mdl.n))
+        ths = np.empty((len(t), mdl.q))
+        start = 0
+        try:
+            for g in gaps + [len(t)]:
+                if g > start:
+                    xs[start:g], ths[start:g], _, _, _ = self.obs.feed(t[start:g], y[start:g], u[start:g])
+                if g < len(t):
+                    gap = t[g] - (t[g - 1] if g > 0 else self.last_t)
+                    self._notes.append(
+                        (int(lineno[g]), f"a gap of {gap:g} s, longer than the stable step {self.h_max:.3g} s: "
+                         "the estimates are held across it")
+                    )
+                    self.obs.hold(t[g], y[g], u[g])
+                    xs[g] = self.obs.x_hat
+                    ths[g] = self.obs.theta
+                start = g + 1
+        except DivergenceError as e:
+            k = start + max(e.index, 0)  # the failing sample of this block
+            if e.partial is not None:
+                xs[start:k], ths[start:k] = e.partial
+            self._write(t[:k], xs[:k], ths[:k])
+            raise DivergenceError(f"<stdin> line {int(lineno[k])}: {e}", e.index, e.t, what=e.what) from None
+        self._write(t, xs, ths)
+
+    def _write(self, t: np.ndarray, xs: np.ndarray, ths: np.ndarray) -> None:
+        if len(t) == 0:
+            return
+        self.last_t = float(t[-1])
+        self.stats.accepted += len(t)
+        pick = (self.since + np.arange(len(t)) + 1) % self.every == 0  # every-th accepted sample
+        self.since = (self.since + len(t)) % self.every
+        if pick.any():
+            block = np.column_stack([t[pick], xs[pick], ths[pick]])
+            fmt = ",".join(["%.12g"] * block.shape[1])
+            self.out.write("\n".join([fmt % tuple(r) for r in block.tolist()]) + "\n")
+            self.stats.written += int(pick.sum())
+        self.out.flush()
+
+
+def _is_float(b: bytes) -> bool:
+    try:
+        float(b)
+        return True
+    except ValueError:
+        return False
+
+
+def _chunks(inp: BinaryIO, control: StreamControl, size: int = 1 << 16):
+    """Bytes as they arrive: os.read on a pipe returns what is there (at most
+    size), so a slow producer's lines are processed as soon as they come."""
+    try:
+        fd = inp.fileno()
+    except (AttributeError, OSError, ValueError):
+        fd = None
+    while True:
+        control.idle = True
+        try:
+            data = os.read(fd, size) if fd is not None else inp.read(size)
+        finally:
+            control.idle = False
+        if not data:
+            return
+        yield data
+
+
+def run_stream(
+    config: Config,
+    inp: BinaryIO,
+    out: TextIO,
+    err: TextIO,
+    every: int = 1,
+    resume: str | None = None,
+    save: str | None = None,
+    control: StreamControl | None = None,
+) -> StreamStats:
+    """Read ``inp`` to the end (or until ``control.stop``, checked between blocks);
+    returns the counts of lines, accepted, skipped and written.
+
+    ``resume``: start from an observer state file (lines up to its time are
+    passed over quietly, so the whole log can be fed again); ``save``: write
+    the state to this file when the stream ends, is interrupted or stops on a
+    divergence. The phase of ``every`` travels with the state.
+    """
+    s = Stream(config, out, err, every=every)
+    if save is not None:
+        _check_writable(save)
+    if resume is not None:
+        extra = s.obs.load_state(resume)
+        t0 = s.obs.get_state().t
+        s.last_t = s.resume_t = -np.inf if t0 is None else t0
+        s.since = int(extra.get("every_phase", 0)) % every if extra.get("every") == every else 0
+    try:
+        _read(s, inp, control or StreamControl())
+    finally:
+        if save is not None:
+            s.obs.save_state(save, extra={"every": every, "every_phase": s.since})
+    return s.stats
+
+
+def _check_writable(path: str) -> None:
+    d = os.path.dirname(os.path.abspath(path)) or "."
+    if os.path.isdir(path):
+        raise DataError(f"{path}: is a directory; --save needs a file name")
+    if not os.path.isdir(d) or not os.access(d, os.W_OK):
+        raise DataError(f"{path}: cannot write the state file there")
+
+
+def _read(s: Stream, inp: BinaryIO, control: StreamControl) -> None:
+    lineno = 0
+    header_seen = False
+    rest = b""
+    for data in _chunks(inp, control):
+        parts = (rest + data).split(b"\n")
+        rest = parts.pop()  # an unfinished line waits for the next chunk
+        if not header_seen:
+            while parts and not header_seen:
+                line = parts.pop(0)
+                lineno += 1
+                if line.strip() and not line.lstrip().startswith(b"#"):
+                    s.header(line, lineno)
+                    header_seen = True
+        if parts:
+            s.lines(parts, lineno + 1)
+            lineno += len(parts)
+        if control.stop:
+            s.stats.interrupted = True
+            return
+    if rest.strip():
+        lineno += 1
+        if not header_seen:
+            s.header(rest, lineno)
+            header_seen = True
+        else:
+            s.lines([rest], lineno)
+    if not header_seen:
+        raise DataError("<stdin>: no header line (the column names of [data])")
+    if s.stats.already:
+        s.err.write(f"adaptid: <stdin>: {s.stats.already} lines up to the resumed time t = {s.resume_t:g} passed over\n")

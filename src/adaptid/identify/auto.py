@@ -1,0 +1,162 @@
+"""Choices that a configuration may leave to adaptid, made from the data.
+
+Whatever the configuration leaves out is picked here, and reported (FitResult.picked,
+estimates.json "picked", printed by ``adaptid fit``):
+
+* the prefilter (``method = "auto"``, the default): none when the
+  measurements show no noise; otherwise a zero-phase Butterworth of order 4 at
+  1.5 times the input's band (the frequency below which 99 % of the input's power
+  lies), on y and u, capped at 0.4 x Nyquist. The noise is estimated from the
+  fourth differences of y (white noise grows by sqrt(70) there, a smooth
+  signal shrinks like (h w)^4);
+* the observer speed a: the larger of the input's band (rad/s) and twice the
+  fastest mode of a quick least-squares estimate of A (for p < n: of the known
+  A_4), at most 0.25 / h so that RK4 stays well inside its stability region;
+* A_H = -a I (p = n) or L1 = -a I - A_1 (p < n, so that A_1 + L1 = -a I), and
+  Q = 2 a I, so that P = I (Eq. 3) and P~_1 = I (Eq. 18);
+* Gamma_x = "whiten" and Gamma_A = Gamma_B = a^2 / 4, the rule of NOTES §5
+  (every direction of the regressor converges at about the rate a / 4); with
+  regressor_gain = "none" given, Gamma = a^2 / (8 lambda_max(R));
+* for p < n, the projection set: theta_max = 10 (1 + |theta_LS|), epsilon = 1,
+  a bound that only keeps the estimates from wandering off.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..inputs.config import Config
+from ..inputs.recording import Recording
+from ..errors import AdaptidError
+from ..observer.prefilter import PrefilterSpec
+
+NOISE_FLOOR = 1e-4  # relative noise below which the measurements count as clean
+CUTOFF_FACTOR = 1.5  # prefilter cutoff = this x the input's band (the states have no power above it)
+
+
+def noise_estimate(y: np.ndarray) -> np.ndarray:
+    """Std of white measurement noise per column, from the fourth differences (median-based)."""
+    if len(y) < 6:
+        return np.zeros(y.shape[1])
+    d4 = np.diff(y, n=4, axis=0)
+    mad = np.median(np.abs(d4 - np.median(d4, axis=0)), axis=0)
+    return 1.4826 * mad / np.sqrt(70.0)
+
+
+def input_band_hz(t: np.ndarray, u: np.ndarray, fraction: float = 0.99) -> float:
+    """Frequency (Hz) below which `fraction` of the input's power lies (mean removed)."""
+    from .baselines import input_band
+
+    return input_band(t, u, fraction)
+
+
+def resolve(config: Config, rec: Recording) -> tuple[Config, dict]:
+    """A configuration with every automatic choice made, and what was picked."""
+    mdl = config.model
+    ob = config.observer
+    picked: dict = {}
+    t, y, u = rec.t, rec.y, rec.u
+    h = float(np.median(np.diff(t)))
+
+    pre = config.prefilter
+    if pre.method == "auto":
+        sd = np.maximum(np.std(y, axis=0), 1e-300)
+        ratio = float(np.max(noise_estimate(y) / sd))
+        if ratio > NOISE_FLOOR and not ob.noise_free:
+            fc = min(CUTOFF_FACTOR * input_band_hz(t, u), 0.4 * 0.5 / h)
+            # zero-order-hold inputs stay raw (input_hold = "zoh" holds them between samples)
+            inputs = pre.inputs and ob.input_hold != "zoh"
+            pre = PrefilterSpec("butterworth", cutoff_hz=float(fc), order=4, inputs=inputs, trim=pre.trim)
+        else:
+            pre = PrefilterSpec("none")
+        picked["prefilter"] = {
+            "method": pre.method,
+            "cutoff_hz": pre.cutoff_hz,
+            "noise_to_signal": ratio,
+        }
+
+    need_gain = ob.A_H is None if mdl.full_state else ob.L1 is None
+    auto_gamma = isinstance(ob.gamma_A, str) or isinstance(ob.gamma_B, str)
+    auto_proj = isinstance(ob.projection, str)
+    changes: dict = {}
+    a = None
+    theta_ls = None
+    if need_gain or ob.Q is None or auto_proj:
+        theta_ls = _quick_ls(config, rec)
+    if need_gain or ob.Q is None:
+        w_u = 2 * np.pi * input_band_hz(t, u)
+        rho = _plant_speed(config, theta_ls)
+        a = max(w_u, 2.0 * rho, 1e-6)
+        a = float(min(a, 0.25 / h))
+        picked["a"] = a
+        picked["input_band_hz"] = w_u / (2 * np.pi)
+        picked["plant_speed"] = rho
+    if need_gain:
+        if mdl.full_state:
+            changes["A_H"] = (-a * np.eye(mdl.n)).tolist()
+            picked["A_H"] = f"-{a:.4g} I"
+        else:
+            L1 = -a * np.eye(mdl.p) - mdl.A[: mdl.p, : mdl.p]
+            changes["L1"] = L1.tolist()
+            picked["L1"] = L1.tolist()
+    if ob.Q is None:
+        changes["Q"] = 2 * a
+        picked["Q"] = f"{2 * a:.4g} I"
+    if a is None:
+        a = _speed_of_given(config)
+    if auto_gamma:
+        rg = ob.regressor_gain
+        if rg is None:
+            rg = "whiten"
+            changes["regressor_gain"] = "whiten"
+            picked["regressor_gain"] = "whiten"
+        if isinstance(rg, str) and rg == "whiten":
+            g = a * a / 4.0
+        else:
+            from ..model.gains import gram_matrix
+
+            lam = float(np.linalg.eigvalsh(gram_matrix(t, np.hstack([y, u]))).max())
+            g = a * a / (8.0 * max(lam, 1e-300))
+        for key in ("gamma_A", "gamma_B"):
+            if isinstance(getattr(ob, key), str):
+                changes[key] = g
+                picked[key] = g
+    elif ob.regressor_gain is None:
+        changes["regressor_gain"] = "none"
+    if auto_proj:
+        th = 10.0 * (1.0 + float(np.linalg.norm(theta_ls)))
+        changes["projection"] = (th, 1.0)
+        picked["projection"] = {"theta_max": th, "epsilon": 1.0}
+    if changes or pre is not config.prefilter:
+        config = replace(config, observer=replace(ob, **changes), prefilter=pre)
+    return config, picked
+
+
+def _quick_ls(config: Config, rec: Recording) -> np.ndarray:
+    """theta from equation-error least squares (baselines.least_squares), or the initial values."""
+    from .baselines import least_squares
+
+    mdl = config.model
+    try:
+        return least_squares(mdl, rec.t, rec.y, rec.u).theta[0]
+    except (AdaptidError, np.linalg.LinAlgError, ValueError):
+        return mdl.theta_of(mdl.A, mdl.B)
+
+
+def _plant_speed(config: Config, theta_ls: np.ndarray) -> float:
+    """max |eig| of the least-squares A (p = n) or of the known A_4 and the LS block (p < n)."""
+    mdl = config.model
+    A, _ = mdl.matrices_of(theta_ls)
+    if not np.all(np.isfinite(A)):
+        return 0.0
+    return float(np.abs(np.linalg.eigvals(A)).max())
+
+
+def _speed_of_given(config: Config) -> float:
+    """a for the gain rule when the observer matrix is given: its slowest pole."""
+    from .configure import make_design
+
+    d = make_design(config)
+    return float(np.abs(np.linalg.eigvals(d.A_H).real).min())

@@ -1,0 +1,125 @@
+"""The result of a fit: the observer's estimates, the refinement, the passes and the segments."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..inputs.config import Config
+from ..inputs.recording import Recording
+from ..model.design import Design
+from ..model.gains import whitening_condition
+from ..observer import prefilter as pf
+from ..observer.spec import EngineSpec, ObserverResult
+from .refine import Refinement
+from .validation import Validation
+
+
+@dataclass(frozen=True, eq=False)
+class FitResult:
+    """Everything a fit produced."""
+
+    config: Config
+    recording: Recording
+    prefiltered: pf.Prefiltered  # what the observer ran on (trimmed, filtered)
+    design: Design | None  # None for the baselines
+    spec: EngineSpec | None
+    result: ObserverResult
+    gram: np.ndarray  # (p+m, p+m) Gram matrix of the regressor [s; u]
+    average_from: float  # start time of the averaging window
+    A_hat: np.ndarray  # (n, n) final
+    B_hat: np.ndarray  # (n, m) final
+    A_hat_avg: np.ndarray  # (n, n) time-averaged over the trailing window
+    B_hat_avg: np.ndarray  # (n, m)
+    stopped: dict | None = None  # why the run ended early: reason, t, sample, message
+    method: str = "adaptive"  # or a baseline: "ls", "rls", "ukf"
+    picked: dict = field(default_factory=dict)  # the choices made from the data (auto.py)
+    passes: tuple = ()  # per pass: {"pass", "change", and "error" when the truth is known}
+    segments: tuple = ()  # the FitResults of the segments before this one (fit_segments)
+    validation: Validation | None = None  # the model against held-out data (validation.py)
+    refinement: Refinement | None = None  # the output-error refinement (refine.py), when it ran
+
+    @property
+    def estimate_kind(self) -> str:
+        """Which estimates the fit returns: "refined" (the output-error refinement, when it ran and
+        fitted better) or "average" (the observer's time-averaged estimates)."""
+        return "refined" if self.refinement is not None and self.refinement.accepted else "average"
+
+    @property
+    def std_errors(self) -> np.ndarray | None:
+        """(q,) standard errors of the refined unknown entries (refine.standard_errors); None when
+        the estimate returned is not the refined one."""
+        return self.refinement.std_errors if self.estimate_kind == "refined" else None
+
+    @property
+    def A_est(self) -> np.ndarray:
+        """Â the fit returns (estimate_kind)."""
+        return self.refinement.A if self.estimate_kind == "refined" else self.A_hat_avg
+
+    @property
+    def B_est(self) -> np.ndarray:
+        """B̂ the fit returns (estimate_kind)."""
+        return self.refinement.B if self.estimate_kind == "refined" else self.B_hat_avg
+
+    def to_statespace(self, which: str = "estimate"):
+        """The identified model as a python-control ``StateSpace``: x' = A x + B u,
+        y = [I_p 0] x. ``which``: "estimate" (A_est, B_est), "average" or "final". With a
+        bias column (``[model] bias``) the last input is the constant 1."""
+        import control
+
+        mdl = self.config.model
+        mats = {"estimate": (self.A_est, self.B_est), "average": (self.A_hat_avg, self.B_hat_avg), "final": (self.A_hat, self.B_hat)}
+        if which not in mats:
+            raise ValueError(f"which must be one of {', '.join(mats)}, got {which!r}")
+        A, B = mats[which]
+        C = np.eye(mdl.p, mdl.n)
+        return control.ss(A, B, C, np.zeros((mdl.p, mdl.m)))
+
+    def excitation(self, window: float | None = None):
+        """The excitation of the regressor the estimates came from (excitation.py)."""
+        from .excitation import excitation  # on use: the result does not need it
+
+        pre = self.prefiltered
+        s = pre.y_f if self.spec is not None and self.spec.adaptation == "filtered" else pre.y
+        k = self.result.samples
+        return excitation(self.config.model, pre.t[:k], np.hstack([s, pre.u])[:k], window)
+
+    @property
+    def complete(self) -> bool:
+        """False when the observer stopped before the end of the record."""
+        return self.stopped is None
+
+    @property
+    def samples(self) -> int:
+        """Samples in the recording."""
+        return self.recording.samples
+
+    @property
+    def duration(self) -> float:
+        """Duration of the recording (s)."""
+        return self.recording.duration
+
+    @property
+    def samples_used(self) -> int:
+        """Samples the observer ran on (after the prefilter's edge trim)."""
+        return self.result.samples
+
+    @property
+    def regressor_condition(self) -> float:
+        """kappa = lambda_max / lambda_min of the regressor's Gram matrix (NOTES §5)."""
+        return whitening_condition(self.gram)
+
+    def errors(self) -> dict[str, float] | None:
+        """Max abs error of the unknown entries, when the truth is known: of the final, the averaged
+        and the returned estimates ("final", "average", "estimate")."""
+        cfg = self.config
+        if not cfg.has_truth:
+            return None
+        mdl = cfg.model
+        th = mdl.theta_of(cfg.truth_A, cfg.truth_B)
+
+        def err(A, B) -> float:
+            return float(np.abs(mdl.theta_of(A, B) - th).max())
+
+        return {"final": err(self.A_hat, self.B_hat), "average": err(self.A_hat_avg, self.B_hat_avg), "estimate": err(self.A_est, self.B_est)}

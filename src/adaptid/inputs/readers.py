@@ -1,0 +1,457 @@
+"""Readers: recordings from CSV, Parquet and MATLAB .mat files, from DataFrames and arrays.
+
+Every reader selects the columns of a [data] table (config.DataSpec) by name or
+0-based index, multiplies them by their scale factors (degrees to radians, say),
+and returns a checked :class:`~adaptid.data.Recording`. :func:`split` then cuts
+a recording into its segments (manoeuvres) and its validation part, and removes
+the mean or a linear trend per segment when asked (trim offsets).
+
+The format follows the file name: ``.parquet``/``.pq`` is Parquet (pyarrow),
+``.mat`` a MATLAB v5 file (scipy.io), anything else CSV with a header row.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Mapping
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import Column, DataSpec
+from .recording import MAX_VALUE, Recording
+from ..errors import DataError
+
+
+def read_recording(path: str | Path, spec: DataSpec) -> Recording:
+    """The recording in ``path`` (CSV, Parquet or .mat, by the file name)."""
+    suffix = Path(path).suffix.lower()
+    if suffix in (".parquet", ".pq"):
+        return read_parquet(path, spec)
+    if suffix == ".mat":
+        return read_mat(path, spec)
+    return read_csv(path, spec)
+
+
+def _wanted(spec: DataSpec) -> tuple[Column, ...]:
+    return (spec.time,) + tuple(spec.inputs) + tuple(spec.outputs)
+
+
+def _label(col: Column) -> str:
+    return repr(col) if isinstance(col, str) else f"#{col}"
+
+
+def column_indices(header: list[str], spec: DataSpec, where: str) -> list[int]:
+    """Positions in ``header`` of the time, input and output columns of ``spec``
+    (names, or 0-based indices); ``where`` starts the messages."""
+    out = []
+    for col in _wanted(spec):
+        if isinstance(col, int):
+            if col >= len(header):
+                raise DataError(f"{where}: column index {col} is beyond the {len(header)} columns (indices count from 0)")
+            out.append(col)
+            continue
+        if col not in header:
+            shown = ", ".join(header)
+            shown = shown if len(shown) <= 200 else shown[:200] + "..."
+            raise DataError(f"{where}: missing column {col!r} (there are: {shown})")
+        if header.count(col) > 1:
+            raise DataError(f"{where}: column {col!r} appears more than once")
+        out.append(header.index(col))
+    return out
+
+
+def scale_factors(spec: DataSpec) -> np.ndarray:
+    """The factor of each column of ``spec`` (time, inputs, outputs), 1 where none is given."""
+    return np.array([spec.factor(c) for c in _wanted(spec)])
+
+
+def _transposed_hint(cols: np.ndarray) -> str:
+    return " (one row per sample: is the matrix transposed?)" if cols.shape[0] <= cols.shape[1] + 1 else ""
+
+
+def _recording(source: str, spec: DataSpec, cols: np.ndarray, names: list[str] | None = None) -> Recording:
+    """cols (N, 1 + m + p) as read: scaled, checked, split into t, u, y."""
+    cols = cols * scale_factors(spec)
+    wanted = _wanted(spec)
+    if len(cols) == 0:
+        raise DataError(f"{source}: no data rows")
+    dropped = 0
+    rows = None
+    if spec.missing == "drop":
+        keep = np.all(np.isfinite(cols), axis=1)
+        dropped = int((~keep).sum())
+        cols = cols[keep]
+        rows = np.flatnonzero(keep) + 1 if dropped else None
+        if len(cols) == 0:
+            raise DataError(f"{source}: every data row has a missing value")
+    bad = ~np.isfinite(cols)
+    if bad.any():
+        k, j = np.argwhere(bad)[0]
+        raise DataError(f"{source}: column {_label(wanted[j])}, data row {k + 1}: value is not finite ({cols[k, j]})")
+    big = np.abs(cols[:, 1:]) > MAX_VALUE
+    if big.any():
+        k, j = np.argwhere(big)[0]
+        raise DataError(f"{source}: column {_label(wanted[j + 1])}, data row {k + 1}: {cols[k, j + 1]:.3g} is beyond {MAX_VALUE:.0e}, where the observer overflows")
+    t = cols[:, 0]
+    dt = np.diff(t)
+    if len(t) >= 2 and not np.all(dt > 0):
+        k = int(np.argmax(~(dt > 0)))
+        what = "repeats" if dt[k] == 0 else "decreases"
+        row = int(rows[k + 1]) if rows is not None else k + 2
+        raise DataError(f"{source}: column {_label(spec.time)}: time {what} at data row {row} (t = {t[k + 1]:.12g} after {t[k]:.12g})" + _transposed_hint(cols))
+    m = len(spec.inputs)
+    return Recording(t=t, u=cols[:, 1 : 1 + m], y=cols[:, 1 + m :], source=source, dropped=dropped, rows=rows,
+                     names=tuple(names) if names is not None else None)
+
+
+# -- CSV ------------------------------------------------------------------------------------
+
+
+def _read_bytes(path: str | Path, kind: str) -> bytes:
+    name = str(path)
+    p = Path(path)
+    if p.is_dir():
+        raise DataError(f"{name}: is a directory, not a {kind} file")
+    try:
+        return p.read_bytes()
+    except FileNotFoundError:
+        raise DataError(f"{name}: no such file") from None
+    except OSError as e:
+        raise DataError(f"{name}: cannot read ({e.strerror})") from None
+
+
+def read_csv(path: str | Path, spec: DataSpec) -> Recording:
+    """A CSV file with a header row (lines starting with # and blank lines are skipped)."""
+    name = str(path)
+    raw = _read_bytes(path, "CSV")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise DataError(f"{name}: not UTF-8 text (byte {e.start})") from None
+    fast = _fast_csv(name, text, spec)
+    if fast is not None:
+        return fast
+    reader = csv.reader(io.StringIO(text), strict=True)
+    try:
+        return _parse_csv(name, reader, spec)
+    except csv.Error as e:
+        raise DataError(f"{name}: line {reader.line_num}: malformed CSV ({e})") from None
+
+
+def _fast_csv(name: str, text: str, spec: DataSpec) -> Recording | None:
+    """pyarrow's CSV parser for a plain, well-formed file: ASCII, no quotes, comments or
+    underscores, the same number of fields on every line, finite numbers in range, no
+    missing cells. None for anything else: the careful parser then names the problem."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    if not text.isascii() or spec.missing != "error":
+        return None
+    head_end = 0
+    while head_end < len(text) and text[head_end] in "\r\n \t":  # blank lines before the header
+        head_end += 1
+    nl = text.find("\n", head_end)
+    if nl < 0:
+        return None
+    body = text[nl + 1 :]
+    if any(c in body for c in '"#_') or any(c in text[head_end:nl] for c in '"#'):
+        return None
+    header = [c.strip() for c in text[head_end:nl].split(",")]
+    try:
+        cols = column_indices(header, spec, name)
+    except DataError:
+        return None
+    names = [f"c{i}" for i in range(len(header))]
+    try:
+        table = pacsv.read_csv(
+            io.BytesIO(body.encode("ascii")),
+            read_options=pacsv.ReadOptions(column_names=names),
+            parse_options=pacsv.ParseOptions(delimiter=","),
+            convert_options=pacsv.ConvertOptions(
+                include_columns=[names[c] for c in cols], column_types={names[c]: pa.float64() for c in cols}
+            ),
+        )
+    except (pa.ArrowException, ValueError):
+        return None
+    if table.num_rows == 0 or any(table.column(i).null_count for i in range(table.num_columns)):
+        return None
+    arr = np.column_stack([table.column(names[c]).to_numpy() for c in cols])
+    if not np.all(np.isfinite(arr)) or np.any(np.abs(arr[:, 1:] * scale_factors(spec)[1:]) > MAX_VALUE):
+        return None
+    return _recording(name, spec, arr, [header[c] for c in cols])
+
+
+MISSING = ("", "nan", "na", "n/a", "null", "none")  # cells read as missing with data.missing = "drop"
+
+
+def _skip(row: list[str]) -> bool:
+    return not row or not any(c.strip() for c in row) or row[0].lstrip().startswith("#")
+
+
+def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
+    header = None
+    line = 0
+    for row in reader:
+        line = reader.line_num
+        if not _skip(row):
+            header = [c.strip() for c in row]
+            break
+    if header is None:
+        raise DataError(f"{name}: empty file (no header row)")
+    cols = column_indices(header, spec, f"{name}: line {line}")
+    wanted = _wanted(spec)
+    drop = spec.missing == "drop"
+    rows: list[list[float]] = []
+    for row in reader:
+        ln = reader.line_num
+        if _skip(row):
+            continue
+        if len(row) != len(header):
+            raise DataError(f"{name}: line {ln}: {len(row)} fields, the header has {len(header)}")
+        vals = []
+        for c, w in zip(cols, wanted):
+            cell = row[c].strip()
+            if drop and cell.lower() in MISSING:
+                vals.append(math.nan)
+                continue
+            try:
+                if "_" in cell or not cell.isascii():
+                    raise ValueError  # float() would take 1_0 and non-ASCII digits; the stream does not
+                v = float(cell)
+            except ValueError:
+                hint = " (an empty cell; data.missing = \"drop\" leaves such rows out)" if not cell else ""
+                raise DataError(f"{name}: line {ln}, column {_label(w)}: not a number: {cell!r}{hint}") from None
+            if not math.isfinite(v):
+                raise DataError(f"{name}: line {ln}, column {_label(w)}: value is not finite: {cell!r}")
+            if abs(v * spec.factor(w)) > MAX_VALUE and w != spec.time:
+                raise DataError(f"{name}: line {ln}, column {_label(w)}: {cell} is beyond {MAX_VALUE:.0e}, where the observer overflows")
+            vals.append(v)
+        rows.append(vals)
+    if not rows:
+        raise DataError(f"{name}: no data rows after the header")
+    return _recording(name, spec, np.array(rows), [header[c] for c in cols])
+
+
+# -- Parquet --------------------------------------------------------------------------------
+
+
+def read_parquet(path: str | Path, spec: DataSpec) -> Recording:
+    """A Parquet file (pyarrow): numeric columns; a timestamp time column becomes seconds."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    name = str(path)
+    _read_bytes(path, "Parquet")  # the same messages for a missing file or a directory
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError) as e:
+        raise DataError(f"{name}: not a readable Parquet file ({str(e).splitlines()[0]})") from None
+    header = [str(c) for c in table.column_names]
+    idx = column_indices(header, spec, name)
+    if spec.missing != "drop":  # the first missing value in row order, whichever column holds it
+        first = [(int(np.argmax(np.asarray(table.column(i).is_null().to_numpy(zero_copy_only=False)))), j)
+                 for j, i in enumerate(idx) if table.column(i).null_count]
+        if first:
+            k, j = min(first)
+            raise DataError(f"{name}: column {_label(_wanted(spec)[j])}, data row {k + 1}: missing value (null; data.missing = \"drop\" leaves such rows out)")
+    out = np.empty((table.num_rows, len(idx)))
+    for j, (i, w) in enumerate(zip(idx, _wanted(spec))):
+        col = table.column(i)
+        numeric = pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_decimal(col.type)
+        if not (numeric or pa.types.is_timestamp(col.type)):
+            raise DataError(f"{name}: column {_label(w)} holds {col.type}, not numbers")
+        if col.null_count and numeric:  # only with data.missing = "drop": nulls were refused above
+            col = col.cast(pa.float64()).fill_null(float("nan"))
+        typ = col.type
+        if pa.types.is_timestamp(typ):
+            # seconds since 1970-01-01 UTC; int64 nanoseconds do not fit a double exactly, so
+            # the cast to float may round (by less than a microsecond today)
+            ns = col.cast(pa.timestamp("ns")).cast(pa.int64()).cast(pa.float64(), safe=False).fill_null(float("nan"))
+            out[:, j] = ns.to_numpy(zero_copy_only=False) / 1e9
+        else:
+            out[:, j] = col.cast(pa.float64()).to_numpy(zero_copy_only=False)
+    return _recording(name, spec, out, [header[i] for i in idx])
+
+
+# -- MATLAB ---------------------------------------------------------------------------------
+
+
+def read_mat(path: str | Path, spec: DataSpec) -> Recording:
+    """A MATLAB v5 .mat file (scipy.io.loadmat): with data.variable, columns are 0-based
+    indices into that matrix (one row per sample); without it, each column names a vector."""
+    import scipy.io
+
+    name = str(path)
+    _read_bytes(path, ".mat")
+    try:
+        mat = scipy.io.loadmat(path)
+    except NotImplementedError:
+        raise DataError(f"{name}: a MATLAB v7.3 (HDF5) file; save it with save(..., '-v7') or export CSV") from None
+    except Exception as e:  # scipy raises ValueError, TypeError, MatReadError for damaged files
+        raise DataError(f"{name}: not a readable MATLAB .mat file ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+    variables = sorted(k for k in mat if not k.startswith("__"))
+    if spec.variable is not None:
+        if spec.variable not in mat:
+            raise DataError(f"{name}: no variable {spec.variable!r} (there are: {', '.join(variables)})")
+        arr = _numeric(mat[spec.variable], f"{name}: variable {spec.variable!r}")
+        if arr.ndim != 2:
+            raise DataError(f"{name}: variable {spec.variable!r} must be a matrix (one row per sample), got shape {arr.shape}")
+        named = [c for c in _wanted(spec) if not isinstance(c, int)]
+        if named:
+            raise DataError(f"{name}: with data.variable, columns are 0-based indices into it; got the name {named[0]!r}")
+        idx = column_indices([str(i) for i in range(arr.shape[1])], spec, f"{name}: variable {spec.variable!r}")
+        return _recording(f"{name} ({spec.variable})", spec, arr[:, idx], [f"{spec.variable}[:, {i}]" for i in idx])
+    cols = []
+    for w in _wanted(spec):
+        if isinstance(w, int):
+            raise DataError(f"{name}: column {w} is an index; give data.variable (the matrix it indexes) or name a vector")
+        if w not in mat:
+            raise DataError(f"{name}: no variable {w!r} (there are: {', '.join(variables)})")
+        v = _numeric(mat[w], f"{name}: variable {w!r}")
+        if v.ndim > 2 or (v.ndim == 2 and min(v.shape) != 1):
+            raise DataError(f"{name}: variable {w!r} must be a vector, got shape {v.shape}")
+        cols.append(v.ravel())
+    lengths = {len(c) for c in cols}
+    if len(lengths) > 1:
+        raise DataError(f"{name}: the vectors have different lengths ({', '.join(f'{w}: {len(c)}' for w, c in zip(_wanted(spec), cols))})")
+    return _recording(name, spec, np.column_stack(cols), [str(w) for w in _wanted(spec)])
+
+
+def _number_or_nan(x: Any) -> float:
+    if x is None or type(x).__name__ in ("NAType", "NaTType"):
+        return math.nan
+    if isinstance(x, (bool, np.bool_, str, bytes)):
+        raise TypeError
+    return float(x)
+
+
+def _numeric(v: Any, where: str) -> np.ndarray:
+    """Real numbers as float; date-times (numpy, pandas, timezone-aware too) as seconds."""
+    if hasattr(v, "dt") and hasattr(v.dt, "tz") and v.dt.tz is not None:  # a timezone-aware pandas column
+        v = v.dt.tz_convert("UTC").dt.tz_localize(None)
+    if hasattr(v, "to_numpy"):
+        v = v.to_numpy()
+    arr = np.asarray(v)
+    if arr.dtype.kind == "M":
+        ns = arr.astype("datetime64[ns]")
+        out = ns.astype(np.int64) / 1e9
+        out[np.isnat(ns)] = np.nan
+        return out
+    if arr.dtype.kind == "O":  # pandas nullable columns: numbers and NA
+        try:
+            return np.array([_number_or_nan(x) for x in arr.ravel()]).reshape(arr.shape)
+        except (TypeError, ValueError):
+            pass
+    if arr.dtype.kind not in "iuf":
+        what = {"b": "true/false values", "U": "text", "S": "bytes", "V": "a struct", "O": "objects (a cell array, struct or text?)", "c": "complex numbers"}
+        raise DataError(f"{where} holds {what.get(arr.dtype.kind, str(arr.dtype))}, not real numbers")
+    return arr.astype(float)
+
+
+# -- in memory ------------------------------------------------------------------------------
+
+
+def from_table(data: Any, spec: DataSpec, source: str = "<table>") -> Recording:
+    """A recording from a pandas DataFrame, a mapping of column name -> array, or a 2-D
+    NumPy array (columns by index)."""
+    if isinstance(data, np.ndarray) or (isinstance(data, list) and data and isinstance(data[0], list)):
+        arr = np.asarray(data)
+        if arr.ndim != 2:
+            raise DataError(f"{source}: an array recording must be 2-D (one row per sample), got shape {arr.shape}")
+        named = [c for c in _wanted(spec) if not isinstance(c, int)]
+        if named:
+            raise DataError(f"{source}: columns of an array are 0-based indices; got the name {named[0]!r}")
+        idx = column_indices([str(i) for i in range(arr.shape[1])], spec, source)
+        return _recording(source, spec, _numeric(arr[:, idx], source))
+    if hasattr(data, "column_names") and hasattr(data, "to_pydict"):  # a pyarrow Table
+        data = {k: data.column(k).to_numpy(zero_copy_only=False) for k in data.column_names}
+    if hasattr(data, "columns") and hasattr(data, "__getitem__"):  # a DataFrame
+        header = [str(c) for c in data.columns]
+        idx = column_indices(header, spec, source)
+        keys = list(data.columns)
+        cols = [_numeric(data[keys[i]], f"{source}: column {header[i]!r}") for i in idx]
+        return _recording(source, spec, np.column_stack(cols), [header[i] for i in idx])
+    if isinstance(data, Mapping):
+        header = [str(k) for k in data]
+        idx = column_indices(header, spec, source)
+        vals = list(data.values())
+        cols = [_numeric(np.ravel(vals[i]), f"{source}: column {header[i]!r}") for i in idx]
+        if len({len(c) for c in cols}) > 1:
+            raise DataError(f"{source}: the columns have different lengths")
+        return _recording(source, spec, np.column_stack(cols), [header[i] for i in idx])
+    raise DataError(f"{source}: a recording must be a DataFrame, a pyarrow Table, a mapping of columns or a 2-D array, got {type(data).__name__}")
+
+
+# -- segments, validation, trends ------------------------------------------------------------
+
+
+def _part(rec: Recording, mask: np.ndarray, label: str) -> Recording:
+    k = int(mask.sum())
+    if k < 2:
+        raise DataError(
+            f"{rec.source}: {label} holds {k} sample{'s' if k != 1 else ''} (at least 2 are needed; "
+            f"the record runs from t = {rec.t[0]:.12g} to {rec.t[-1]:.12g} s)"
+        )
+    rows = (rec.rows if rec.rows is not None else np.arange(1, rec.samples + 1))[mask]
+    return Recording(rec.t[mask], rec.u[mask], rec.y[mask], source=f"{rec.source} {label}", rows=rows, names=rec.names)
+
+
+def detrend(rec: Recording, how: str) -> Recording:
+    """u and y with their mean ("mean") or least-squares line ("linear") removed; "none": rec."""
+    if how == "none":
+        return rec
+    if how == "mean":
+        return replace(rec, u=rec.u - rec.u.mean(axis=0), y=rec.y - rec.y.mean(axis=0))
+    if how != "linear":
+        raise DataError(f"data.detrend must be 'none', 'mean' or 'linear', got {how!r}")
+    tc = rec.t - rec.t.mean()
+    X = np.column_stack([np.ones_like(tc), tc])
+
+    def line_off(v: np.ndarray) -> np.ndarray:
+        coef, *_ = np.linalg.lstsq(X, v, rcond=None)
+        return v - X @ coef
+
+    return replace(rec, u=line_off(rec.u), y=line_off(rec.y))
+
+
+def split(rec: Recording, spec: DataSpec) -> tuple[list[Recording], Recording | None]:
+    """The estimation segments and the validation part of a recording (DataSpec).
+
+    Ranges are half open, [start, end): [[0, 20], [20, 40]] share no sample.
+    Without data.segments the estimation data are the samples outside the validation
+    range: one segment, or two when the validation range lies inside the record. Each
+    part is detrended on its own (data.detrend)."""
+    t = rec.t
+    val = None
+    outside = np.ones(len(t), dtype=bool)
+    if spec.validation is not None:
+        a, b = spec.validation
+        inside = (t >= a) & (t < b)
+        val = _part(rec, inside, f"validation [{a:.12g}, {b:.12g}) s")
+        outside = ~inside
+    if spec.segments:
+        segs = []
+        for i, (a, b) in enumerate(spec.segments):
+            m = (t >= a) & (t < b)
+            if spec.validation is not None and (m & ~outside).any():
+                raise DataError(f"{rec.source}: data.segments[{i}] [{a:.12g}, {b:.12g}) overlaps the validation range")
+            segs.append(_part(rec, m, f"segment {i + 1} [{a:.12g}, {b:.12g}) s"))
+    elif spec.validation is None:
+        segs = [rec]
+    else:
+        runs = np.flatnonzero(np.diff(np.r_[0, outside.astype(int), 0]))
+        segs = []
+        for a, b in zip(runs[::2], runs[1::2]):
+            m = np.zeros(len(t), dtype=bool)
+            m[a:b] = True
+            if b - a >= 2:
+                segs.append(_part(rec, m, f"segment {len(segs) + 1} [{t[a]:.12g}, {t[b - 1]:.12g}] s"))
+        if not segs:
+            raise DataError(f"{rec.source}: the validation range leaves no estimation data (at least 2 samples outside it)")
+    segs = [detrend(s, spec.detrend) for s in segs]
+    return segs, None if val is None else detrend(val, spec.detrend)

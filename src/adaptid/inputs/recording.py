@@ -1,0 +1,95 @@
+"""Recordings: one container with one axis convention, and CSV output (readers.py reads them).
+
+A :class:`Recording` holds N samples: times t (N,), inputs u (N, m) and the
+measured first p states y (N, p); axis 0 is time. It is checked when it is
+made, with messages that name the problem and the sample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError
+
+MAX_VALUE = 1e150  # |u|, |y| beyond this overflow in the observer's products (squares near 1e300)
+
+
+@dataclass(frozen=True, eq=False)
+class Recording:
+    """Samples of u and y at times t (axis 0 is time)."""
+
+    t: np.ndarray  # (N,)
+    u: np.ndarray  # (N, m)
+    y: np.ndarray  # (N, p)
+    source: str = "<arrays>"
+    dropped: int = 0  # rows the reader left out for missing values (data.missing = "drop")
+    rows: np.ndarray | None = None  # (N,) the data row of the file of each sample (1-based), when not 1..N
+    names: tuple[str, ...] | None = None  # the file's names of the time, input and output columns
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.t, dtype=float)
+        u = np.asarray(self.u, dtype=float)
+        y = np.asarray(self.y, dtype=float)
+        if u.ndim == 1:
+            u = u[:, None]
+        if y.ndim == 1:
+            y = y[:, None]
+        src = self.source
+        if t.ndim != 1:
+            raise DataError(f"{src}: times must be one-dimensional, got shape {t.shape}")
+        if len(t) < 2:
+            raise DataError(f"{src}: a recording needs at least 2 samples, got {len(t)}")
+        for name, arr in (("u", u), ("y", y)):
+            if arr.ndim != 2 or arr.shape[0] != len(t):
+                raise DataError(f"{src}: {name} must have one row per sample ({len(t)}), got shape {arr.shape}")
+        for name, arr in (("time", t[:, None]), ("u", u), ("y", y)):
+            bad = ~np.isfinite(arr)
+            if bad.any():
+                k, j = np.argwhere(bad)[0]
+                raise DataError(f"{src}: {name} is not finite at sample {k + 1} (column {j + 1}): {arr[k, j]}")
+            big = np.abs(arr) > MAX_VALUE
+            if name != "time" and big.any():
+                k, j = np.argwhere(big)[0]
+                raise DataError(
+                    f"{src}: {name} at sample {k + 1} (column {j + 1}) is {arr[k, j]:.3g}: beyond {MAX_VALUE:.0e} "
+                    "the observer's products overflow (rescale the data)"
+                )
+        dt = np.diff(t)
+        if not np.all(dt > 0):
+            k = int(np.argmax(~(dt > 0)))
+            what = "repeats" if dt[k] == 0 else "decreases"
+            raise DataError(f"{src}: time {what} at sample {k + 2} (t = {t[k + 1]:.12g} after {t[k]:.12g})")
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "u", u)
+        object.__setattr__(self, "y", y)
+
+    def row(self, k: int) -> int:
+        """The data row (1-based) of the file that sample k (0-based) came from."""
+        return int(self.rows[k]) if self.rows is not None else k + 1
+
+    @property
+    def samples(self) -> int:
+        return len(self.t)
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+
+def write_csv(path: str | Path, header: list[str], columns: np.ndarray) -> None:
+    """Write a 2-D array with a header row; every number in its shortest form that reads
+    back exactly (pyarrow's CSV writer: some three times numpy.savetxt's speed)."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    cols = np.asarray(columns, dtype=float)
+    if cols.ndim != 2 or cols.shape[1] != len(header):
+        raise ValueError(f"write_csv: {len(header)} names for columns of shape {cols.shape}")
+    with open(path, "wb") as f:
+        f.write((",".join(header) + "\n").encode("utf-8"))
+        if len(cols):
+            table = pa.table({f"c{i}": cols[:, i] for i in range(cols.shape[1])})
+            pacsv.write_csv(table, f, pacsv.WriteOptions(include_header=False))

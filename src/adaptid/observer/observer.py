@@ -1,0 +1,336 @@
+"""The streaming adaptive observer (the primitive) and its batch run over a record.
+
+The per-sample work is done by a backend (spec.Core): the C core (compiled.py,
+default) or the NumPy reference (reference.py); the equations are stated in
+reference.py. :meth:`Observer.run` is a loop over the same step and returns an
+:class:`~adaptid.observer.spec.ObserverResult`.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import replace
+
+import numpy as np
+
+from ..errors import DataError, DesignError, RunStopped
+from .prefilter import StreamPrefilter
+from .reference import NumpyCore
+from .spec import EngineSpec, ObserverResult, ObserverState, StepOutput, Truth
+
+
+def _jsonable_state(d: dict) -> dict:
+    return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
+
+
+
+BACKENDS = ("c", "numpy")
+
+
+class Observer:
+    """Streaming adaptive observer.
+
+    >>> obs = Observer(spec)                      # doctest: +SKIP
+    >>> out = obs.step(t, y, u)                   # one sample -> StepOutput
+    >>> snapshot = obs.copy()                     # independent copy of the state
+
+    ``step(t, y, u, y_f=None)``: y is the measurement of the first p states,
+    u the input; y_f the recorded estimate y^_f of that sample. When y_f is
+    None the observer's own causal prefilter makes it, filtering u too when
+    so configured (without a prefilter y_f = y).
+    The first sample after :meth:`reset` only starts the observer at x^_0.
+
+    ``backend``: "c" (default) runs the per-sample work in the compiled core;
+    "numpy" in the NumPy reference. Both give the same results to rounding.
+    """
+
+    def __init__(self, spec: EngineSpec, prefilter: StreamPrefilter | None = None, backend: str = "c") -> None:
+        if backend not in BACKENDS:
+            raise DesignError(f'backend must be "c" or "numpy", got {backend!r}')
+        self.spec = spec
+        self.backend = backend
+        self._prefilter = prefilter
+        if backend == "c":
+            from .compiled import CCore
+
+            self._core = CCore(spec, reference=NumpyCore)
+        else:
+            self._core = NumpyCore(spec)
+        self.reset()
+
+    # -- state -------------------------------------------------------------
+    def reset(self) -> None:
+        """Back to no sample seen, x^ = x^_0, estimates at their initial values."""
+        self._core.reset()
+        if self._prefilter is not None:
+            self._prefilter.reset()
+
+    def copy(self) -> "Observer":
+        """An independent observer in the same state."""
+        other = copy.copy(self)
+        other._core = self._core.copy()
+        other._prefilter = copy.deepcopy(self._prefilter)
+        return other
+
+    def get_state(self) -> ObserverState:
+        mdl = self.spec.model
+        s = self._core.get_state()
+        n, q, p = mdl.n, mdl.q, mdl.p
+        o = 2 + n + q
+        last = None if not s[0] else (s[o : o + p].copy(), s[o + p : o + 2 * p].copy(), s[o + 2 * p :].copy())
+        return ObserverState(
+            t=float(s[1]) if s[0] else None,
+            x_hat=s[2 : 2 + n].copy(),
+            theta=s[2 + n : o].copy(),
+            last=last,
+            prefilter=None if self._prefilter is None else self._prefilter.get_state(),
+        )
+
+    def set_state(self, state: ObserverState) -> None:
+        mdl = self.spec.model
+        if state.last is None:
+            flat = np.concatenate([[0.0, 0.0], state.x_hat, state.theta, np.zeros(2 * mdl.p + mdl.m)])
+        else:
+            flat = np.concatenate([[1.0, state.t], state.x_hat, state.theta, *state.last])
+        self._core.set_state(flat)
+        if self._prefilter is not None and state.prefilter is not None:
+            self._prefilter.set_state(state.prefilter)
+
+    def save_state(self, path, extra: dict | None = None) -> None:
+        """Write the complete state to a file (JSON; floats round-trip exactly),
+        written to a temporary name and renamed, so a crash leaves the old file.
+        ``extra``: small JSON-able values that travel with the state."""
+        import json
+        import os
+
+        st = self.get_state()
+        data = {
+            "extra": extra or {},
+            "adaptid_observer_state": 1,
+            "fingerprint": self.spec.fingerprint(),
+            "t": st.t,
+            "x_hat": st.x_hat.tolist(),
+            "theta": st.theta.tolist(),
+            "last": None if st.last is None else [a.tolist() for a in st.last],
+            "prefilter": None if st.prefilter is None else _jsonable_state(st.prefilter),
+        }
+        tmp = f"{path}.tmp"
+        try:
+            with open(tmp, "w", encoding="utf-8") as f:
+                json.dump(data, f)
+            os.replace(tmp, path)
+        except OSError as e:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise DataError(f"{path}: cannot write the observer state ({e.strerror})") from None
+
+    def load_state(self, path) -> dict:
+        """Resume from a file written by :meth:`save_state` for the same configuration;
+        returns the ``extra`` values saved with it."""
+        import json
+
+        try:
+            with open(path, encoding="utf-8") as f:
+                data = json.load(f)
+        except FileNotFoundError:
+            raise DataError(f"{path}: no such state file") from None
+        except IsADirectoryError:
+            raise DataError(f"{path}: is a directory, not a state file") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+            raise DataError(f"{path}: not an observer state file ({type(e).__name__})") from None
+        if not isinstance(data, dict) or data.get("adaptid_observer_state") != 1:
+            raise DataError(f"{path}: not an observer state file")
+        if data.get("fingerprint") != self.spec.fingerprint():
+            raise DataError(f"{path}: the state was saved by an observer with another configuration")
+        try:
+            last = None if data["last"] is None else tuple(np.array(a, dtype=float) for a in data["last"])
+            pre = data["prefilter"]
+            if pre is not None:
+                pre = {k: (None if v is None else (np.array(v, dtype=float) if isinstance(v, list) else float(v))) for k, v in pre.items()}
+            state = ObserverState(
+                t=None if data["t"] is None else float(data["t"]),
+                x_hat=np.array(data["x_hat"], dtype=float),
+                theta=np.array(data["theta"], dtype=float),
+                last=last,
+                prefilter=pre,
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise DataError(f"{path}: damaged observer state file ({e})") from None
+        mdl = self.spec.model
+        sizes = state.x_hat.shape == (mdl.n,) and state.theta.shape == (mdl.q,)
+        if state.last is not None:
+            sizes &= [a.shape for a in state.last] == [(mdl.p,), (mdl.p,), (mdl.m,)]
+        if not sizes:
+            raise DataError(f"{path}: damaged observer state file (array sizes)")
+        try:
+            self.set_state(state)
+        except DataError as e:
+            raise DataError(f"{path}: {e}") from None
+        extra = data.get("extra", {})
+        return extra if isinstance(extra, dict) else {}
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Current unknown entries (absolute values)."""
+        return self.spec.theta0 + self._core.theta
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        return self._core.x.copy()
+
+    # -- one sample ----------------------------------------------------------
+    def step(self, t: float, y, u, y_f=None) -> StepOutput:
+        """Feed one sample; returns the estimates at time t. With a bias column
+        (ModelStructure.with_bias) u may hold only the measured inputs: the 1 is appended (with_one)."""
+        mdl = self.spec.model
+        y = _vector("y", y, mdl.p)
+        u = _vector("u", mdl.with_one(u), mdl.m)
+        t = float(t)
+        if not np.isfinite(t):
+            raise DataError(f"sample time is not finite: {t!r}")
+        last = self._core.t
+        if last is not None and not t > last:  # before the prefilter moves
+            raise DataError(f"sample times must increase: t = {t!r} after {last!r}")
+        if y_f is not None:
+            y_f = _vector("y_f", y_f, mdl.p)
+        elif self._prefilter is not None:
+            y_f, u = self._prefilter.step(t, y, u)
+        else:
+            y_f = y
+        active, clipped = self._core.advance(t, y, y_f, u)
+        A, B = mdl.matrices_of(self.theta)
+        return StepOutput(t, self._core.x.copy(), A, B, self._core.error(), active, clipped)
+
+    def hold(self, t: float, y, u) -> None:
+        """Move to the sample at t without integrating (a gap in the data): x^
+        and the estimates are held, the next interval starts at this sample, and
+        the causal prefilter restarts here."""
+        mdl = self.spec.model
+        y = _vector("y", y, mdl.p)
+        u = _vector("u", mdl.with_one(u), mdl.m)
+        if self._prefilter is not None:
+            self._prefilter.reset()
+            y_f, u = self._prefilter.step(float(t), y, u)
+        else:
+            y_f = y
+        s = self._core.get_state()
+        n, q = mdl.n, mdl.q
+        s_a = y_f if self.spec.adaptation == "filtered" else y
+        s = np.concatenate([[1.0, float(t)], s[2 : 2 + n + q], y_f, s_a, u])
+        self._core.set_state(s)
+
+    def feed(self, t, y, u):
+        """Continue the stream with a block of samples (no reset): the same as
+        calling :meth:`step` on each, returned as arrays
+        (x^ (N, n), theta (N, q) absolute, e (N, p), projection active, clipped).
+        The samples must already be valid (finite, increasing times)."""
+        t = np.asarray(t, dtype=float)
+        y = np.asarray(y, dtype=float)
+        u = self.spec.model.with_one(np.asarray(u, dtype=float), record=True)
+        y_f, u = self._prefilter_record(t, y, u)
+        try:
+            xs, ths, errs, act, clip = self._core.run(t, y, y_f, u)
+        except RunStopped as e:
+            if e.arrays is not None:
+                e.partial = (e.arrays[0], self.spec.theta0 + e.arrays[1])  # up to the failing sample
+            raise
+        return xs, self.spec.theta0 + ths, errs, act, clip
+
+    def _prefilter_record(self, t, y, u):
+        """(y_f, u) of a block through the causal prefilter, sample by sample; (y, u) without one."""
+        if self._prefilter is None:
+            return y, u
+        y_f = np.empty_like(y)
+        u = u.copy()
+        for k in range(len(t)):
+            y_f[k], u[k] = self._prefilter.step(float(t[k]), y[k], u[k])
+        return y_f, u
+
+    # -- whole record ----------------------------------------------------------
+    def run(self, t, y, u, y_f=None, truth: Truth | None = None, theta_start=None, x_start=None) -> ObserverResult:
+        """Reset, then feed a whole record sample by sample (the same step).
+
+        t (N,), y (N, p), u (N, m), optional y_f (N, p). With ``truth`` the
+        Lyapunov function V(t) is evaluated. ``theta_start`` (deviation from the
+        initial values, q) and ``x_start`` (n) replace the reset values, for a
+        run that continues from an earlier one (another pass over the record).
+        """
+        mdl = self.spec.model
+        t = np.asarray(t, dtype=float)
+        if t.ndim != 1 or len(t) < 2:
+            raise DataError(f"a record needs at least 2 samples, got {t.size}")
+        y = _record("y", y, len(t), mdl.p)
+        u = _record("u", mdl.with_one(u, record=True), len(t), mdl.m)
+        if y_f is not None:
+            y_f = _record("y_f", y_f, len(t), mdl.p)
+        if not np.all(np.isfinite(t)):
+            raise DataError("sample times contain a value that is not finite")
+        if not np.all(np.diff(t) > 0):
+            k = int(np.argmax(~(np.diff(t) > 0)))
+            raise DataError(f"sample times must increase: sample {k + 2} (t = {t[k + 1]!r}) follows t = {t[k]!r}")
+        self.reset()
+        if theta_start is not None or x_start is not None:
+            st = self._core.get_state()
+            n, q = mdl.n, mdl.q
+            if x_start is not None:
+                st[2 : 2 + n] = x_start
+            if theta_start is not None:
+                st[2 + n : 2 + n + q] = theta_start
+            self._core.set_state(st)
+        if y_f is None:
+            y_f, u = self._prefilter_record(t, y, u)
+        try:
+            xs, ths, errs, act, clip = self._core.run(t, y, y_f, u)
+        except RunStopped as e:
+            k = e.index
+            if e.arrays is not None and k >= 1:
+                xs, ths, errs, act, clip = e.arrays
+                tr = None if truth is None else replace(truth, x=None if truth.x is None else truth.x[:k])
+                V = None if tr is None else lyapunov(self.spec, t[:k], xs, ths, errs, tr)
+                e.partial = ObserverResult(mdl, t[:k], xs, self.spec.theta0 + ths, errs, act, clip, V)
+            raise
+        V = None if truth is None else lyapunov(self.spec, t, xs, ths, errs, truth)
+        return ObserverResult(mdl, t, xs, self.spec.theta0 + ths, errs, act, clip, V)
+
+
+def lyapunov(spec: EngineSpec, t, x_hat, theta_dev, error, truth: Truth) -> np.ndarray | None:
+    """V(t) of Eq. (8) (p = n) or Eq. (23) (p < n), with the parameter term in
+    the metric of K: V = e^T P e + theta~^T K^-1 theta~, theta~ = theta* - theta.
+
+    Eq. (23) needs the full state error x - x^, so for p < n it is returned only
+    when truth.x is given.
+    """
+    mdl = spec.model
+    theta_star = mdl.theta_of(truth.A, truth.B) - spec.theta0
+    dth = theta_star[None, :] - theta_dev
+    Kinv_dth = spec.K.solve(dth)
+    par = np.einsum("ij,ij->i", dth, Kinv_dth)
+    if mdl.full_state:
+        st = np.einsum("ij,jk,ik->i", error, spec.P, error)
+    else:
+        if truth.x is None:
+            return None
+        e = np.asarray(truth.x, dtype=float) - x_hat
+        st = np.einsum("ij,jk,ik->i", e, spec.P_tilde, e)
+    return st + par
+
+
+def _vector(name: str, v, size: int) -> np.ndarray:
+    arr = np.asarray(v, dtype=float).reshape(-1)
+    if arr.shape != (size,):
+        raise DataError(f"{name} must have {size} entries, got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise DataError(f"{name} contains a value that is not finite")
+    return arr
+
+
+def _record(name: str, v, N: int, size: int) -> np.ndarray:
+    arr = np.asarray(v, dtype=float)
+    if arr.ndim == 1 and size == 1:
+        arr = arr[:, None]
+    if arr.shape != (N, size):
+        raise DataError(f"{name} must have shape ({N}, {size}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        k = int(np.argmax(~np.all(np.isfinite(arr), axis=1)))
+        raise DataError(f"{name} contains a value that is not finite at sample {k + 1}")
+    return arr

@@ -1,0 +1,171 @@
+"""One self-contained HTML report of a fit: the figures inlined, no external file or script.
+
+Sections: the record and the method; the design checks (Theorem 2.6, Eq. 12-13, the
+sampling condition); the estimates (final, averaged, refined by output error when
+it ran, the truth when known, the excitation index of each entry); the passes; the validation (fit %, residuals);
+the segments; the figures; the configuration used.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..identify.result import FitResult
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1000px;margin:2em auto;padding:0 1em;color:#222}
+h1{font-size:1.5em}h2{font-size:1.15em;margin-top:1.8em;border-bottom:1px solid #ddd}
+table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}
+th{background:#f4f4f4}td.l,th.l{text-align:left}.bad{color:#b00020;font-weight:600}.ok{color:#1b5e20}
+pre{background:#f7f7f7;padding:.8em;overflow-x:auto;font-size:.85em}img{max-width:100%}.warn{background:#fff4e5;padding:.5em .8em;border-left:4px solid #f0a020}
+"""
+
+
+def _e(x) -> str:
+    return html.escape(str(x))
+
+
+def _num(v: float) -> str:
+    return "—" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{v:.6g}"
+
+
+def _table(header: list[str], rows: list[list[str]], left: int = 1) -> str:
+    """An HTML table; no header row when every header is empty (key-value tables, matrices)."""
+    th = "".join(f'<th class="l">{_e(h)}</th>' if i < left else f"<th>{_e(h)}</th>" for i, h in enumerate(header))
+    body = "".join("<tr>" + "".join(f'<td class="l">{c}</td>' if i < left else f"<td>{c}</td>" for i, c in enumerate(r)) + "</tr>" for r in rows)
+    head = f"<tr>{th}</tr>" if any(header) else ""
+    return f"<table>{head}{body}</table>"
+
+
+def _image(path: Path, alt: str) -> str:
+    if not path.exists():
+        return ""
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f'<p><img alt="{_e(alt)}" src="data:image/png;base64,{data}"></p>'
+
+
+def _config_text(fr: FitResult) -> str:
+    src = Path(fr.config.source)
+    try:
+        return src.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return f"({fr.config.source}: not a readable file)"
+
+
+def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) -> str:
+    """The report as one HTML string; ``figures`` is the folder holding the PNGs of the fit."""
+    mdl = fr.config.model
+    names = mdl.parameter_names()
+    fin = mdl.theta_of(fr.A_hat, fr.B_hat)
+    avg = mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg)
+    truth = mdl.theta_of(fr.config.truth_A, fr.config.truth_B) if fr.config.has_truth else None
+    exc = fr.excitation() if fr.result.samples >= 2 else None
+    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>adaptid fit: {_e(data)}</title><style>{_CSS}</style></head><body>"]
+    parts.append(f"<h1>adaptid fit of {_e(data)}</h1>")
+    status = '<span class="ok">complete</span>' if fr.complete else f'<span class="bad">incomplete: {_e(fr.stopped["message"])}</span>'
+    parts.append(
+        _table(
+            ["", ""],
+            [
+                ["data", _e(data)],
+                ["configuration", _e(fr.config.source)],
+                ["method", _e(fr.method)],
+                ["samples", f"{fr.samples} ({fr.samples_used} used)"],
+                ["duration", f"{fr.duration:.6g} s"],
+                ["model", f"n = {mdl.n}, m = {mdl.inputs}{' + bias' if mdl.bias else ''}, p = {mdl.p}, {mdl.q} unknowns"],
+                ["status", status],
+                ["adaptid", _e(__version__)],
+            ],
+            left=2,
+        )
+    )
+    for w in warnings:
+        parts.append(f'<p class="warn">{_e(w)}</p>')
+    if fr.picked:
+        parts.append("<h2>Choices made from the data</h2><pre>" + _e(json.dumps(_plain(fr.picked), indent=2)) + "</pre>")
+    if fr.design is not None:
+        rows = [[_e(c.name), '<span class="ok">holds</span>' if c.holds else ('<span class="bad">fails</span>' if c.required else '<span class="bad">fails (advisory)</span>'), _e(c.detail)] for c in fr.design.conditions]
+        parts.append("<h2>Design checks</h2>" + _table(["condition", "", "detail"], rows, left=3))
+        parts.append(f"<p>σ* = {_num(fr.design.sigma_star)}</p>" if getattr(fr.design, "sigma_star", None) is not None else "")
+    refined = fr.estimate_kind == "refined"
+    est = mdl.theta_of(fr.A_est, fr.B_est)
+    kind = "refined" if refined else "average"
+    se = fr.std_errors
+    header = (["entry", "final", f"average (from t = {fr.average_from:.4g} s)"] + (["refined (output error)"] if refined else [])
+              + (["std. error"] if se is not None else [])
+              + (["true", f"error of {kind}"] if truth is not None else []) + (["excitation index"] if exc is not None else []))
+    rows = []
+    for k, n in enumerate(names):
+        r = [_e(n), _num(fin[k]), _num(avg[k])] + ([_num(est[k])] if refined else []) + ([_num(se[k])] if se is not None else [])
+        if truth is not None:
+            r += [_num(truth[k]), _num(est[k] - truth[k])]
+        if exc is not None:
+            v = exc.index[k]
+            r.append(f'<span class="bad">{v:.2e}</span>' if n in exc.poorly_excited() else f"{v:.3f}")
+        rows.append(r)
+    parts.append("<h2>Estimates</h2>" + _table(header, rows))
+    if fr.refinement is not None:
+        ref = fr.refinement
+        parts.append(f"<p>Output-error refinement (u {ref.hold} between samples, {ref.evaluations} simulations): {_e(ref.message)}; "
+                     f"the estimate returned is the {kind} one.</p>")
+    parts.append(f"<h3>Â ({kind})</h3>" + _matrix(fr.A_est) + f"<h3>B̂ ({kind})</h3>" + _matrix(fr.B_est))
+    if exc is not None:
+        parts.append(
+            "<h2>Excitation</h2>"
+            + _table(
+                ["", ""],
+                [
+                    ["window", f"{exc.window:.4g} s"],
+                    ["smallest eigenvalue of a window's Gram matrix", _num(exc.alpha_min)],
+                    ["largest condition number of a window", _num(exc.kappa_max)],
+                    ["condition number over the record", _num(exc.kappa_record)],
+                    ["poorly excited entries", _e(", ".join(exc.poorly_excited()) or "none")],
+                ],
+                left=2,
+            )
+        )
+    if len(fr.passes) > 1:
+        rows = [[str(p["pass"]), _num(p["change"]), _num(p.get("output_error")), "/".join(f"{v:.1f}" for v in p["fit_percent"]) if p.get("fit_percent") else "—", "returned" if p.get("selected") else ""] for p in fr.passes]
+        parts.append("<h2>Passes</h2>" + _table(["pass", "change", "output error", "fit %", ""], rows))
+    if fr.validation is not None:
+        v = fr.validation
+        labels = fr.config.output_labels(fr.recording.names)
+        rows = [[_e(labels[i]), f"{v.fit_percent[i]:.2f}", _num(r.bias), _num(r.std), f"{100 * r.whiteness_outside:.0f} %", _num(r.ljung_box_p), "yes" if r.white else "no"] for i, r in enumerate(v.residuals)]
+        parts.append(f"<h2>Validation on {_e(v.source)}</h2>" + _table(["output", "fit %", "residual bias", "residual std", "autocorr. outside 95 %", "Ljung-Box p", "white"], rows))
+        parts.append(_image(figures / "validation.png", "validation"))
+    if fr.segments:
+        segs = list(fr.segments) + [fr]
+        rows = [[_e(s.recording.source), str(s.samples), f"{s.duration:.4g}"] for s in segs]
+        parts.append("<h2>Segments</h2><p>fitted in this order, the estimates carried from one to the next; the figures show the last.</p>" + _table(["segment", "samples", "duration [s]"], rows))
+    parts.append("<h2>Figures</h2>")
+    for f, alt in (("states.png", "states"), ("parameters.png", "parameters"), ("diagnostics.png", "error signal, V and excitation")):
+        parts.append(_image(figures / f, alt))
+    parts.append("<h2>Configuration</h2><pre>" + _e(_config_text(fr)) + "</pre>")
+    parts.append("</body></html>")
+    return "\n".join(p for p in parts if p)
+
+
+def _matrix(M: np.ndarray) -> str:
+    M = np.atleast_2d(M)
+    return _table([""] * M.shape[1], [[_num(v) for v in row] for row in M], left=0)
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+__all__ = ["render"]

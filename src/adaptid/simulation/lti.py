@@ -1,0 +1,285 @@
+"""Every simulation of a linear model x' = A x + B u, y = C x (C = [I_p 0]), in one place.
+
+- :func:`discretize`: the exact discretization of one sample interval with u
+  polynomial between samples (held, linear or cubic), through the matrix
+  exponential of an augmented system;
+- :func:`recursion` and :func:`recursion_varying`: x[k+1] = F x[k] + w[k], in the C
+  core when it is built (the fast path), with one F or one per interval;
+- :func:`simulate_model`: the model over a record, u between samples as the
+  hold says (:func:`choose_hold` picks one from the record), from a given
+  initial state or the one that fits the record best in least squares. This is
+  what MATLAB's ``compare`` does; the fit % of each output is
+
+      fit = 100 (1 - ||y - y_sim|| / ||y - mean(y)||).
+
+The truth simulator (truth.py, noise and exact inputs), the validation
+(identify/validation.py), the passes of a fit and the output-error refinement
+(identify/refine.py) all simulate through this module.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..observer.compiled import native
+
+
+GROWTH_LIMIT = 1e6  # a mode that grows by more than this over the record counts as unstable
+
+
+@dataclass(frozen=True, eq=False)
+class ModelSimulation:
+    """The model simulated over a record: outputs (N, p), states (N, n), the initial state."""
+
+    t: np.ndarray
+    y: np.ndarray
+    x: np.ndarray
+    x0: np.ndarray
+    stable: bool  # False: a mode grew beyond GROWTH_LIMIT over the record; y and x are NaN
+
+    def fit_percent(self, y_measured: np.ndarray) -> np.ndarray:
+        """Per output: 100 (1 - ||y - y_sim|| / ||y - mean(y)||) (MATLAB's compare)."""
+        return fit_percent(y_measured, self.y)
+
+    def score(self, y_measured: np.ndarray) -> float:
+        """Mean over the outputs of the squared output error relative to each output's variance."""
+        if not self.stable:
+            return float("inf")
+        sd = np.maximum(np.std(y_measured, axis=0), 1e-300)
+        return float(np.mean(((y_measured - self.y) / sd) ** 2))
+
+
+def fit_percent(y: np.ndarray, y_sim: np.ndarray) -> np.ndarray:
+    y = np.asarray(y, dtype=float)
+    num = np.linalg.norm(y - y_sim, axis=0)
+    den = np.maximum(np.linalg.norm(y - y.mean(axis=0), axis=0), 1e-300)
+    return 100.0 * (1.0 - num / den)
+
+
+def discretize(A: np.ndarray, B: np.ndarray, h: float, order: int = 1) -> tuple[np.ndarray, ...]:
+    """(F, G_0, ..., G_order) of x[k+1] = F x[k] + sum_j G_j w_j[k] for u polynomial over the interval h,
+    u(t_k + s h) = sum_j w_j[k] s^j / j! (s in [0, 1]): the matrix exponential of x' = A x + B w_0,
+    w_j' = w_(j+1) / h. Order 1 is the first-order hold, w_0 = u[k], w_1 = u[k+1] - u[k]."""
+    from scipy.linalg import expm
+
+    n, m = B.shape
+    K = order + 1
+    Z = np.zeros((n + K * m, n + K * m))
+    Z[:n, :n] = A * h
+    Z[:n, n : n + m] = B * h
+    for j in range(order):
+        Z[n + j * m : n + (j + 1) * m, n + (j + 1) * m : n + (j + 2) * m] = np.eye(m)
+    E = expm(Z)
+    return (E[:n, :n],) + tuple(E[:n, n + j * m : n + (j + 1) * m] for j in range(K))
+
+
+HOLDS = ("linear", "cubic", "zoh")
+FLAT_SHARE = 0.5  # an input that does not move over at least this share of the intervals is piecewise constant
+SMOOTH_RATIO = 0.1  # an input whose third differences stay below this share of its first differences is smooth
+
+
+def _cubic_terms(u: np.ndarray) -> list[np.ndarray]:
+    """w_0..w_3 (each (N-1, m)) of the cubic through samples k-1, k, k+1, k+2 on interval k
+    (discretize), the record extended at each end by cubic extrapolation."""
+    lo = 4 * u[0] - 6 * u[1] + 4 * u[2] - u[3]
+    hi = 4 * u[-1] - 6 * u[-2] + 4 * u[-3] - u[-4]
+    v = np.vstack([lo, u, hi])
+    um, u0, u1, u2 = v[:-3], v[1:-2], v[2:-1], v[3:]
+    return [u0, (-2 * um - 3 * u0 + 6 * u1 - u2) / 6.0, um - 2 * u0 + u1, -um + 3 * u0 - 3 * u1 + u2]
+
+
+def uniform_grid(t: np.ndarray) -> bool:
+    dt = np.diff(np.asarray(t, dtype=float))
+    h = float(np.median(dt))
+    return bool(np.all(np.abs(dt - h) <= 1e-9 * max(h, 1e-300)))
+
+
+def choose_hold(t: np.ndarray, u: np.ndarray) -> str:
+    """u between samples, from the record: "zoh" when every input that moves is piecewise constant
+    (it does not move over at least FLAT_SHARE of the intervals: steps, PRBS, a digital
+    controller's output); "cubic" when the grid is uniform and every input is smooth at the sample
+    rate (its largest third difference under SMOOTH_RATIO of its largest first difference: sines,
+    multisines, chirps well below the Nyquist frequency); else "linear" (noisy or mixed inputs).
+    Constant inputs (the 1 of a bias model) do not decide. Cubic interpolation is O(h^4) accurate
+    on a smooth input, linear O(h^2); on a jump the cubic rings and the linear ramps."""
+    u = np.asarray(u, dtype=float).reshape(len(t), -1)
+    if len(t) < 2:
+        return "linear"
+    d = np.abs(np.diff(u, axis=0))
+    moves = d.max(axis=0) > 0
+    if not moves.any():
+        return "linear"
+    flat = np.mean(d <= 1e-12 * np.maximum(np.abs(u).max(axis=0), 1e-300), axis=0)
+    if bool(np.all(flat[moves] >= FLAT_SHARE)):
+        return "zoh"
+    if len(t) < 8 or not uniform_grid(t):
+        return "linear"
+    d3 = np.abs(np.diff(u, 3, axis=0)).max(axis=0)
+    return "cubic" if bool(np.all(d3[moves] <= SMOOTH_RATIO * d.max(axis=0)[moves])) else "linear"
+
+
+def effective_hold(t: np.ndarray, u: np.ndarray, hold: str) -> str:
+    """The hold a simulation uses for ``hold``: "auto" chosen from the record (choose_hold), "cubic"
+    only on a uniform grid of at least 4 samples (else "linear")."""
+    if hold == "auto":
+        return choose_hold(t, u)
+    if hold == "cubic" and (len(t) < 4 or not uniform_grid(t)):
+        return "linear"
+    return hold
+
+
+def _steps(t, A, B):
+    """The discretization (F, G0, G1) of every interval of a non-uniform grid (one per distinct interval)."""
+    cache: dict[float, tuple] = {}
+    steps = []
+    for d in np.diff(t):
+        key = float(d)
+        if key not in cache:
+            cache[key] = discretize(A, B, key)
+        steps.append(cache[key])
+    return steps
+
+
+def recursion(F: np.ndarray, w: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """x (N, n) with x[0] = x0, x[k+1] = F x[k] + w[k] for w (N-1, n): in C (the binding's
+    ``lti``) when the core is built, else a NumPy loop."""
+    F = np.ascontiguousarray(F, dtype=np.float64)
+    w = np.ascontiguousarray(w, dtype=np.float64).reshape(-1, F.shape[0])
+    x0 = np.ascontiguousarray(x0, dtype=np.float64)
+    n, N = F.shape[0], len(w) + 1
+    x = np.empty((N, n))
+    if native is not None:
+        native.lti(n, N, F, w, x0, x)
+        return x
+    x[0] = x0  # pragma: no cover - only when the extension was not built
+    for k in range(N - 1):  # pragma: no cover
+        x[k + 1] = F @ x[k] + w[k]
+    return x  # pragma: no cover
+
+
+def recursion_varying(Fs: np.ndarray, which: np.ndarray, w: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """x (N, n) with x[0] = x0, x[k+1] = Fs[which[k]] x[k] + w[k]: one transition matrix per
+    distinct interval (a non-uniform grid, switch times inside a record); with a single one, the
+    fast :func:`recursion`."""
+    Fs = np.asarray(Fs, dtype=float)
+    if len(Fs) == 1:
+        return recursion(Fs[0], w, x0)
+    N, n = len(w) + 1, Fs.shape[1]
+    x = np.empty((N, n))
+    x[0] = x0
+    for k in range(N - 1):
+        x[k + 1] = Fs[which[k]] @ x[k] + w[k]
+    return x
+
+
+def _gram_sum(F: np.ndarray, Q: np.ndarray, N: int) -> np.ndarray:
+    """sum_{k<N} (F^T)^k Q F^k by doubling: O(log N) products of n x n matrices."""
+    S, P = np.zeros_like(Q), np.eye(len(F))  # the sum over the first L terms, F^L
+    Sb, Pb = Q.copy(), F.copy()  # a block of 2^j terms, F^(2^j)
+    while N:
+        if N & 1:
+            S = S + P.T @ Sb @ P
+            P = Pb @ P
+        N >>= 1
+        if N:
+            Sb = Sb + Pb.T @ Sb @ Pb
+            Pb = Pb @ Pb
+    return S
+
+
+def _simulate(A, B, t, u, y, x0, hold="linear"):
+    """States (N, n) and x0; x0 fitted to y (N, p) in least squares when None. None when a mode grows
+    beyond GROWTH_LIMIT over the record. ``hold``: u between samples, "linear" or "cubic" (a uniform
+    grid only), or "zoh" (effective_hold)."""
+    n = A.shape[0]
+    N = len(t)
+    hold = effective_hold(t, u, hold)
+    if uniform_grid(t):
+        h = float(np.median(np.diff(t)))
+        if hold == "cubic":
+            F, *G = discretize(A, B, h, order=3)
+            # the forcing of each interval (N-1, n); einsum, not BLAS: these tall products woke BLAS threads
+            # that then competed with the rest of the simulation (2.5 times slower on 2 cores)
+            w = sum(np.einsum("kj,ij->ki", c, Gj) for c, Gj in zip(_cubic_terms(u), G))
+        else:
+            F, G0, G1 = discretize(A, B, h)
+            w = np.einsum("kj,ij->ki", u[:-1], G0)
+            if hold == "linear":
+                w += np.einsum("kj,ij->ki", np.diff(u, axis=0), G1)
+        if np.any(np.abs(np.linalg.eigvals(F)) ** (N - 1) > GROWTH_LIMIT):
+            return None
+        if x0 is None:
+            # min sum_k |y_k - forced_k - C_p F^k x0|^2: M x0 = b with M = sum_k (F^T)^k C_p^T C_p F^k
+            # (_gram_sum) and b = sum_k (F^T)^k C_p^T r_k, the adjoint recursion run backwards
+            p = y.shape[1]
+            r = y - recursion(F, w, np.zeros(n))[:, :p]
+            v = np.zeros((N, n))
+            v[:, :p] = r[::-1]
+            b = recursion(F.T, v, np.zeros(n))[-1]
+            x0 = np.linalg.lstsq(_gram_sum(F, np.eye(n)[:p].T @ np.eye(n)[:p], N), b, rcond=None)[0]
+        x0 = np.asarray(x0, dtype=float)
+        return recursion(F, w, x0), x0
+    # a non-uniform grid: one discretization per distinct interval, a loop over the intervals
+    steps = _steps(t, A, B)
+    Fs = [F for F, _, _ in steps]
+    slope = 0.0 if hold == "zoh" else 1.0
+    w = np.array([G0 @ u[k] + slope * (G1 @ (u[k + 1] - u[k])) for k, (_, G0, G1) in enumerate(steps)])
+    which = np.arange(N - 1)
+    forced = recursion_varying(Fs, which, w, np.zeros(n))
+    if x0 is None:
+        p = y.shape[1]
+        M = np.zeros((n, n))
+        b = np.zeros(n)
+        Phi = np.eye(n)
+        for k in range(N):
+            if k:
+                Phi = Fs[k - 1] @ Phi
+                if np.abs(Phi).max() > GROWTH_LIMIT or not np.isfinite(Phi).all():
+                    return None
+            Pp = Phi[:p]
+            M += Pp.T @ Pp
+            b += Pp.T @ (y[k] - forced[k, :p])
+        x0 = np.linalg.lstsq(M, b, rcond=None)[0]
+    return recursion_varying(Fs, which, w, x0), x0
+
+
+def simulate_model(
+    A: np.ndarray,
+    B: np.ndarray,
+    t: np.ndarray,
+    u: np.ndarray,
+    y: np.ndarray | None = None,
+    x0: np.ndarray | None = None,
+    hold: str = "linear",
+) -> ModelSimulation:
+    """Simulate x' = A x + B u over the samples t (u (N, m) between them as ``hold`` says:
+    "linear", "cubic" (uniform grids; else linear), "zoh" (u[k] held over [t_k, t_k+1)) or
+    "auto" (choose_hold)).
+
+    The initial state is ``x0`` when given, else the least-squares fit to the
+    measured outputs ``y`` (N, p), the first p states.
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    t = np.asarray(t, dtype=float)
+    u = np.asarray(u, dtype=float).reshape(len(t), -1)
+    n = A.shape[0]
+    if y is not None:
+        y = np.asarray(y, dtype=float).reshape(len(t), -1)
+    elif x0 is None:
+        raise ValueError("simulate_model needs x0 or the measured outputs y")
+    p = n if y is None else y.shape[1]
+    r = None
+    if np.isfinite(A).all() and np.isfinite(B).all() and len(t) >= 2:
+        with np.errstate(all="ignore"):
+            r = _simulate(A, B, t, u, y, None if x0 is None else np.asarray(x0, dtype=float), hold)
+    if r is None or not np.isfinite(r[0]).all():
+        nan = np.full((len(t), n), np.nan)
+        return ModelSimulation(t, nan[:, :p], nan, np.full(n, np.nan), False)
+    x, x0 = r
+    return ModelSimulation(t, x[:, :p], x, x0, True)
+
+
+__all__ = ["HOLDS", "ModelSimulation", "choose_hold", "discretize", "effective_hold", "fit_percent", "recursion", "recursion_varying", "simulate_model"]
