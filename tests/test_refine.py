@@ -166,7 +166,7 @@ def test_ctrl_c_in_the_refinement_keeps_the_observer_estimate(monkeypatch):
     def interrupted(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(importlib.import_module("adaptid.identify.pipeline"), "refine", interrupted)
+    monkeypatch.setattr(importlib.import_module("adaptid.identify.pipeline"), "refine_starts", interrupted)
     with pytest.raises(FitInterrupted, match="output-error refinement") as e:
         fit(parse_config(DEFAULTS), Recording(sim.t, sim.u, sim.y))
     p = e.value.partial

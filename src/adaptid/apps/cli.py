@@ -197,6 +197,9 @@ class _Progress:
         sys.stderr.flush()
 
 
+VERDICT_EXIT = 4  # fit --strict: the verdict is not good
+
+
 def cmd_fit(args: argparse.Namespace) -> int:
     from ..inputs.config import load
     from ..errors import ConfigError, DivergenceError, RunStopped
@@ -284,6 +287,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
     if ref is not None:
         print(f"  output-error refinement (u {ref.hold} between samples, {ref.evaluations} simulations): {ref.message}; "
               f"the estimate is the {'refined' if ref.accepted else 'averaged'} one")
+        if fr.std_errors is not None:
+            print(f"  standard errors: {ref.std_error_kind}; they assume an exact input")
     names = mdl.parameter_names()
     cols = [("final", mdl.theta_of(fr.A_hat, fr.B_hat)), ("average", mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg))]
     if fr.estimate_kind == "refined":
@@ -294,13 +299,17 @@ def cmd_fit(args: argparse.Namespace) -> int:
     print(f"  {'':{w}}  " + " ".join(f"{c:>11}" for c, _ in cols))
     for i, n in enumerate(names):
         print(f"  {n:{w}}  " + " ".join(f"{v[i]:11.5g}" for _, v in cols))
-    err = fr.errors()
+    err, rel = fr.errors(), fr.errors(relative=True)
     if err is not None:
+        refined = fr.estimate_kind == "refined"
         print(f"  max abs error vs [truth]: final {err['final']:.3g}, average {err['average']:.3g}"
-              + (f", refined {err['estimate']:.3g}" if fr.estimate_kind == "refined" else ""))
+              + (f", refined {err['estimate']:.3g}" if refined else ""))
+        print(f"  max relative error per entry vs [truth]: final {rel['final']:.3g}, average {rel['average']:.3g}"
+              + (f", refined {rel['estimate']:.3g}" if refined else ""))
     if fr.validation is not None:
         _print_validation(fr.validation, cfg.output_labels(fr.recording.names))
-    return 0
+    print(fr.verdict.text())
+    return VERDICT_EXIT if args.strict and not fr.verdict.good else 0
 
 
 def _print_validation(v, names: list[str]) -> None:
@@ -513,6 +522,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="adaptive",
         help="the adaptive observer (default) or a baseline: least squares, recursive least squares, unscented Kalman filter",
     )
+    p.add_argument("--strict", action="store_true", help="exit with status 4 when the verdict is not good (the result is written all the same)")
     p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("validate", help="simulate identified estimates on a recording: fit %% per output and residual statistics")

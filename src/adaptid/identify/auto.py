@@ -52,6 +52,33 @@ def input_band_hz(t: np.ndarray, u: np.ndarray, fraction: float = 0.99) -> float
     return input_band(t, u, fraction)
 
 
+SIGNAL_OVER_NOISE = 10.0  # the output's spectrum this many times above the white-noise floor counts as signal
+
+
+def signal_band_hz(t: np.ndarray, y: np.ndarray) -> float:
+    """The highest frequency (Hz) at which some output's power spectrum (Welch, segments of an
+    eighth of the record) stands SIGNAL_OVER_NOISE times above the floor of its white
+    measurement noise (noise_estimate: 2 sigma_v^2 h per Hz, one-sided); the Nyquist frequency
+    when the noise is too weak to show a floor. With steps or PRBS the input's band is wide
+    while the plant passes little of it: this is the band the outputs carry."""
+    from scipy.signal import welch
+
+    h = float(np.median(np.diff(t)))
+    y = np.asarray(y, dtype=float).reshape(len(t), -1)
+    sv = noise_estimate(y)
+    nper = int(min(len(t), max(64, len(t) // 8)))
+    f, P = welch(y - y.mean(axis=0), fs=1.0 / h, nperseg=nper, axis=0)
+    top = 0.0
+    for i in range(y.shape[1]):
+        floor = 2.0 * sv[i] ** 2 * h
+        if not floor > 0:
+            return 0.5 / h
+        above = np.nonzero(P[1:, i] > SIGNAL_OVER_NOISE * floor)[0]
+        if len(above):
+            top = max(top, float(f[1 + above[-1]]))
+    return top if top > 0 else float(f[1])
+
+
 def resolve(config: Config, rec: Recording) -> tuple[Config, dict]:
     """A configuration with every automatic choice made, and what was picked."""
     mdl = config.model
@@ -65,7 +92,9 @@ def resolve(config: Config, rec: Recording) -> tuple[Config, dict]:
         sd = np.maximum(np.std(y, axis=0), 1e-300)
         ratio = float(np.max(noise_estimate(y) / sd))
         if ratio > NOISE_FLOOR and not ob.noise_free:
-            fc = min(CUTOFF_FACTOR * input_band_hz(t, u), 0.4 * 0.5 / h)
+            f_sig = signal_band_hz(t, y)
+            fc = min(CUTOFF_FACTOR * min(input_band_hz(t, u), f_sig), 0.4 * 0.5 / h)
+            picked_band = f_sig
             # zero-order-hold inputs stay raw (input_hold = "zoh" holds them between samples)
             inputs = pre.inputs and ob.input_hold != "zoh"
             pre = PrefilterSpec("butterworth", cutoff_hz=float(fc), order=4, inputs=inputs, trim=pre.trim)
@@ -76,6 +105,8 @@ def resolve(config: Config, rec: Recording) -> tuple[Config, dict]:
             "cutoff_hz": pre.cutoff_hz,
             "noise_to_signal": ratio,
         }
+        if pre.method != "none":
+            picked["prefilter"]["signal_band_hz"] = picked_band
 
     need_gain = ob.A_H is None if mdl.full_state else ob.L1 is None
     auto_gamma = isinstance(ob.gamma_A, str) or isinstance(ob.gamma_B, str)
@@ -86,7 +117,10 @@ def resolve(config: Config, rec: Recording) -> tuple[Config, dict]:
     if need_gain or ob.Q is None or auto_proj:
         theta_ls = _quick_ls(config, rec)
     if need_gain or ob.Q is None:
-        w_u = 2 * np.pi * input_band_hz(t, u)
+        band = input_band_hz(t, u)
+        if pre.method == "butterworth" and pre.cutoff_hz is not None:
+            band = min(band, pre.cutoff_hz / CUTOFF_FACTOR)  # the observer sees the filtered signals
+        w_u = 2 * np.pi * band
         rho = _plant_speed(config, theta_ls)
         a = max(w_u, 2.0 * rho, 1e-6)
         a = float(min(a, 0.25 / h))

@@ -179,10 +179,19 @@ def after_passes(passes: "Passes", e: BaseException) -> RunStopped:
 
 
 def _relative_change(a: FitResult, b: FitResult) -> float:
+    """max_k |theta_b - theta_a|_k w_k / max_k |theta_b|_k w_k, each entry (i, j) weighted by
+    w = std(phi_j) / std(y_i), its contribution to row i relative to the size of y_i: the same
+    number in any units of the states and inputs (a change of units scales entry (i, j) by
+    d_i / d_j and w by d_j / d_i)."""
     mdl = a.config.model
     ta = mdl.theta_of(a.A_hat_avg, a.B_hat_avg)
     tb = mdl.theta_of(b.A_hat_avg, b.B_hat_avg)
-    return float(np.abs(tb - ta).max() / max(np.abs(tb).max(), 1e-300))
+    pre = b.prefiltered
+    sd_phi = np.std(np.hstack([pre.y_f, pre.u]), axis=0)
+    sd_phi = np.where(sd_phi > 0, sd_phi, np.abs(np.hstack([pre.y_f, pre.u])).max(axis=0))  # a constant input: its size
+    sd_y = np.maximum(np.std(pre.y_f, axis=0), 1e-300)
+    w = sd_phi[mdl.regressor_index] / sd_y[mdl.rows]
+    return float(np.abs((tb - ta) * w).max() / max(np.abs(tb * w).max(), 1e-300))
 
 
 def _pass_entry(k: int, change: float | None, fr: FitResult, sim: ModelSimulation | None, y_f: np.ndarray) -> dict:

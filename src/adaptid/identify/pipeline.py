@@ -21,7 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..errors import ConfigError, DataError, FitInterrupted, RunStopped
+from ..errors import AdaptidError, ConfigError, DataError, FitInterrupted, RunStopped
 from ..inputs.config import AveragingSpec, Config
 from ..inputs.recording import Recording
 from ..model.gains import gram_matrix
@@ -30,7 +30,7 @@ from ..observer.batch import Run, run_many
 from ..observer.spec import EngineSpec
 from .passes import Passes, finish, pass_spec, run_passes, time_average
 from .plan import check_sizes, make_plan, with_bias_input
-from .refine import refine
+from .refine import refine_starts
 from .result import FitResult
 
 
@@ -71,8 +71,8 @@ def fit(
 
 def refined(config: Config, fr: FitResult, records: Sequence[Recording], tell=None) -> FitResult:
     """fr with the output-error refinement over ``records`` (refine.py; the constant input of a
-    bias model appended) from its averaged estimates, or from its final ones when they fit
-    better, when [refine] output_error is on. With hold = "auto" and observer.input_hold =
+    bias model appended) from the best of its averaged estimates, its final ones and the
+    least-squares estimate (refinement_starts), when [refine] output_error is on. With hold = "auto" and observer.input_hold =
     "zoh" the refinement holds u too. A Ctrl-C during it keeps fr, marked incomplete."""
     spec = config.refine
     if not spec.output_error:
@@ -84,13 +84,32 @@ def refined(config: Config, fr: FitResult, records: Sequence[Recording], tell=No
     mdl = config.model
     recs = [(r.t, r.u, r.y) for r in (with_bias_input(config, r) for r in records)]
     try:
-        ref = refine(mdl, recs, mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg), spec, alternative=mdl.theta_of(fr.A_hat, fr.B_hat))
+        ref = refine_starts(mdl, recs, refinement_starts(fr, recs), spec)
     except KeyboardInterrupt:
         message = "interrupted during the output-error refinement; the result is the observer's averaged estimate"
         partial = replace(fr, stopped={"reason": "interrupted", "t": float(fr.result.t[-1]), "sample": fr.result.samples, "message": message})
         raise FitInterrupted(message, fr.result.samples - 1, float(fr.result.t[-1]), partial=partial) from None
     return replace(fr, refinement=ref)
 
+
+
+def refinement_starts(fr: FitResult, records: Sequence[tuple]) -> dict[str, np.ndarray]:
+    """The starts of the output-error search (refine.refine_starts), the observer's averaged
+    estimate first: its final estimate, and the equation-error least-squares estimate of the
+    longest record (baselines.least_squares), which needs no observer and so is a start when
+    the observer's model is unstable."""
+    from .baselines import least_squares
+
+    mdl = fr.config.model
+    starts = {"average": mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg), "final": mdl.theta_of(fr.A_hat, fr.B_hat)}
+    t, u, y = max(records, key=lambda r: len(r[0]))
+    try:
+        th = least_squares(mdl, t, y, u).theta[0]
+    except (AdaptidError, np.linalg.LinAlgError, ValueError):
+        th = None
+    if th is not None and np.all(np.isfinite(th)):
+        starts["least-squares"] = th
+    return starts
 
 
 def fit_segments(

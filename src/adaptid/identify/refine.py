@@ -9,7 +9,7 @@ measurement noise is the output-error estimate
     θ* = argmin_θ  Σ_records Σ_k Σ_i ((y_i[k] - ŷ_i[k](θ)) / σ_i)²,
 
 ŷ(θ) the model x' = A(θ) x + B(θ) u, y = [I_p 0] x simulated over the record
-(validate.simulate_model) from the initial state that fits the record best in
+(simulation.lti.simulate_model) from the initial state that fits the record best in
 least squares (eliminated from the search: variable projection), σ_i the
 standard deviation of output i's residual at the start. The criterion is not
 convex and its search needs a start close to θ*; the observer supplies it. The
@@ -18,10 +18,11 @@ grey-box masks only, from θ̄, with forward-difference Jacobians.
 
 The refined estimate is kept only when its simulation is stable and fits better
 than the start's; otherwise the fit returns the observer's estimate and says
-why. Its standard errors are those of the output-error method, the square
-roots of the diagonal of s² (JᵀJ)⁻¹ (J the Jacobian of the weighted residuals
-at θ*, s² their mean square per degree of freedom): right for white residuals,
-too small for coloured ones (process noise, a model too simple). theory.md §15
+why. Its covariance and standard errors are those of the output-error method,
+s² (JᵀJ)⁻¹ (J the Jacobian of the weighted residuals at θ*, s² their mean square
+per degree of freedom), right for white residuals; when the residuals are
+coloured (process noise, a model too simple) the sandwich correction for
+coloured residuals (covariance). Both assume an exact input. theory.md §15
 gives the measurements and why this is not in the paper.
 """
 
@@ -61,7 +62,10 @@ class Refinement:
     message: str
     std_errors: np.ndarray | None = None  # (q,) of theta when accepted after a complete search (module
     # docstring); inf for an entry J does not determine; None when the search was stopped early
-    start: str = "average"  # the start of the search: "average" or "final" (refine)
+    covariance: np.ndarray | None = None  # (q, q) of theta, with std_errors
+    std_error_kind: str = ""  # how the covariance was formed (covariance)
+    start: str = "average"  # the start of the search that won: "average", "final", "least-squares" (refine_starts)
+    starts: tuple = ()  # per start considered: (name, -2 log L / N at the start, the same after its search or None)
 
     @property
     def improvement(self) -> float:
@@ -98,13 +102,16 @@ def refine(
     theta0: np.ndarray,
     spec: RefineSpec = RefineSpec(),
     alternative: np.ndarray | None = None,
+    began: float | None = None,
 ) -> Refinement:
     """The output-error estimate (module docstring) over one or more records, from theta0 (the
     observer's averaged estimate) or from ``alternative`` (its final estimate) when that one's
-    simulation fits the records better (_likelihood)."""
+    simulation fits the records better (_likelihood). ``began``: the perf_counter time from which
+    spec.seconds counts (several searches in one budget); now when None."""
     from scipy.optimize import least_squares
 
-    began = time.perf_counter()
+    here = time.perf_counter()
+    began = here if began is None else began
     holds = [effective_hold(t, u, spec.hold) for t, u, _ in records]
     hold = holds[0] if len(set(holds)) == 1 else "mixed: " + ", ".join(holds)
     theta0 = np.asarray(theta0, dtype=float)
@@ -132,7 +139,7 @@ def refine(
         return float(np.mean(r**2))
 
     start = cost(r0 / sigma)
-    one = (time.perf_counter() - began) / (2 if alternative is not None else 1)  # about one simulation
+    one = (time.perf_counter() - here) / (2 if alternative is not None else 1)  # about one simulation
     if (mdl.q + 1) * one > spec.seconds:
         return keep(f"skipped: one Jacobian ({mdl.q + 1} simulations of the record) would take about {(mdl.q + 1) * one:.3g} s, "
                     f"more than refine.seconds = {spec.seconds:g}", start)
@@ -175,7 +182,116 @@ def refine(
         return keep("the output-error search found no better fit than the observer's", start, evaluations)
     A, B = mdl.matrices_of(sol.x)
     message = f"output error {100 * (1 - end / start):.3g} % lower{source}"
-    return Refinement(sol.x, A, B, start, end, True, hold, evaluations, message, standard_errors(sol.jac, r / sigma, mdl.q), start_kind)
+    cov, se, kind = covariance(sol.jac, r / sigma, mdl.q)
+    return Refinement(sol.x, A, B, start, end, True, hold, evaluations, message, se, cov, kind, start_kind)
+
+
+MAX_SEARCHES = 2  # searches run from the best distinct stable starts
+SAME_START = 1e-3  # starts whose every entry agrees to this (relative) count as one
+
+
+def refine_starts(mdl: ModelStructure, records: Sequence[Record], starts: dict[str, np.ndarray], spec: RefineSpec = RefineSpec()) -> Refinement:
+    """The output-error estimate from several starts (the criterion is not convex): the starts
+    are ranked by how well their simulation fits the records (_likelihood; unstable ones last),
+    the search (refine) runs from the MAX_SEARCHES best distinct stable ones within one time
+    budget, and the result that fits best is kept. It is accepted only when it also fits
+    better than the first start (the observer's averaged estimate, what the fit returns
+    otherwise). ``starts``: name -> theta, the first the fallback."""
+    began = time.perf_counter()
+    names = list(starts)
+    holds = [effective_hold(t, u, spec.hold) for t, u, _ in records]
+    liks = {k: _likelihood(_residuals(mdl, records, np.asarray(v, dtype=float), holds)) if mdl.q else float("inf") for k, v in starts.items()}
+    ranked = sorted((k for k in names if np.isfinite(liks[k])), key=lambda k: liks[k])
+    chosen: list[str] = []
+    for k in ranked:
+        th = np.asarray(starts[k], dtype=float)
+        if all(not np.all(np.abs(th - starts[c]) <= SAME_START * np.maximum(np.abs(th), np.abs(starts[c]))) for c in chosen):
+            chosen.append(k)
+        if len(chosen) == MAX_SEARCHES:
+            break
+    fallback = names[0]
+    if not chosen:
+        r = refine(mdl, records, starts[fallback], spec)
+        unstable = ", ".join(names)
+        msg = r.message if mdl.q == 0 else f"every start ({unstable}) is unstable over the record: no output-error search"
+        return _replace(r, message=msg, start=fallback, starts=tuple((k, None, None) for k in names))
+    done: dict[str, tuple[Refinement, float]] = {}
+    for k in chosen:
+        if done and time.perf_counter() - began > spec.seconds:
+            break
+        r = refine(mdl, records, starts[k], spec, began=began)
+        r = _replace(r, start=k)
+        done[k] = (r, _likelihood(_residuals(mdl, records, r.theta, holds)) if r.accepted else liks[k])
+    summary = tuple((k, liks[k] if np.isfinite(liks[k]) else None, (done[k][1] if k in done else None)) for k in names)
+    best = min(done, key=lambda k: done[k][1])
+    r, lik = done[best]
+    base = liks[fallback]
+    others = [f"{k} {'unstable' if not np.isfinite(liks[k]) else 'not searched'}" for k in names if k not in done]
+    note = f"from the {best} estimate" + (f" ({', '.join(others)})" if others and best != fallback else "")
+    if r.accepted and not lik < base:
+        r = _replace(r, accepted=False, message=f"the best search ({note}) fits no better than the {fallback} estimate")
+    elif r.accepted:
+        r = _replace(r, message=f"{r.message}, {note}" if len(starts) > 1 else r.message)
+    elif best != fallback:  # nothing better found: the fallback estimate stays
+        A0, B0 = mdl.matrices_of(np.asarray(starts[fallback], dtype=float))
+        r = _replace(r, theta=np.asarray(starts[fallback], dtype=float), A=A0, B=B0, start=fallback)
+    return _replace(r, starts=summary)
+
+
+def _replace(r: Refinement, **kw) -> Refinement:
+    from dataclasses import replace
+
+    return replace(r, **kw)
+
+
+WHITE_P = 0.01  # Ljung-Box p-value (lags 1-25) of a residual below which it counts as coloured
+
+
+def covariance(J: np.ndarray, r: np.ndarray, q: int) -> tuple[np.ndarray, np.ndarray, str]:
+    """(covariance (q, q), standard errors (q,), what they are) of the output-error estimate.
+
+    J (N p, q): the Jacobian of the weighted residuals r (N, p), raveled row by row. White
+    residuals (Ljung-Box does not reject at WHITE_P for any output): s² (JᵀJ)⁻¹
+    (standard_errors). Coloured ones (process noise, a model too simple): the sandwich
+    (JᵀJ)⁻¹ M (JᵀJ)⁻¹ with M the Newey-West sum of the lagged products of the scores
+    g_k = Σ_i J_kiᵀ r_ki (Bartlett weights, up to the lag where every output's residual
+    autocorrelation has fallen inside ±2/√N), the correction for coloured residuals of the
+    flight-test output-error methods (Morelli & Klein's): for white residuals it is the same."""
+    from .validation import residual_statistics
+
+    r = np.asarray(r, dtype=float)
+    N, p = r.shape
+    J = np.asarray(J, dtype=float)
+    se_white = standard_errors(J, r.ravel(), q)
+    _, sv, Vt = np.linalg.svd(J, full_matrices=False)
+    kept = sv > sv[0] * 1e-12 if sv.size and sv[0] > 0 else np.zeros(sv.size, dtype=bool)
+    Binv = (Vt[kept].T / sv[kept] ** 2) @ Vt[kept]  # pseudo-inverse of JᵀJ
+    dof = max(r.size - q, 1)
+    if all(residual_statistics(r[:, i]).ljung_box_p >= WHITE_P for i in range(p)):
+        cov = Binv * (float(np.sum(r**2)) / dof)
+        return cov, se_white, "white residuals: s² (JᵀJ)⁻¹"
+    L = _correlation_length(r)
+    g = np.einsum("kiq,ki->kq", J.reshape(N, p, q), r)  # scores (N, q)
+    M = g.T @ g
+    for lag in range(1, L + 1):
+        G = g[:-lag].T @ g[lag:]
+        M += (1.0 - lag / (L + 1.0)) * (G + G.T)
+    cov = Binv @ M @ Binv * (r.size / dof)
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    se = np.where(np.isinf(se_white), np.inf, se)
+    return cov, se, f"coloured residuals: Newey-West sandwich over {L} lags"
+
+
+def _correlation_length(r: np.ndarray) -> int:
+    """The first lag at which every column's autocorrelation lies inside ±2/√N (at most N/10)."""
+    N = len(r)
+    d = r - r.mean(axis=0)
+    n2 = int(2 ** np.ceil(np.log2(2 * N)))
+    f = np.fft.rfft(d, n=n2, axis=0)
+    ac = np.fft.irfft(np.abs(f) ** 2, n=n2, axis=0)[: N // 10 + 1]
+    ac = ac / np.maximum(ac[0], 1e-300)
+    inside = np.all(np.abs(ac[1:]) < 2.0 / np.sqrt(N), axis=1)
+    return int(np.argmax(inside)) + 1 if inside.any() else N // 10
 
 
 def standard_errors(J: np.ndarray, r: np.ndarray, q: int) -> np.ndarray:
@@ -193,4 +309,4 @@ def standard_errors(J: np.ndarray, r: np.ndarray, q: int) -> np.ndarray:
     return np.where(null > 1e-8, np.inf, se)
 
 
-__all__ = ["Refinement", "refine", "standard_errors"]
+__all__ = ["Refinement", "covariance", "refine", "refine_starts", "standard_errors"]

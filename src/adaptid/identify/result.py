@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -110,16 +111,30 @@ class FitResult:
         """kappa = lambda_max / lambda_min of the regressor's Gram matrix (NOTES §5)."""
         return whitening_condition(self.gram)
 
-    def errors(self) -> dict[str, float] | None:
-        """Max abs error of the unknown entries, when the truth is known: of the final, the averaged
-        and the returned estimates ("final", "average", "estimate")."""
+    @cached_property
+    def verdict(self):
+        """good, questionable or failed, with the reasons in words (verdict.judge: no truth needed;
+        the validation, when the result has one, counts)."""
+        from .verdict import judge  # on use: the verdict simulates the model over the record
+
+        return judge(self)
+
+    def errors(self, relative: bool = False) -> dict[str, float] | None:
+        """Max error of the unknown entries, when the truth is known: of the final, the averaged
+        and the returned estimates ("final", "average", "estimate"). Absolute, or with
+        ``relative`` per entry, |theta^_k - theta_k| / |theta_k| (entries of very different
+        scale; a true 0 counts against the largest true entry of its row of [A B])."""
         cfg = self.config
         if not cfg.has_truth:
             return None
         mdl = cfg.model
         th = mdl.theta_of(cfg.truth_A, cfg.truth_B)
+        denom = 1.0
+        if relative:
+            row_scale = np.abs(np.hstack([cfg.truth_A, cfg.truth_B])).max(axis=1)[mdl.rows]
+            denom = np.where(th != 0, np.abs(th), np.where(row_scale > 0, row_scale, max(float(np.abs(th).max()), 1e-300)))
 
         def err(A, B) -> float:
-            return float(np.abs(mdl.theta_of(A, B) - th).max())
+            return float((np.abs(mdl.theta_of(A, B) - th) / denom).max())
 
         return {"final": err(self.A_hat, self.B_hat), "average": err(self.A_hat_avg, self.B_hat_avg), "estimate": err(self.A_est, self.B_est)}

@@ -197,7 +197,10 @@ def refinement_dict(r) -> dict:
         "cost": r.cost if np.isfinite(r.cost) else None,
         "evaluations": r.evaluations,
         "message": r.message,
+        "starts": [{"start": k, "start_likelihood": a, "searched_likelihood": b} for k, a, b in r.starts],
         "std_errors": r.std_errors,
+        "std_error_kind": r.std_error_kind or None,
+        "covariance": r.covariance,  # (q, q) in the order of model.unknowns
     }
 
 
@@ -211,6 +214,8 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
     se = fr.std_errors
     out: dict[str, Any] = {
         "adaptid_version": __version__,
+        "verdict": fr.verdict.level,
+        "reasons": [r.as_dict() for r in fr.verdict.reasons],
         "complete": fr.complete,
         "stopped": fr.stopped,
         "config": fr.config.source,
@@ -275,7 +280,7 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
         }
     err = fr.errors()
     if err is not None:
-        out["truth"] = {"A": fr.config.truth_A, "B": fr.config.truth_B, "max_abs_error": err}
+        out["truth"] = {"A": fr.config.truth_A, "B": fr.config.truth_B, "max_abs_error": err, "max_relative_error": fr.errors(relative=True)}
     if extra:
         out.update(extra)
     return to_jsonable(out)

@@ -24,6 +24,8 @@ h1{font-size:1.5em}h2{font-size:1.15em;margin-top:1.8em;border-bottom:1px solid 
 table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}
 th{background:#f4f4f4}td.l,th.l{text-align:left}.bad{color:#b00020;font-weight:600}.ok{color:#1b5e20}
 pre{background:#f7f7f7;padding:.8em;overflow-x:auto;font-size:.85em}img{max-width:100%}.warn{background:#fff4e5;padding:.5em .8em;border-left:4px solid #f0a020}
+.verdict{padding:.6em 1em;margin:1em 0;border-left:6px solid}.verdict p{margin:.2em 0}.verdict ul{margin:.3em 0}
+.v-good{background:#e8f5e9;border-color:#2e7d32}.v-questionable{background:#fff4e5;border-color:#f0a020}.v-failed{background:#fdecea;border-color:#b00020}
 """
 
 
@@ -58,6 +60,15 @@ def _config_text(fr: FitResult) -> str:
         return f"({fr.config.source}: not a readable file)"
 
 
+def _verdict_html(v) -> str:
+    """The verdict at the top of the page: green only when good."""
+    words = {"good": "good: no rule found a problem", "questionable": "questionable: check the reasons before you use the model",
+             "failed": "failed: the model does not explain the record"}
+    items = "".join(f"<li>{_e(r.message)}" + (' <span class="bad">(failed)</span>' if r.level == "failed" else "") + "</li>" for r in v.reasons)
+    return (f'<div class="verdict v-{_e(v.level)}"><p><strong>Verdict: {_e(words[v.level])}</strong></p>'
+            + (f"<ul>{items}</ul>" if items else "") + "<p>The rules and their thresholds: docs/robustness.md.</p></div>")
+
+
 def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) -> str:
     """The report as one HTML string; ``figures`` is the folder holding the PNGs of the fit."""
     mdl = fr.config.model
@@ -68,7 +79,12 @@ def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) ->
     exc = fr.excitation() if fr.result.samples >= 2 else None
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>adaptid fit: {_e(data)}</title><style>{_CSS}</style></head><body>"]
     parts.append(f"<h1>adaptid fit of {_e(data)}</h1>")
-    status = '<span class="ok">complete</span>' if fr.complete else f'<span class="bad">incomplete: {_e(fr.stopped["message"])}</span>'
+    v = fr.verdict
+    parts.append(_verdict_html(v))
+    if not fr.complete:
+        status = f'<span class="bad">incomplete: {_e(fr.stopped["message"])}</span>'
+    else:  # never green unless the verdict is good
+        status = '<span class="ok">complete</span>' if v.good else f"complete (verdict: {_e(v.level)})"
     parts.append(
         _table(
             ["", ""],

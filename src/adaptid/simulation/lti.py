@@ -61,18 +61,20 @@ def fit_percent(y: np.ndarray, y_sim: np.ndarray) -> np.ndarray:
 def discretize(A: np.ndarray, B: np.ndarray, h: float, order: int = 1) -> tuple[np.ndarray, ...]:
     """(F, G_0, ..., G_order) of x[k+1] = F x[k] + sum_j G_j w_j[k] for u polynomial over the interval h,
     u(t_k + s h) = sum_j w_j[k] s^j / j! (s in [0, 1]): the matrix exponential of x' = A x + B w_0,
-    w_j' = w_(j+1) / h. Order 1 is the first-order hold, w_0 = u[k], w_1 = u[k+1] - u[k]."""
+    w_j' = w_(j+1) / h. Order 1 is the first-order hold, w_0 = u[k], w_1 = u[k+1] - u[k]. ``h`` may
+    be an array of interval lengths: the matrices then stack along its axes (one batched expm)."""
     from scipy.linalg import expm
 
     n, m = B.shape
     K = order + 1
-    Z = np.zeros((n + K * m, n + K * m))
-    Z[:n, :n] = A * h
-    Z[:n, n : n + m] = B * h
+    hs = np.asarray(h, dtype=float)
+    Z = np.zeros(hs.shape + (n + K * m, n + K * m))  # one augmented matrix per interval length
+    Z[..., :n, :n] = A * hs[..., None, None]
+    Z[..., :n, n : n + m] = B * hs[..., None, None]
     for j in range(order):
-        Z[n + j * m : n + (j + 1) * m, n + (j + 1) * m : n + (j + 2) * m] = np.eye(m)
-    E = expm(Z)
-    return (E[:n, :n],) + tuple(E[:n, n + j * m : n + (j + 1) * m] for j in range(K))
+        Z[..., n + j * m : n + (j + 1) * m, n + (j + 1) * m : n + (j + 2) * m] = np.eye(m)
+    E = expm(Z)  # batched over a stack of interval lengths
+    return (E[..., :n, :n],) + tuple(E[..., :n, n + j * m : n + (j + 1) * m] for j in range(K))
 
 
 HOLDS = ("linear", "cubic", "zoh")
@@ -131,15 +133,11 @@ def effective_hold(t: np.ndarray, u: np.ndarray, hold: str) -> str:
 
 
 def _steps(t, A, B):
-    """The discretization (F, G0, G1) of every interval of a non-uniform grid (one per distinct interval)."""
-    cache: dict[float, tuple] = {}
-    steps = []
-    for d in np.diff(t):
-        key = float(d)
-        if key not in cache:
-            cache[key] = discretize(A, B, key)
-        steps.append(cache[key])
-    return steps
+    """The discretization (F, G0, G1), each stacked over the distinct interval lengths of a
+    non-uniform grid, and the index of each interval's length."""
+    lengths, which = np.unique(np.diff(t), return_inverse=True)
+    F, G0, G1 = discretize(A, B, lengths)
+    return F, G0, G1, which
 
 
 def recursion(F: np.ndarray, w: np.ndarray, x0: np.ndarray) -> np.ndarray:
@@ -189,8 +187,15 @@ def _gram_sum(F: np.ndarray, Q: np.ndarray, N: int) -> np.ndarray:
     return S
 
 
+def output_weights(y: np.ndarray) -> np.ndarray:
+    """(p,) 1 / std(y_i) (1 for a constant output): the least-squares initial state weighs each
+    output by its size, so that it is the same in any units of the states."""
+    sd = np.std(np.asarray(y, dtype=float), axis=0)
+    return np.where(sd > 0, 1.0 / np.where(sd > 0, sd, 1.0), 1.0)
+
+
 def _simulate(A, B, t, u, y, x0, hold="linear"):
-    """States (N, n) and x0; x0 fitted to y (N, p) in least squares when None. None when a mode grows
+    """States (N, n) and x0; x0 fitted to y (N, p) in (weighted, output_weights) least squares when None. None when a mode grows
     beyond GROWTH_LIMIT over the record. ``hold``: u between samples, "linear" or "cubic" (a uniform
     grid only), or "zoh" (effective_hold)."""
     n = A.shape[0]
@@ -211,36 +216,38 @@ def _simulate(A, B, t, u, y, x0, hold="linear"):
         if np.any(np.abs(np.linalg.eigvals(F)) ** (N - 1) > GROWTH_LIMIT):
             return None
         if x0 is None:
-            # min sum_k |y_k - forced_k - C_p F^k x0|^2: M x0 = b with M = sum_k (F^T)^k C_p^T C_p F^k
-            # (_gram_sum) and b = sum_k (F^T)^k C_p^T r_k, the adjoint recursion run backwards
+            # min sum_k |W (y_k - forced_k - C_p F^k x0)|^2 (W: output_weights): M x0 = b with
+            # M = sum_k (F^T)^k C_p^T W^2 C_p F^k (_gram_sum) and b = sum_k (F^T)^k C_p^T W^2 r_k,
+            # the adjoint recursion run backwards
             p = y.shape[1]
-            r = y - recursion(F, w, np.zeros(n))[:, :p]
+            w2 = output_weights(y) ** 2
+            r = (y - recursion(F, w, np.zeros(n))[:, :p]) * w2
             v = np.zeros((N, n))
             v[:, :p] = r[::-1]
             b = recursion(F.T, v, np.zeros(n))[-1]
-            x0 = np.linalg.lstsq(_gram_sum(F, np.eye(n)[:p].T @ np.eye(n)[:p], N), b, rcond=None)[0]
+            Cp = np.eye(n)[:p]
+            x0 = np.linalg.lstsq(_gram_sum(F, Cp.T @ (w2[:, None] * Cp), N), b, rcond=None)[0]
         x0 = np.asarray(x0, dtype=float)
         return recursion(F, w, x0), x0
     # a non-uniform grid: one discretization per distinct interval, a loop over the intervals
-    steps = _steps(t, A, B)
-    Fs = [F for F, _, _ in steps]
+    Fs, G0, G1, which = _steps(t, A, B)
     slope = 0.0 if hold == "zoh" else 1.0
-    w = np.array([G0 @ u[k] + slope * (G1 @ (u[k + 1] - u[k])) for k, (_, G0, G1) in enumerate(steps)])
-    which = np.arange(N - 1)
+    w = np.einsum("kij,kj->ki", G0[which], u[:-1]) + slope * np.einsum("kij,kj->ki", G1[which], np.diff(u, axis=0))
     forced = recursion_varying(Fs, which, w, np.zeros(n))
     if x0 is None:
         p = y.shape[1]
+        w2 = output_weights(y) ** 2
         M = np.zeros((n, n))
         b = np.zeros(n)
         Phi = np.eye(n)
         for k in range(N):
             if k:
-                Phi = Fs[k - 1] @ Phi
+                Phi = Fs[which[k - 1]] @ Phi
                 if np.abs(Phi).max() > GROWTH_LIMIT or not np.isfinite(Phi).all():
                     return None
             Pp = Phi[:p]
-            M += Pp.T @ Pp
-            b += Pp.T @ (y[k] - forced[k, :p])
+            M += Pp.T @ (w2[:, None] * Pp)
+            b += Pp.T @ (w2 * (y[k] - forced[k, :p]))
         x0 = np.linalg.lstsq(M, b, rcond=None)[0]
     return recursion_varying(Fs, which, w, x0), x0
 
@@ -259,7 +266,7 @@ def simulate_model(
     "auto" (choose_hold)).
 
     The initial state is ``x0`` when given, else the least-squares fit to the
-    measured outputs ``y`` (N, p), the first p states.
+    measured outputs ``y`` (N, p), the first p states, each weighed by 1 / its std.
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
