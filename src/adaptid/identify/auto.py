@@ -34,6 +34,7 @@ from ..observer.prefilter import PrefilterSpec
 
 NOISE_FLOOR = 1e-4  # relative noise below which the measurements count as clean
 CUTOFF_FACTOR = 1.5  # prefilter cutoff = this x the input's band (the states have no power above it)
+EDGE_SHARE = 0.25  # the automatic prefilter's trimmed edges take at most this share of the record
 
 
 def noise_estimate(y: np.ndarray) -> np.ndarray:
@@ -95,9 +96,15 @@ def resolve(config: Config, rec: Recording) -> tuple[Config, dict]:
             f_sig = signal_band_hz(t, y)
             fc = min(CUTOFF_FACTOR * min(input_band_hz(t, u), f_sig), 0.4 * 0.5 / h)
             picked_band = f_sig
+            # the zero-phase filter's edges (trimmed) may take at most EDGE_SHARE of the record
+            probe = PrefilterSpec("butterworth", cutoff_hz=1.0, order=4)
+            fc = max(fc, probe.edge_seconds(h) / (EDGE_SHARE * 0.5 * (t[-1] - t[0])))
             # zero-order-hold inputs stay raw (input_hold = "zoh" holds them between samples)
             inputs = pre.inputs and ob.input_hold != "zoh"
-            pre = PrefilterSpec("butterworth", cutoff_hz=float(fc), order=4, inputs=inputs, trim=pre.trim)
+            if fc <= 0.4 * 0.5 / h:
+                pre = PrefilterSpec("butterworth", cutoff_hz=float(fc), order=4, inputs=inputs, trim=pre.trim)
+            else:  # a record too short for any useful cutoff: the raw measurements
+                pre = PrefilterSpec("none")
         else:
             pre = PrefilterSpec("none")
         picked["prefilter"] = {
@@ -166,6 +173,23 @@ def resolve(config: Config, rec: Recording) -> tuple[Config, dict]:
     if changes or pre is not config.prefilter:
         config = replace(config, observer=replace(ob, **changes), prefilter=pre)
     return config, picked
+
+
+def without_whitening(config: Config, picked: dict, gram: np.ndarray) -> tuple[Config, dict]:
+    """The automatic choice when whitening was picked and a row's regressor turned out not to be
+    exciting (its Gram matrix singular, a nearly constant input): no regressor gain and the
+    scalar gain rule a^2 / (8 lambda_max(R)); the verdict then names the poorly excited entries."""
+    a = float(picked["a"]) if "a" in picked else _speed_of_given(config)
+    lam = float(np.linalg.eigvalsh(gram).max())
+    g = a * a / (8.0 * max(lam, 1e-300))
+    ob = config.observer
+    changes = {"regressor_gain": "none"}
+    picked = dict(picked, regressor_gain="none (the regressor is not exciting enough to whiten)")
+    for key in ("gamma_A", "gamma_B"):
+        if key in picked:
+            changes[key] = g
+            picked[key] = g
+    return replace(config, observer=replace(ob, **changes)), picked
 
 
 def _quick_ls(config: Config, rec: Recording) -> np.ndarray:

@@ -95,7 +95,14 @@ def _plan_checked(config: Config, rec: Recording, x_true: np.ndarray | None = No
         raise ConfigError(f"averaging.seconds = {sec:g} is longer than the record ({pre.t[-1] - pre.t[0]:g} s used)")
     s = pre.y_f if adaptation_signal(config) == "filtered" else pre.y
     gram = gram_matrix(pre.t, np.hstack([s, pre.u]))
-    spec = make_spec(config, d, gram, scale=float(max(np.abs(pre.y).max(), np.abs(pre.u).max())))
+    scale = float(max(np.abs(pre.y).max(), np.abs(pre.u).max()))
+    try:
+        spec = make_spec(config, d, gram, scale=scale)
+    except DataError:
+        if picked.get("regressor_gain") != "whiten":
+            raise  # whitening asked for in the configuration: its error stands
+        config, picked = auto.without_whitening(config, picked, gram)
+        spec = make_spec(config, d, gram, scale=scale)
     sampling = sampling_condition(spec, pre.t)
     truth = None
     if config.has_truth:

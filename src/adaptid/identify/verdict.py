@@ -21,8 +21,9 @@ error bars do not hold, and says which.
   questionable (the good fit leans on an initial state the data do not show,
   as with an unstable model);
 - the residuals are not white (Ljung-Box rejects at 1 % and an
-  autocorrelation at lags 1-25 exceeds COLOURED_R): questionable, and the
-  standard errors, which assume white residuals, are too small;
+  autocorrelation at lags 1-25 exceeds COLOURED_R; not when every output fits
+  above PERFECT_FIT, where the residual is rounding): questionable, and
+  standard errors that assume white residuals are too small;
 - entries are poorly excited (excitation index below 0.01): questionable;
 - a standard error is larger than its estimate: questionable;
 - the input looks noisy (noise/signal above NOISY_INPUT): questionable, the
@@ -58,6 +59,7 @@ SHORT_RECORD = 3.0  # the record should last this many slowest time constants of
 UNDERSAMPLED = 1.0  # h max|eig(A)| above this: fewer than about 6 samples per fastest time constant
 GROWING = 10.0  # RMS of the last quarter this many times that of the first: the record grows
 UNSTABLE_TOL = 1e-3  # max Re(eig) above this share of max|eig| counts as unstable
+PERFECT_FIT = 99.99  # fit % above which the residual is rounding (a noise-free record): its colour says nothing
 
 
 @dataclass(frozen=True)
@@ -194,7 +196,7 @@ def judge(fr, validation: Validation | None = None) -> Verdict:
             reasons.append(Reason("validation-drop", QUESTIONABLE, f"the validation fit is far below the fit on the record ({'; '.join(drop)})"))
 
     # the residuals and the error bars
-    if white_p < COLOURED_P and white_r > COLOURED_R:
+    if white_p < COLOURED_P and white_r > COLOURED_R and not np.all(worst_ls > PERFECT_FIT):
         ref = fr.refinement
         bars = (" (the standard errors are corrected for it: " + ref.std_error_kind + ")") if fr.std_errors is not None and ref.std_error_kind.startswith("coloured") \
             else "; standard errors that assume white residuals would be too small"
