@@ -244,15 +244,18 @@ def test_time_budget_skips_or_stops_the_search(monkeypatch):
         parse_config({**DEFAULTS, "refine": {"seconds": 0}})
 
 
-def test_a_start_far_from_the_optimum_ends_in_another_minimum():
-    """The criterion is not convex: from a wrong start the search fits better than that start,
-    at a model far from the truth (why the observer's estimate is the start)."""
+def test_far_stable_starts_reach_the_optimum_and_an_unstable_one_is_kept():
+    """With the eliminated initial state in the criterion's own weights (variable projection),
+    the search from stable starts far from the truth reaches the optimum on the paper's record;
+    an unstable start is not searched from, and says so."""
     sim = paper_simulation(duration=20.0)
     cfg = parse_config(DEFAULTS)
-    far = cfg.model.theta_of(np.zeros((2, 2)), B_PAPER)  # A = 0: a neutral start
-    r = refine(cfg.model, [(sim.t, sim.u, sim.y)], far)
-    assert r.accepted and r.cost < r.start_cost
-    assert np.abs(r.theta - truth_theta(cfg)).max() > 0.5
+    for A in (np.zeros((2, 2)), -5.0 * np.eye(2), np.array([[0.0, 5.0], [-5.0, 0.0]])):
+        r = refine(cfg.model, [(sim.t, sim.u, sim.y)], cfg.model.theta_of(A, B_PAPER))
+        assert r.accepted and r.cost < r.start_cost
+        assert np.abs(r.theta - truth_theta(cfg)).max() < 1e-4
+    r = refine(cfg.model, [(sim.t, sim.u, sim.y)], cfg.model.theta_of(np.eye(2), B_PAPER))
+    assert not r.accepted and "unstable" in r.message
 
 
 def test_piecewise_constant_inputs_are_refined_with_a_zero_order_hold():

@@ -76,12 +76,14 @@ class Refinement:
 Record = tuple[np.ndarray, np.ndarray, np.ndarray]  # (t (N,), u (N, m), y (N, p))
 
 
-def _residuals(mdl: ModelStructure, records: Sequence[Record], theta: np.ndarray, holds: Sequence[str]):
-    """(y - ŷ(theta)) stacked over the records, (N_total, p); None when a simulation is unstable."""
+def _residuals(mdl: ModelStructure, records: Sequence[Record], theta: np.ndarray, holds: Sequence[str], weights=None):
+    """(y - ŷ(theta)) stacked over the records, (N_total, p); None when a simulation is unstable.
+    ``weights`` (p,): those of the criterion (1 / sigma), so that the initial state eliminated
+    minimises the same weighted sum (variable projection); by default 1 / std(y)."""
     A, B = mdl.matrices_of(theta)
     out = []
     for (t, u, y), hold in zip(records, holds):
-        sim = simulate_model(A, B, t, u, y, hold=hold)
+        sim = simulate_model(A, B, t, u, y, hold=hold, weights=weights)
         if not sim.stable or not np.isfinite(sim.y).all():
             return None
         out.append(y - sim.y)
@@ -138,8 +140,9 @@ def refine(
     def cost(r: np.ndarray) -> float:
         return float(np.mean(r**2))
 
-    start = cost(r0 / sigma)
     one = (time.perf_counter() - here) / (2 if alternative is not None else 1)  # about one simulation
+    r0 = _residuals(mdl, records, theta0, holds, 1.0 / sigma)  # the initial state in the criterion's weights
+    start = cost(r0 / sigma) if r0 is not None else float("inf")
     if (mdl.q + 1) * one > spec.seconds:
         return keep(f"skipped: one Jacobian ({mdl.q + 1} simulations of the record) would take about {(mdl.q + 1) * one:.3g} s, "
                     f"more than refine.seconds = {spec.seconds:g}", start)
@@ -153,7 +156,7 @@ def refine(
         if evaluations >= budget or time.perf_counter() - began > spec.seconds:
             raise _Stop
         evaluations += 1
-        r = _residuals(mdl, records, theta, holds)
+        r = _residuals(mdl, records, theta, holds, 1.0 / sigma)
         if r is None:  # an unstable model: a large residual, so that the search backs off
             return PENALTY * (1.0 + np.abs(y_scale)).ravel()
         r = (r / sigma).ravel()
@@ -174,7 +177,7 @@ def refine(
         return Refinement(best[1], A, B, start, best[0], True, hold, evaluations, message, start=start_kind)
     except (ValueError, np.linalg.LinAlgError) as e:
         return keep(f"the output-error search failed ({e})", start, evaluations)
-    r = _residuals(mdl, records, sol.x, holds)
+    r = _residuals(mdl, records, sol.x, holds, 1.0 / sigma)
     if r is None:
         return keep("the output-error search ended at an unstable model", start, evaluations)
     end = cost(r / sigma)

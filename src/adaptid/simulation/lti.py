@@ -194,7 +194,7 @@ def output_weights(y: np.ndarray) -> np.ndarray:
     return np.where(sd > 0, 1.0 / np.where(sd > 0, sd, 1.0), 1.0)
 
 
-def _simulate(A, B, t, u, y, x0, hold="linear"):
+def _simulate(A, B, t, u, y, x0, hold="linear", weights=None):
     """States (N, n) and x0; x0 fitted to y (N, p) in (weighted, output_weights) least squares when None. None when a mode grows
     beyond GROWTH_LIMIT over the record. ``hold``: u between samples, "linear" or "cubic" (a uniform
     grid only), or "zoh" (effective_hold)."""
@@ -220,7 +220,7 @@ def _simulate(A, B, t, u, y, x0, hold="linear"):
             # M = sum_k (F^T)^k C_p^T W^2 C_p F^k (_gram_sum) and b = sum_k (F^T)^k C_p^T W^2 r_k,
             # the adjoint recursion run backwards
             p = y.shape[1]
-            w2 = output_weights(y) ** 2
+            w2 = (output_weights(y) if weights is None else np.asarray(weights, dtype=float)) ** 2
             r = (y - recursion(F, w, np.zeros(n))[:, :p]) * w2
             v = np.zeros((N, n))
             v[:, :p] = r[::-1]
@@ -236,7 +236,7 @@ def _simulate(A, B, t, u, y, x0, hold="linear"):
     forced = recursion_varying(Fs, which, w, np.zeros(n))
     if x0 is None:
         p = y.shape[1]
-        w2 = output_weights(y) ** 2
+        w2 = (output_weights(y) if weights is None else np.asarray(weights, dtype=float)) ** 2
         M = np.zeros((n, n))
         b = np.zeros(n)
         Phi = np.eye(n)
@@ -260,13 +260,15 @@ def simulate_model(
     y: np.ndarray | None = None,
     x0: np.ndarray | None = None,
     hold: str = "linear",
+    weights: np.ndarray | None = None,
 ) -> ModelSimulation:
     """Simulate x' = A x + B u over the samples t (u (N, m) between them as ``hold`` says:
     "linear", "cubic" (uniform grids; else linear), "zoh" (u[k] held over [t_k, t_k+1)) or
     "auto" (choose_hold)).
 
     The initial state is ``x0`` when given, else the least-squares fit to the
-    measured outputs ``y`` (N, p), the first p states, each weighed by 1 / its std.
+    measured outputs ``y`` (N, p), the first p states, each weighed by ``weights`` (p,), by
+    default 1 / its std (output_weights).
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
@@ -281,7 +283,7 @@ def simulate_model(
     r = None
     if np.isfinite(A).all() and np.isfinite(B).all() and len(t) >= 2:
         with np.errstate(all="ignore"):
-            r = _simulate(A, B, t, u, y, None if x0 is None else np.asarray(x0, dtype=float), hold)
+            r = _simulate(A, B, t, u, y, None if x0 is None else np.asarray(x0, dtype=float), hold, weights)
     if r is None or not np.isfinite(r[0]).all():
         nan = np.full((len(t), n), np.nan)
         return ModelSimulation(t, nan[:, :p], nan, np.full(n, np.nan), False)
