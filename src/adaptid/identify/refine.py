@@ -275,10 +275,15 @@ def covariance(J: np.ndarray, r: np.ndarray, q: int) -> tuple[np.ndarray, np.nda
         return cov, se_white, "white residuals: s² (JᵀJ)⁻¹"
     L = _correlation_length(r)
     g = np.einsum("kiq,ki->kq", J.reshape(N, p, q), r)  # scores (N, q)
-    M = g.T @ g
-    for lag in range(1, L + 1):
-        G = g[:-lag].T @ g[lag:]
-        M += (1.0 - lag / (L + 1.0)) * (G + G.T)
+    # S = sum_l w_l sum_k g_k g_(k+l)^T in the frequency domain: F^H diag(ifft(w)) F with F the
+    # zero-padded FFT of the scores, O(q^2 N) instead of a product per lag
+    n2 = int(2 ** np.ceil(np.log2(2 * N)))
+    F = np.fft.fft(g, n=n2, axis=0)
+    w = np.zeros(n2)
+    lags = np.arange(1, L + 1)
+    w[lags] = 1.0 - lags / (L + 1.0)  # Bartlett
+    S = ((F.conj().T * np.fft.ifft(w)) @ F).real
+    M = g.T @ g + S + S.T
     cov = Binv @ M @ Binv * (r.size / dof)
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
     se = np.where(np.isinf(se_white), np.inf, se)
