@@ -1,6 +1,6 @@
 """Robustness map: where adaptid's default pipeline works, where it does not, and whether its verdict says so.
 
-    python benchmarks/robustness.py [--quick] [--workers 2] [--write docs/robustness.md] [--json /tmp/rows.json]
+    python benchmarks/robustness.py [--quick] [--lengths short] [--workers 2] [--write docs/robustness.md] [--json /tmp/rows.json]
 
 Every combination of five systems, five input types, five measurement-noise
 levels and two record lengths (250 cells), one fixed seed per cell. In each
