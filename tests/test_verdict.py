@@ -83,8 +83,11 @@ def test_the_search_from_several_starts_keeps_the_best_and_says_which():
     assert "average unstable" in r.message
     assert dict((k, v) for k, v, _ in r.starts)["average"] is None
     assert np.abs(r.theta - mdl.theta_of(A_MSD, B_MSD)).max() < 0.1
-    every = refine_starts(mdl, [(rec.t, rec.u, rec.y)], {"average": unstable})
-    assert not every.accepted and "every start" in every.message
+    # from the unstable start alone the search runs in pieces (multiple shooting) and reaches the stable truth
+    alone = refine_starts(mdl, [(rec.t, rec.u, rec.y)], {"average": unstable})
+    assert alone.accepted and alone.pieces > 1 and "multiple shooting" in alone.message
+    assert np.abs(alone.theta - mdl.theta_of(A_MSD, B_MSD)).max() < 0.1
+    assert np.linalg.eigvals(alone.A).real.max() < 0
 
 
 def test_the_signal_band_follows_the_noise():
@@ -180,3 +183,57 @@ def test_the_same_record_in_other_units_gives_the_same_physical_model():
     assert np.max(np.abs(A1 - A2) / np.abs(A1).max(axis=1, keepdims=True)) < 1e-6
     assert np.max(np.abs(B1 - B2)) < 1e-6 * np.abs(B1).max()
     assert np.max(np.abs(A1 - A) / np.abs(A).max(axis=1, keepdims=True)) < 0.02
+
+
+A_UNSTABLE = np.array([[-0.5, 1.0], [2.0, -0.8]])  # eigenvalues +0.77, -2.07: a short period without its damper
+K_LOOP = np.array([[4.85, 1.5]])  # u = r - K x: closed-loop poles -1.4 +- 1.43j
+
+
+def closed_loop(duration: float, noise: float, seed: int = 2):
+    """The unstable plant flown under state feedback, driven by a multisine r; (u, y) recorded at 60 Hz."""
+    from adaptid.simulation.lti import simulate_model
+
+    t = np.arange(int(round(duration * 60)) + 1) / 60.0
+    f = np.geomspace(0.1, 1.0, 6)
+    ph = np.random.default_rng(seed).uniform(0, 2 * np.pi, 6)
+    r = np.sin(2 * np.pi * f[None, :] * t[:, None] + ph).sum(axis=1, keepdims=True) / 3.0
+    x = simulate_model(A_UNSTABLE - B_MSD @ K_LOOP, B_MSD, t, r, x0=np.zeros(2), hold="cubic").x
+    u = r - x @ K_LOOP.T
+    rng = np.random.default_rng(seed + 1)
+    return Recording(t, u, x + noise * x.std(axis=0) * rng.standard_normal(x.shape))
+
+
+def test_pieces_reproduce_the_whole_record_and_validate_an_unstable_model():
+    from adaptid.identify.validation import validate
+    from adaptid.simulation.lti import piece_bounds, shooting_pieces, simulate_model
+
+    sim = paper_simulation(duration=20.0)
+    from conftest import A_PAPER, B_PAPER
+
+    whole = simulate_model(A_PAPER, B_PAPER, sim.t, sim.u, sim.y, hold="cubic")
+    cut = simulate_model(A_PAPER, B_PAPER, sim.t, sim.u, sim.y, hold="cubic", pieces=4)
+    assert cut.pieces == 4 and whole.pieces == 1
+    assert np.abs(cut.y - whole.y).max() < 1e-6 * np.abs(sim.y).max()
+    assert [b - a for a, b in piece_bounds(10, 3)] == [3, 4, 3]
+    assert shooting_pieces(A_PAPER, sim.t) == 1  # a stable model: the whole record
+    rec = closed_loop(130.0, 0.0)
+    k = shooting_pieces(A_UNSTABLE, rec.t)  # e^(0.77 * 130) over the record: pieces of growth <= 1e3
+    assert 10 <= k <= 20
+    assert not simulate_model(A_UNSTABLE, B_MSD, rec.t, rec.u, rec.y).stable
+    v = validate(A_UNSTABLE, B_MSD, rec.t, rec.u, rec.y)
+    assert v.simulation.pieces == k and np.all(v.fit_percent > 99.0)
+    assert v.as_dict()["pieces"] == k
+
+
+def test_an_unstable_plant_in_closed_loop_is_refined_in_pieces():
+    """A long closed-loop record of an open-loop unstable plant: the output-error search from the
+    least-squares start runs in pieces (multiple shooting) and keeps the unstable truth; the
+    verdict says the model is unstable, not that it fails to explain the record."""
+    rec = closed_loop(130.0, 0.05)
+    fr = fit(parse_config(with_truth(DEFAULTS, A_UNSTABLE, B_MSD)), rec)
+    ref = fr.refinement
+    assert ref.accepted and ref.pieces > 5 and "multiple shooting" in ref.message
+    assert fr.errors(relative=True)["estimate"] < 0.03
+    assert np.linalg.eigvals(fr.A_est).real.max() > 0.5
+    assert fr.verdict.level == QUESTIONABLE and "unstable" in rules(fr)
+    assert not {"fit", "initial-state"} & rules(fr)

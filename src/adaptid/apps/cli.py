@@ -314,7 +314,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
 def _print_validation(v, names: list[str]) -> None:
     fits = ", ".join(f"{names[i]} {f:.1f} %" for i, f in enumerate(v.fit_percent))
-    print(f"  validation on {v.source} ({len(v.y)} samples): fit {fits}" + ("" if v.simulation.stable else " (the model is unstable)"))
+    how = "" if v.simulation.stable else " (the model's simulation diverges)"
+    if v.simulation.pieces > 1:
+        how = f" (in {v.simulation.pieces} pieces, each from its own initial state: the model is unstable)"
+    print(f"  validation on {v.source} ({len(v.y)} samples): fit {fits}" + how)
     for i, r in enumerate(v.residuals):
         print(f"    residual {names[i]}: bias {r.bias:.3g}, std {r.std:.3g}, {100 * r.whiteness_outside:.0f} % of autocorrelations outside the 95 % band"
               f" ({'white' if r.white else 'not white'}; Ljung-Box p = {r.ljung_box_p:.2g})")

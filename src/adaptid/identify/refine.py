@@ -16,7 +16,12 @@ convex and its search needs a start close to θ*; the observer supplies it. The
 search is Levenberg–Marquardt (scipy's MINPACK) on the unknown entries of the
 grey-box masks only, from θ̄, with forward-difference Jacobians.
 
-The refined estimate is kept only when its simulation is stable and fits better
+An unstable start's simulation over a long record grows beyond what the
+samples pin down; then the search runs over the records cut into pieces, each
+from its own least-squares initial state (multiple shooting, _shooting), so
+that an open-loop unstable plant flown under feedback keeps its unstable model.
+
+The refined estimate is kept only when its simulation is finite and fits better
 than the start's; otherwise the fit returns the observer's estimate and says
 why. Its covariance and standard errors are those of the output-error method,
 s² (JᵀJ)⁻¹ (J the Jacobian of the weighted residuals at θ*, s² their mean square
@@ -36,7 +41,7 @@ import numpy as np
 
 from ..inputs.config import RefineSpec
 from ..model.structure import ModelStructure
-from ..simulation.lti import effective_hold, simulate_model
+from ..simulation.lti import effective_hold, piece_bounds, shooting_pieces, simulate_model
 
 PENALTY = 1e3  # residual scale (in sigmas) of a model whose simulation blows up: pushes the search back
 MIN_GAIN = 1e-8  # a search stopped by its budget keeps its best model only when it lowered the output error
@@ -66,6 +71,8 @@ class Refinement:
     std_error_kind: str = ""  # how the covariance was formed (covariance)
     start: str = "average"  # the start of the search that won: "average", "final", "least-squares" (refine_starts)
     starts: tuple = ()  # per start considered: (name, -2 log L / N at the start, the same after its search or None)
+    pieces: int = 1  # the records were searched in this many pieces in all, each with its own initial state
+    # (multiple shooting, _shooting): more than the records when the best start's model is unstable
 
     @property
     def improvement(self) -> float:
@@ -202,6 +209,7 @@ def refine_starts(mdl: ModelStructure, records: Sequence[Record], starts: dict[s
     otherwise). ``starts``: name -> theta, the first the fallback."""
     began = time.perf_counter()
     names = list(starts)
+    records, shooting = _shooting(mdl, records, starts, spec)
     holds = [effective_hold(t, u, spec.hold) for t, u, _ in records]
     liks = {k: _likelihood(_residuals(mdl, records, np.asarray(v, dtype=float), holds)) if mdl.q else float("inf") for k, v in starts.items()}
     ranked = sorted((k for k in names if np.isfinite(liks[k])), key=lambda k: liks[k])
@@ -238,7 +246,47 @@ def refine_starts(mdl: ModelStructure, records: Sequence[Record], starts: dict[s
     elif best != fallback:  # nothing better found: the fallback estimate stays
         A0, B0 = mdl.matrices_of(np.asarray(starts[fallback], dtype=float))
         r = _replace(r, theta=np.asarray(starts[fallback], dtype=float), A=A0, B=B0, start=fallback)
-    return _replace(r, starts=summary)
+    return _replace(r, starts=summary, pieces=len(records), message=r.message + shooting)
+
+
+def _pieces(records: Sequence[Record], A: np.ndarray) -> list[int]:
+    return [shooting_pieces(A, t) for t, _, _ in records]
+
+
+def _split(records: Sequence[Record], pieces: Sequence[int]) -> list[Record]:
+    return [(t[a:b], u[a:b], y[a:b]) for (t, u, y), k in zip(records, pieces) for a, b in piece_bounds(len(t), k)]
+
+
+def _shooting(mdl: ModelStructure, records: Sequence[Record], starts: dict[str, np.ndarray], spec: RefineSpec) -> tuple[list[Record], str]:
+    """The records the search runs over, and a note for its message. An unstable model's
+    simulation over a long record grows beyond what the samples pin down
+    (simulation.lti.shooting_pieces), so that an output-error search would be pushed to a
+    stable, wrong model (an open-loop unstable plant flown under feedback). When a start is
+    unstable, the starts are ranked over the records cut into as many pieces as the most
+    unstable of them needs; when the best of them is unstable, the search runs over the records
+    in the pieces that one needs, each piece with its own initial state (multiple shooting, the
+    output error of each piece from its least-squares initial state: still the
+    maximum-likelihood criterion for white measurement noise, with n more unknowns per piece)."""
+    records = list(records)
+    if not mdl.q:
+        return records, ""
+    need = {k: _pieces(records, mdl.matrices_of(np.asarray(v, dtype=float))[0]) for k, v in starts.items()}
+    most = [max(c) for c in zip(*need.values())]
+    if sum(most) == len(records):
+        return records, ""
+    cut = _split(records, most)
+    holds = [effective_hold(t, u, spec.hold) for t, u, _ in cut]
+    liks = {k: _likelihood(_residuals(mdl, cut, np.asarray(v, dtype=float), holds)) for k, v in starts.items()}
+    best = min(liks, key=lambda k: liks[k])
+    if not np.isfinite(liks[best]) or sum(need[best]) == len(records):
+        return records, ""
+    cut = _split(records, need[best])
+    A = mdl.matrices_of(np.asarray(starts[best], dtype=float))[0]
+    lam = np.linalg.eigvals(A)
+    z = lam[np.argmax(lam.real)]
+    length = sum(float(t[-1] - t[0]) for t, _, _ in records) / len(cut)
+    return cut, (f"; over {len(cut)} pieces of about {length:.3g} s, each from its own initial state (multiple shooting:"
+                 f" the {best} estimate is unstable, eigenvalue {z.real:.3g}{f' ± {abs(z.imag):.3g}j' if abs(z.imag) > 1e-12 else ''})")
 
 
 def _replace(r: Refinement, **kw) -> Refinement:

@@ -2,7 +2,10 @@
 
 The model is simulated over the record from its least-squares initial state
 (simulation/lti.py, as MATLAB's ``compare``) and compared with the
-measurements. The passes of a fit are ranked by the same simulation
+measurements. An unstable model, whose simulation over a long record grows
+beyond what the samples pin down, is simulated in pieces, each from its own
+least-squares initial state (multiple shooting, simulation.lti.shooting_pieces);
+the validation says in how many. The passes of a fit are ranked by the same simulation
 (passes.py): the output error of the simulated model is the criterion of
 maximum likelihood for white measurement noise, which the observer's own error
 signal is not.
@@ -14,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..simulation.lti import ModelSimulation, simulate_model
+from ..simulation.lti import ModelSimulation, shooting_pieces, simulate_model
 
 
 WHITENESS_LAGS = 25  # lags of the residual autocorrelation tested for whiteness
@@ -71,6 +74,7 @@ class Validation:
             "data": self.source,
             "samples": int(len(self.y)),
             "stable": self.simulation.stable,
+            "pieces": self.simulation.pieces,
             "fit_percent": [num(v) for v in self.fit_percent],
             "residuals": [
                 {"bias": num(r.bias), "std": num(r.std), "whiteness_outside": r.whiteness_outside, "ljung_box_p": r.ljung_box_p,
@@ -81,10 +85,12 @@ class Validation:
 
 
 def validate(
-    A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, y: np.ndarray, source: str = "<data>", hold: str = "auto"
+    A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, y: np.ndarray, source: str = "<data>", hold: str = "auto",
+    pieces: int | None = None,
 ) -> Validation:
     """Simulate x' = A x + B u from the least-squares initial state over (t, u) and compare with y
-    (u between samples as ``hold`` says, simulate_model).
+    (u between samples as ``hold`` says, simulate_model), in ``pieces`` pieces (by default as
+    many as the model needs, shooting_pieces: one for a stable model).
 
     A B with one column more than u is a model with a bias column (ModelStructure.with_bias):
     the constant input 1 is appended to u."""
@@ -92,7 +98,8 @@ def validate(
     u = np.asarray(u, dtype=float).reshape(len(t), -1)
     if B.ndim == 2 and B.shape[1] == u.shape[1] + 1:
         u = np.hstack([u, np.ones((len(t), 1))])
-    sim = simulate_model(A, B, t, u, y, hold=hold)
+    pieces = shooting_pieces(A, t) if pieces is None else pieces
+    sim = simulate_model(A, B, t, u, y, hold=hold, pieces=pieces)
     y = np.asarray(y, dtype=float)
     if not sim.stable:
         p = y.shape[1]

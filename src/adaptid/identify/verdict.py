@@ -11,12 +11,13 @@ error bars do not hold, and says which.
 - the model is unstable while the record is bounded, or stable while the
   record grows: questionable;
 - fit % of the model simulated over the record (least-squares initial state,
-  as MATLAB's compare) against the fit % the measurement noise allows
+  as MATLAB's compare; an unstable model in pieces, each from its own,
+  simulation.lti.shooting_pieces) against the fit % the measurement noise allows
   (100 (1 - sigma_v / sigma_y), sigma_v from the fourth differences): more than
   FIT_QUESTIONABLE points below it questionable, more than FIT_FAILED below or
   under 0 failed; the same on the validation data, and a validation fit more
   than VALIDATION_DROP points below the in-sample one questionable;
-- the fit % from the measured initial state (x(0) = [y(0); the fitted rest])
+- (a model simulated in one piece) the fit % from the measured initial state (x(0) = [y(0); the fitted rest])
   and from the fitted one differ by more than INITIAL_STATE_GAP points:
   questionable (the good fit leans on an initial state the data do not show,
   as with an unstable model);
@@ -162,22 +163,28 @@ def judge(fr, validation: Validation | None = None) -> Verdict:
     worst_best = np.full(mdl.p, np.inf)
     gaps = np.zeros(mdl.p)
     white_p, white_r = 1.0, 0.0
+    pieces = 1
     for r in recs:
         v = validate(A, B, r.t, r.u, r.y, source=r.source)
         best = attainable_fit(r.y)
         worst_ls = np.minimum(worst_ls, v.fit_percent)
         worst_best = np.minimum(worst_best, best)
-        if v.simulation.stable:
+        pieces = max(pieces, v.simulation.pieces)
+        if v.simulation.stable and v.simulation.pieces == 1:  # (in pieces, an unstable mode amplifies the noise of y
+            # at each piece's start up to PIECE_GROWTH times: no comparison)
             x0 = v.simulation.x0.copy()
             x0[: mdl.p] = r.y[0]
             u = r.u if B.shape[1] == r.u.shape[1] else np.hstack([r.u, np.ones((len(r.t), 1))])
             meas = simulate_model(A, B, r.t, u, r.y, x0=x0, hold="auto")
             f_meas = fit_percent(r.y, meas.y) if meas.stable else np.full(mdl.p, -np.inf)
             gaps = np.maximum(gaps, np.abs(np.nan_to_num(v.fit_percent - f_meas, nan=np.inf, posinf=np.inf, neginf=np.inf)))
+        if v.simulation.stable:
             for res in v.residuals:
                 white_p = min(white_p, res.ljung_box_p)
             white_r = max(white_r, _max_autocorrelation(r.y - v.simulation.y))
     where = "the record" if len(recs) == 1 else f"the worst of its {len(recs)} segments"
+    if pieces > 1:
+        where += f" (in up to {pieces} pieces, each from its own initial state: the model is unstable)"
     reasons += _fit_rules("fit", worst_ls, worst_best, labels, where)
     if np.all(np.isfinite(worst_ls)):
         big = [f"{labels[i]} {g:.0f} points" if np.isfinite(g) else f"{labels[i]} (the simulation from the measured state blows up)"

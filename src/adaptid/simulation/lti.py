@@ -12,6 +12,12 @@
 
       fit = 100 (1 - ||y - y_sim|| / ||y - mean(y)||).
 
+  An unstable model's simulation over a long record grows beyond what the
+  samples can pin down (a mode of e^(lambda T)); ``pieces`` splits the record
+  into consecutive pieces, each simulated from its own initial state (multiple
+  shooting), and :func:`shooting_pieces` says how many a model needs: so few
+  that its fastest-growing mode grows by at most PIECE_GROWTH within one.
+
 The truth simulator (truth.py, noise and exact inputs), the validation
 (identify/validation.py), the passes of a fit and the output-error refinement
 (identify/refine.py) all simulate through this module.
@@ -26,7 +32,10 @@ import numpy as np
 from ..observer.compiled import native
 
 
-GROWTH_LIMIT = 1e6  # a mode that grows by more than this over the record counts as unstable
+GROWTH_LIMIT = 1e6  # a mode that grows by more than this over the record (or a piece) counts as unstable
+PIECE_GROWTH = 1e3  # multiple shooting: the most an unstable model's mode grows within one piece
+# (shooting_pieces); GROWTH_LIMIT / PIECE_GROWTH is the room left to a search that moves the model
+MIN_PIECE = 20  # samples of a piece at least, and 4 per state
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,6 +47,12 @@ class ModelSimulation:
     x: np.ndarray
     x0: np.ndarray
     stable: bool  # False: a mode grew beyond GROWTH_LIMIT over the record; y and x are NaN
+    starts: np.ndarray | None = None  # (pieces, n): each piece's initial state (multiple shooting), x0 first
+
+    @property
+    def pieces(self) -> int:
+        """How many pieces the record was simulated in, each from its own initial state (1: the whole record)."""
+        return 1 if self.starts is None else len(self.starts)
 
     def fit_percent(self, y_measured: np.ndarray) -> np.ndarray:
         """Per output: 100 (1 - ||y - y_sim|| / ||y - mean(y)||) (MATLAB's compare)."""
@@ -261,6 +276,7 @@ def simulate_model(
     x0: np.ndarray | None = None,
     hold: str = "linear",
     weights: np.ndarray | None = None,
+    pieces: int = 1,
 ) -> ModelSimulation:
     """Simulate x' = A x + B u over the samples t (u (N, m) between them as ``hold`` says:
     "linear", "cubic" (uniform grids; else linear), "zoh" (u[k] held over [t_k, t_k+1)) or
@@ -268,7 +284,11 @@ def simulate_model(
 
     The initial state is ``x0`` when given, else the least-squares fit to the
     measured outputs ``y`` (N, p), the first p states, each weighed by ``weights`` (p,), by
-    default 1 / its std (output_weights).
+    default 1 / its std over the record (output_weights).
+
+    ``pieces`` > 1: the record in that many consecutive pieces (piece_bounds), each
+    simulated from its own initial state (multiple shooting, for an unstable model;
+    shooting_pieces): the least-squares one, or the rows of ``x0`` (pieces, n).
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
@@ -280,15 +300,47 @@ def simulate_model(
     elif x0 is None:
         raise ValueError("simulate_model needs x0 or the measured outputs y")
     p = n if y is None else y.shape[1]
-    r = None
-    if np.isfinite(A).all() and np.isfinite(B).all() and len(t) >= 2:
-        with np.errstate(all="ignore"):
-            r = _simulate(A, B, t, u, y, None if x0 is None else np.asarray(x0, dtype=float), hold, weights)
-    if r is None or not np.isfinite(r[0]).all():
-        nan = np.full((len(t), n), np.nan)
-        return ModelSimulation(t, nan[:, :p], nan, np.full(n, np.nan), False)
-    x, x0 = r
-    return ModelSimulation(t, x[:, :p], x, x0, True)
+    pieces = max(1, min(int(pieces), len(t) // 2))
+    x0s = None if x0 is None else np.asarray(x0, dtype=float).reshape(pieces, n)
+    if pieces > 1:
+        hold = effective_hold(t, u, hold)
+        if y is not None and weights is None:
+            weights = output_weights(y)
+    xs, starts = [], []
+    for j, (a, b) in enumerate(piece_bounds(len(t), pieces)):
+        r = None
+        if np.isfinite(A).all() and np.isfinite(B).all() and b - a >= 2:
+            with np.errstate(all="ignore"):
+                r = _simulate(A, B, t[a:b], u[a:b], None if y is None else y[a:b], None if x0s is None else x0s[j], hold, weights)
+        if r is None or not np.isfinite(r[0]).all():
+            nan = np.full((len(t), n), np.nan)
+            return ModelSimulation(t, nan[:, :p], nan, np.full(n, np.nan), False)
+        xs.append(r[0])
+        starts.append(r[1])
+    x = np.vstack(xs)
+    return ModelSimulation(t, x[:, :p], x, starts[0], True, None if pieces == 1 else np.array(starts))
 
 
-__all__ = ["HOLDS", "ModelSimulation", "choose_hold", "discretize", "effective_hold", "fit_percent", "recursion", "recursion_varying", "simulate_model"]
+def piece_bounds(N: int, pieces: int) -> list[tuple[int, int]]:
+    """[start, stop) of ``pieces`` consecutive pieces of N samples, as equal as they can be."""
+    edges = np.linspace(0, N, max(int(pieces), 1) + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+
+
+def shooting_pieces(A: np.ndarray, t: np.ndarray) -> int:
+    """How many pieces a record t needs for the model x' = A x (multiple shooting): 1 for a
+    stable model, else so many that its fastest-growing mode, e^(max Re lambda T), grows by at
+    most PIECE_GROWTH within one, each piece of at least MIN_PIECE samples and 4 per state."""
+    A = np.asarray(A, dtype=float)
+    t = np.asarray(t, dtype=float)
+    if len(t) < 2 or not np.isfinite(A).all():
+        return 1
+    a = float(np.linalg.eigvals(A).real.max())
+    growth = a * float(t[-1] - t[0])
+    if not growth > np.log(PIECE_GROWTH):
+        return 1
+    most = max(len(t) // max(MIN_PIECE, 4 * A.shape[0]), 1)
+    return int(min(np.ceil(growth / np.log(PIECE_GROWTH)), most))
+
+
+__all__ = ["HOLDS", "ModelSimulation", "choose_hold", "discretize", "effective_hold", "fit_percent", "piece_bounds", "recursion", "recursion_varying", "shooting_pieces", "simulate_model"]
