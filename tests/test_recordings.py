@@ -389,3 +389,36 @@ def test_outputs_by_index_are_labelled_with_the_file_names(tmp_path, capsys):
     assert code == 0, err
     assert "fit alpha " in out and "q_half x 2 " in out
     assert "<td class=\"l\">alpha</td>" in (tmp_path / "r" / "report.html").read_text()
+
+
+def test_the_observer_over_segments_combines_them():
+    """[refine] output_error = false, two segments, one richly excited and one nearly constant:
+    in either order the observer's estimate of the two is about as good as the better segment
+    alone, where the last segment's own average, which the fit returned before, is several times
+    worse when that segment is the poor one."""
+    from adaptid.simulation.signals import make_components
+    from adaptid.simulation.truth import simulate
+
+    cfg = parse_config({"model": {"n": 2, "m": 1, "A": [[0, 0], [0, 0]], "B": [[0], [0]], "unknown_A": "all", "unknown_B": "all"},
+                        "data": {"time": "t", "inputs": ["u"], "outputs": ["x1", "x2"]}, "refine": {"output_error": False}})
+    truth = np.hstack([A_PAPER, B_PAPER])
+
+    def err(A, B):
+        return float((np.abs(np.hstack([A, B]) - truth) / np.abs(truth)).max())
+
+    def record(rich: bool, t0: float, seed: int) -> Recording:
+        t = t0 + np.arange(1501) / 50.0
+        specs = [{"type": "multisine", "frequencies_hz": [0.1, 0.25, 0.5, 0.8, 1.2]}] if rich else \
+            [{"type": "step", "time": t0}, {"type": "sine", "freq_hz": 0.3, "amplitude": 0.02}]
+        s = simulate(A_PAPER, B_PAPER, make_components(specs, 1, float(t[0]), float(t[-1])), t, [0.0, 0.0])
+        noise = 0.02 * s.y.std(axis=0) * np.random.default_rng(seed).standard_normal(s.y.shape)
+        return Recording(t, s.u, s.y + noise, source="rich" if rich else "poor")
+
+    for order in ((True, False), (False, True)):
+        segs = [record(rich, 40.0 * i, i + 1) for i, rich in enumerate(order)]
+        alone = [err(f.A_est, f.B_est) for f in (fit(cfg, s) for s in segs)]
+        both = fit_segments(cfg, segs)
+        assert both.estimate_kind == "segments" and both.combined is not None
+        assert err(both.A_est, both.B_est) <= 1.25 * min(alone)
+        if not order[-1]:  # the poor segment last: its own average is several times worse
+            assert err(both.A_hat_avg, both.B_hat_avg) > 5 * err(both.A_est, both.B_est)

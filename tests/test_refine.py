@@ -122,9 +122,9 @@ def test_segments_are_refined_together_each_from_its_own_state():
     segs = [Recording(a.t, a.u, a.y, source="a"), Recording(b.t, b.u, b.y, source="b")]
     fr = fit_segments(cfg, segs)
     assert fr.segments[0].refinement is None and fr.refinement.accepted
-    joint = refine(cfg.model, [(s.t, s.u, s.y) for s in segs], cfg.model.theta_of(fr.A_hat_avg, fr.B_hat_avg))
+    joint = refine(cfg.model, [(s.t, s.u, s.y) for s in segs], cfg.model.theta_of(*fr.observer_estimate))
     np.testing.assert_allclose(fr.A_est, joint.A)
-    alone = refine(cfg.model, [(b.t, b.u, b.y)], cfg.model.theta_of(fr.A_hat_avg, fr.B_hat_avg))
+    alone = refine(cfg.model, [(b.t, b.u, b.y)], cfg.model.theta_of(*fr.observer_estimate))
     assert not np.allclose(joint.theta, alone.theta)
 
 

@@ -117,3 +117,23 @@ def test_later_passes_lower_the_gain():
 def test_pass_options_are_checked(bad, fragment):
     with pytest.raises(ConfigError, match=fragment.replace("(", r"\(").replace("]", r"\]")):
         paper_config(**bad)
+
+
+def test_validation_splits_a_record_at_its_time_gaps():
+    """Validation data with a gap (the fit's rule: an interval 20 times the median) is simulated
+    part by part, each from its own initial state, as a fit's segments; across the gap one
+    simulation would integrate an input nobody recorded."""
+    from adaptid.identify.validation import validate
+
+    sim = paper_simulation(duration=40.0)
+    keep = (sim.t < 15.0) | (sim.t >= 22.0)  # 7 s missing, and the state moved on meanwhile
+    keep[-200] = False  # a short one too, under the rule: no gap
+    t, u, y = sim.t[keep], sim.u[keep], sim.y[keep]
+    v = validate(A_PAPER, B_PAPER, t, u, y)
+    assert v.parts == 2 and v.simulation.pieces == 2 and v.as_dict()["parts"] == 2
+    assert np.all(v.fit_percent > 99.0)
+    across = simulate_model(A_PAPER, B_PAPER, t, u, y, hold="auto")  # one initial state across the gap
+    assert np.all(fit_percent(y, across.y) < v.fit_percent - 1.0)
+    one = validate(A_PAPER, B_PAPER, np.r_[t[:700], t[-1] + 100.0], np.vstack([u[:700], u[-1:]]),
+                   np.vstack([y[:700], y[-1:]]))  # a last part of one sample
+    assert one.parts == 2 and one.simulation.stable

@@ -317,6 +317,8 @@ def _print_validation(v, names: list[str]) -> None:
     how = "" if v.simulation.stable else " (the model's simulation diverges)"
     if v.simulation.pieces > 1:
         how = f" (in {v.simulation.pieces} pieces, each from its own initial state: the model is unstable)"
+    if v.parts > 1:
+        how += f" (split at its {v.parts - 1} time gap{'s' if v.parts > 2 else ''}, each part from its own initial state, as a fit's segments)"
     print(f"  validation on {v.source} ({len(v.y)} samples): fit {fits}" + how)
     for i, r in enumerate(v.residuals):
         print(f"    residual {names[i]}: bias {r.bias:.3g}, std {r.std:.3g}, {100 * r.whiteness_outside:.0f} % of autocorrelations outside the 95 % band"

@@ -31,6 +31,7 @@ from ..observer.spec import EngineSpec
 from .passes import Passes, finish, pass_spec, run_passes, time_average
 from .plan import check_sizes, make_plan, with_bias_input
 from .refine import refine_starts
+from .segments import combine
 from .result import FitResult
 
 
@@ -101,7 +102,7 @@ def refinement_starts(fr: FitResult, records: Sequence[tuple]) -> dict[str, np.n
     from .baselines import least_squares
 
     mdl = fr.config.model
-    starts = {"average": mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg), "final": mdl.theta_of(fr.A_hat, fr.B_hat)}
+    starts = {"average": mdl.theta_of(*fr.observer_estimate), "final": mdl.theta_of(fr.A_hat, fr.B_hat)}
     t, u, y = max(records, key=lambda r: len(r[0]))
     try:
         th = least_squares(mdl, t, y, u).theta[0]
@@ -161,8 +162,13 @@ def fit_segments(
                 last = done[-1]
                 partial = replace(last, segments=tuple(done[:-1]), stopped={"reason": "stopped", "t": e.t, "sample": e.index + 1, "segment": j + 1, "message": where + str(e)})
             raise type(e)(where + str(e), e.index, e.t, partial=partial, what=e.what) from None
+    last = done[-1]
+    if method == "adaptive" and len(done) > 1:  # what the segments found together, not the last one's alone
+        recs = [(r.t, r.u, r.y) for r in (with_bias_input(config, r) for r in segments)]
+        hold = "zoh" if config.refine.hold == "auto" and config.observer.input_hold == "zoh" else config.refine.hold
+        last = replace(last, combined=combine(done, recs, config.model, hold))
     try:
-        last = done[-1] if method != "adaptive" else refined(config, done[-1], segments, progress)
+        last = last if method != "adaptive" else refined(config, last, segments, progress)
     except FitInterrupted as e:
         raise FitInterrupted(str(e), e.index, e.t, partial=replace(e.partial, segments=tuple(done[:-1]))) from None
     return replace(last, segments=tuple(done[:-1]))

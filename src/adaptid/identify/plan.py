@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import ConfigError, DataError, DesignError
 from ..inputs.config import Config
-from ..inputs.recording import Recording
+from ..inputs.recording import GAP_FACTOR, Recording
 from ..model.design import Condition, Design
 from ..model.gains import gram_matrix
 from ..observer import prefilter as pf
@@ -54,7 +54,6 @@ def check_sizes(config: Config, rec: Recording) -> None:
         )
 
 
-GAP_FACTOR = 20.0  # a sample interval this many times the median is a gap in the record
 
 
 def check_gaps(rec: Recording) -> None:

@@ -14,6 +14,7 @@ from ..model.gains import whitening_condition
 from ..observer import prefilter as pf
 from ..observer.spec import EngineSpec, ObserverResult
 from .refine import Refinement
+from .segments import Combined
 from .validation import Validation
 
 
@@ -40,12 +41,22 @@ class FitResult:
     segments: tuple = ()  # the FitResults of the segments before this one (fit_segments)
     validation: Validation | None = None  # the model against held-out data (validation.py)
     refinement: Refinement | None = None  # the output-error refinement (refine.py), when it ran
+    combined: Combined | None = None  # with several segments: their averaged estimates together (segments.py)
 
     @property
     def estimate_kind(self) -> str:
         """Which estimates the fit returns: "refined" (the output-error refinement, when it ran and
-        fitted better) or "average" (the observer's time-averaged estimates)."""
-        return "refined" if self.refinement is not None and self.refinement.accepted else "average"
+        fitted better), "segments" (with several segments and no refinement: what the segments'
+        averaged estimates say together, segments.combine) or "average" (the observer's
+        time-averaged estimates)."""
+        if self.refinement is not None and self.refinement.accepted:
+            return "refined"
+        return "segments" if self.combined is not None else "average"
+
+    @property
+    def observer_estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """The observer's estimate of the whole fit: the segments' combination, else the averaged one."""
+        return (self.combined.A, self.combined.B) if self.combined is not None else (self.A_hat_avg, self.B_hat_avg)
 
     @property
     def std_errors(self) -> np.ndarray | None:
@@ -56,12 +67,12 @@ class FitResult:
     @property
     def A_est(self) -> np.ndarray:
         """Â the fit returns (estimate_kind)."""
-        return self.refinement.A if self.estimate_kind == "refined" else self.A_hat_avg
+        return self.refinement.A if self.estimate_kind == "refined" else self.observer_estimate[0]
 
     @property
     def B_est(self) -> np.ndarray:
         """B̂ the fit returns (estimate_kind)."""
-        return self.refinement.B if self.estimate_kind == "refined" else self.B_hat_avg
+        return self.refinement.B if self.estimate_kind == "refined" else self.observer_estimate[1]
 
     def to_statespace(self, which: str = "estimate"):
         """The identified model as a python-control ``StateSpace``: x' = A x + B u,

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..simulation.lti import ModelSimulation, shooting_pieces, simulate_model
+from ..inputs.recording import gap_parts
+from ..simulation.lti import ModelSimulation, piece_bounds, shooting_pieces, simulate_model
 
 
 WHITENESS_LAGS = 25  # lags of the residual autocorrelation tested for whiteness
@@ -63,6 +64,7 @@ class Validation:
     y: np.ndarray  # (N, p) the measured outputs compared
     fit_percent: np.ndarray  # (p,)
     residuals: tuple[Residuals, ...]  # one per output
+    parts: int = 1  # the parts of the record between its time gaps, each simulated from its own initial state
 
     def as_dict(self) -> dict:
         """For JSON: null where a number is undefined (an unstable model)."""
@@ -75,6 +77,7 @@ class Validation:
             "samples": int(len(self.y)),
             "stable": self.simulation.stable,
             "pieces": self.simulation.pieces,
+            "parts": self.parts,
             "fit_percent": [num(v) for v in self.fit_percent],
             "residuals": [
                 {"bias": num(r.bias), "std": num(r.std), "whiteness_outside": r.whiteness_outside, "ljung_box_p": r.ljung_box_p,
@@ -90,7 +93,9 @@ def validate(
 ) -> Validation:
     """Simulate x' = A x + B u from the least-squares initial state over (t, u) and compare with y
     (u between samples as ``hold`` says, simulate_model), in ``pieces`` pieces (by default as
-    many as the model needs, shooting_pieces: one for a stable model).
+    many as the model needs, shooting_pieces: one for a stable model). A record with gaps
+    (the fit's rule, inputs.recording.gap_parts) is split at them, each part simulated
+    from its own initial state.
 
     A B with one column more than u is a model with a bias column (ModelStructure.with_bias):
     the constant input 1 is appended to u."""
@@ -98,14 +103,18 @@ def validate(
     u = np.asarray(u, dtype=float).reshape(len(t), -1)
     if B.ndim == 2 and B.shape[1] == u.shape[1] + 1:
         u = np.hstack([u, np.ones((len(t), 1))])
-    pieces = shooting_pieces(A, t) if pieces is None else pieces
-    sim = simulate_model(A, B, t, u, y, hold=hold, pieces=pieces)
+    bounds = []
+    for a, b in gap_parts(t):  # a record with gaps: each part from its own initial state
+        k = shooting_pieces(A, t[a:b]) if pieces is None else pieces
+        bounds += [(a + i, a + j) for i, j in piece_bounds(b - a, k)]
+    sim = simulate_model(A, B, t, u, y, hold=hold, pieces=bounds)
     y = np.asarray(y, dtype=float)
+    parts = len(gap_parts(t))
     if not sim.stable:
         p = y.shape[1]
-        return Validation(source, sim, y, np.full(p, -np.inf), tuple(Residuals(np.nan, np.nan, 1.0, 0.0) for _ in range(p)))
+        return Validation(source, sim, y, np.full(p, -np.inf), tuple(Residuals(np.nan, np.nan, 1.0, 0.0) for _ in range(p)), parts)
     res = tuple(residual_statistics(y[:, i] - sim.y[:, i]) for i in range(y.shape[1]))
-    return Validation(source, sim, y, sim.fit_percent(y), res)
+    return Validation(source, sim, y, sim.fit_percent(y), res, parts)
 
 
 __all__ = ["Residuals", "Validation", "residual_statistics", "validate"]

@@ -226,7 +226,7 @@ def judge(fr, validation: Validation | None = None) -> Verdict:
             reasons.append(Reason("noisy-input", QUESTIONABLE, f"the input looks noisy (noise/signal {nu:.2g}): the standard errors assume an exact input and are too small"))
     ref = fr.refinement
     if ref is not None and not ref.accepted:
-        reasons.append(Reason("refinement", QUESTIONABLE, f"the output-error refinement was not kept ({ref.message}); the estimate is the observer's average"))
+        reasons.append(Reason("refinement", QUESTIONABLE, f"the output-error refinement was not kept ({ref.message}); the estimate is the observer's " + ("segments' combined estimate" if fr.estimate_kind == "segments" else "average")))
 
     # the record against the model's time scales
     duration = sum(float(r.t[-1] - r.t[0]) for r in recs)

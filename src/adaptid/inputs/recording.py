@@ -14,6 +14,20 @@ import numpy as np
 
 from ..errors import DataError
 
+GAP_FACTOR = 20.0  # a sample interval this many times the median is a gap in the record
+
+
+def gap_parts(t: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) sample ranges of the parts of t between its gaps (intervals above
+    GAP_FACTOR times the median); one part when there is none."""
+    t = np.asarray(t, dtype=float)
+    if len(t) < 3:
+        return [(0, len(t))]
+    dt = np.diff(t)
+    cuts = (np.flatnonzero(dt > GAP_FACTOR * float(np.median(dt))) + 1).tolist()
+    edges = [0] + cuts + [len(t)]
+    return list(zip(edges[:-1], edges[1:]))
+
 MAX_VALUE = 1e150  # |u|, |y| beyond this overflow in the observer's products (squares near 1e300)
 
 

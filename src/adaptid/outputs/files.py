@@ -260,6 +260,10 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
             }
             for s in fr.segments
         ] + [{"data": fr.recording.source, "samples": fr.samples, "duration": fr.duration, "A_hat_avg": fr.A_hat_avg, "B_hat_avg": fr.B_hat_avg, "passes": list(fr.passes)}]
+    if fr.combined is not None:
+        c = fr.combined
+        out["segments_combined"] = {"which": c.which, "A": c.A, "B": c.B,
+                                    "likelihoods": [{"candidate": k, "minus_2_log_L_per_sample": v} for k, v in c.likelihoods]}
     if fr.spec is not None:
         out["design"] = design_dict(fr.design)
         out["regressor"]["signal"] = fr.spec.adaptation

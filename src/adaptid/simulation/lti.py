@@ -26,6 +26,7 @@ The truth simulator (truth.py, noise and exact inputs), the validation
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -276,7 +277,7 @@ def simulate_model(
     x0: np.ndarray | None = None,
     hold: str = "linear",
     weights: np.ndarray | None = None,
-    pieces: int = 1,
+    pieces: int | Sequence[tuple[int, int]] = 1,
 ) -> ModelSimulation:
     """Simulate x' = A x + B u over the samples t (u (N, m) between them as ``hold`` says:
     "linear", "cubic" (uniform grids; else linear), "zoh" (u[k] held over [t_k, t_k+1)) or
@@ -288,7 +289,9 @@ def simulate_model(
 
     ``pieces`` > 1: the record in that many consecutive pieces (piece_bounds), each
     simulated from its own initial state (multiple shooting, for an unstable model;
-    shooting_pieces): the least-squares one, or the rows of ``x0`` (pieces, n).
+    shooting_pieces): the least-squares one, or the rows of ``x0`` (pieces, n). Or the
+    pieces themselves, [start, stop) sample ranges that cover the record in order (the
+    parts of a record with gaps).
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
@@ -300,16 +303,22 @@ def simulate_model(
     elif x0 is None:
         raise ValueError("simulate_model needs x0 or the measured outputs y")
     p = n if y is None else y.shape[1]
-    pieces = max(1, min(int(pieces), len(t) // 2))
+    bounds = piece_bounds(len(t), max(1, min(int(pieces), len(t) // 2))) if np.ndim(pieces) == 0 else [(int(a), int(b)) for a, b in pieces]
+    if [a for a, _ in bounds] != [0] + [b for _, b in bounds[:-1]] or bounds[-1][1] != len(t):
+        raise ValueError("simulate_model: the pieces must cover the samples in order")
+    pieces = len(bounds)
     x0s = None if x0 is None else np.asarray(x0, dtype=float).reshape(pieces, n)
     if pieces > 1:
         hold = effective_hold(t, u, hold)
         if y is not None and weights is None:
             weights = output_weights(y)
     xs, starts = [], []
-    for j, (a, b) in enumerate(piece_bounds(len(t), pieces)):
+    for j, (a, b) in enumerate(bounds):
         r = None
-        if np.isfinite(A).all() and np.isfinite(B).all() and b - a >= 2:
+        if b - a == 1 and np.isfinite(A).all() and np.isfinite(B).all():  # one sample: its state is the measurement
+            one = x0s[j] if x0s is not None else np.concatenate([y[a], np.zeros(n - p)])
+            r = (one[None, :], one)
+        elif np.isfinite(A).all() and np.isfinite(B).all() and b - a >= 2:
             with np.errstate(all="ignore"):
                 r = _simulate(A, B, t[a:b], u[a:b], None if y is None else y[a:b], None if x0s is None else x0s[j], hold, weights)
         if r is None or not np.isfinite(r[0]).all():
