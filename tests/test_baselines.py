@@ -103,3 +103,33 @@ def test_default_pipeline_on_the_noisy_paper_example():
     assert med["adaptive"] <= 0.10
     assert med["adaptive"] < med["average"] and mean["adaptive"] < mean["average"]
     assert mean["adaptive"] < min(mean["ls"], mean["rls"])
+
+
+@pytest.mark.parametrize("method", ["ls", "rls", "ukf"])
+def test_baselines_fit_segments_together(method):
+    """Two 30 s segments with a gap between: least squares stacks them, RLS and the UKF carry the
+    estimate and its covariance from the first into the second. Together no worse than the
+    worse segment alone (the UKF, which carries its covariance, than the better one), the
+    second segment starting from the first's estimate, each segment's own trajectory kept."""
+    from adaptid.identify.pipeline import fit_segments
+
+    a = paper_simulation(duration=30.0, noise=0.02, seed=1)
+    b = paper_simulation(duration=30.0, noise=0.02, seed=2, t=np.arange(1501) / 50.0 + 100.0)
+    segs = [Recording(a.t, a.u, a.y, source="a"), Recording(b.t, b.u, b.y, source="b")]
+    cfg = parse_config(PAPER)
+    truth = np.hstack([cfg.truth_A, cfg.truth_B])
+
+    def err(fr):
+        return min(float(np.abs(np.hstack(m) - truth).max()) for m in ((fr.A_est, fr.B_est), (fr.A_hat, fr.B_hat)))
+
+    both = fit_segments(cfg, segs, method=method)
+    alone = [fit(cfg, s, method=method) for s in segs]
+    assert both.method == method and len(both.segments) == 1 and both.segments[0].recording.source == "a"
+    assert both.result.t[0] == 100.0 and len(both.result.t) == 1501
+    assert err(both) <= max(err(f) for f in alone)
+    if method == "ukf":
+        assert err(both) <= min(err(f) for f in alone)
+    if method == "ls":  # one estimate from the stacked regressions: neither segment's own
+        assert all(np.abs(both.result.theta[0] - f.result.theta[0]).max() > 1e-4 for f in alone)
+    else:  # the second segment starts from the first's estimate, not from the initial values
+        assert np.abs(both.result.theta[0] - alone[0].result.theta[-1]).max() < 0.5 * np.abs(alone[0].result.theta[-1]).max()

@@ -150,12 +150,18 @@ def test_validate_command(tmp_path, capsys):
         code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "bad.json", "--data", data, "--out", tmp_path / "vbad"], capsys)
         assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
         assert not (tmp_path / "vbad").exists()
-    # an unstable model: reported as such, no figure promised or written
+    # an unstable model: simulated in pieces, each from its own initial state, and said so
     (tmp_path / "unstable.json").write_text('{"A_hat_avg": [[1, 0], [0, 1]], "B_hat_avg": [[1], [2]]}')
     code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "unstable.json", "--data", data, "--out", tmp_path / "vu"], capsys)
-    assert code == 0 and "unstable" in out and "validation.png" not in out
+    assert code == 0 and "pieces, each from its own initial state: the model is unstable" in out
     doc = json.loads((tmp_path / "vu" / "validation.json").read_text())
-    assert doc["stable"] is False and doc["fit_percent"] == [None, None] and not (tmp_path / "vu" / "validation.png").exists()
+    assert doc["pieces"] > 1 and max(doc["fit_percent"]) < 80.0
+    # a model whose simulation diverges even in pieces: reported as such, no figure promised or written
+    (tmp_path / "wild.json").write_text('{"A_hat_avg": [[1e6, 0], [0, 1]], "B_hat_avg": [[1], [2]]}')
+    code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "wild.json", "--data", data, "--out", tmp_path / "vw"], capsys)
+    assert code == 0 and "diverges" in out and "validation.png" not in out
+    doc = json.loads((tmp_path / "vw" / "validation.json").read_text())
+    assert doc["stable"] is False and doc["fit_percent"] == [None, None] and not (tmp_path / "vw" / "validation.png").exists()
 
 
 def test_fit_validate_file_and_conflict(tmp_path, capsys):

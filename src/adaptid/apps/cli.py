@@ -286,11 +286,14 @@ def cmd_fit(args: argparse.Namespace) -> int:
     ref = fr.refinement
     if ref is not None:
         print(f"  output-error refinement (u {ref.hold} between samples, {ref.evaluations} simulations): {ref.message}; "
-              f"the estimate is the {'refined' if ref.accepted else 'averaged'} one")
+              f"the estimate is the {'refined' if ref.accepted else 'segments' if fr.combined is not None else 'averaged'} one")
         if fr.std_errors is not None:
             print(f"  standard errors: {ref.std_error_kind}; they assume an exact input")
     names = mdl.parameter_names()
     cols = [("final", mdl.theta_of(fr.A_hat, fr.B_hat)), ("average", mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg))]
+    if fr.combined is not None:
+        print(f"  the observer over the {len(fr.segments) + 1} segments: {fr.combined.which} fits them best (estimates.json: segments_combined)")
+        cols.append(("segments", mdl.theta_of(fr.combined.A, fr.combined.B)))
     if fr.estimate_kind == "refined":
         cols.append(("refined", mdl.theta_of(fr.A_est, fr.B_est)))
         if fr.std_errors is not None:
@@ -301,11 +304,11 @@ def cmd_fit(args: argparse.Namespace) -> int:
         print(f"  {n:{w}}  " + " ".join(f"{v[i]:11.5g}" for _, v in cols))
     err, rel = fr.errors(), fr.errors(relative=True)
     if err is not None:
-        refined = fr.estimate_kind == "refined"
+        kind = fr.estimate_kind
         print(f"  max abs error vs [truth]: final {err['final']:.3g}, average {err['average']:.3g}"
-              + (f", refined {err['estimate']:.3g}" if refined else ""))
+              + (f", {kind} {err['estimate']:.3g}" if kind != "average" else ""))
         print(f"  max relative error per entry vs [truth]: final {rel['final']:.3g}, average {rel['average']:.3g}"
-              + (f", refined {rel['estimate']:.3g}" if refined else ""))
+              + (f", {kind} {rel['estimate']:.3g}" if kind != "average" else ""))
     if fr.validation is not None:
         _print_validation(fr.validation, cfg.output_labels(fr.recording.names))
     print(fr.verdict.text())

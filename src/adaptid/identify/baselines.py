@@ -26,6 +26,7 @@ observer runs (it needs A4 Hurwitz, like Fact 3.12).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -154,14 +155,41 @@ def _trajectory(mdl: ModelStructure, t, x_hat, theta) -> ObserverResult:
 def least_squares(mdl: ModelStructure, t: np.ndarray, y: np.ndarray, u: np.ndarray, opts: LSOptions = LSOptions()) -> ObserverResult:
     """Batch LS on Savitzky-Golay smoothed states and derivatives (module docstring); a
     non-uniform record is interpolated onto a uniform grid first."""
+    return least_squares_segments(mdl, [(t, y, u)], opts)[0]
+
+
+def least_squares_segments(mdl: ModelStructure, records: Sequence[tuple], opts: LSOptions = LSOptions()) -> list[ObserverResult]:
+    """least_squares over several records (t, y, u) at once: each smoothed on its own, their
+    regressions stacked into one; one trajectory per record, the same estimate in each."""
+    data = [_ls_regression(mdl, t, y, u, opts) for t, y, u in records]
+    Theta = np.hstack([mdl.A, mdl.B])
+    theta = mdl.theta_of(mdl.A, mdl.B)
+    groups: dict[tuple, list] = {}  # rows with the same unknown columns share one regression
+    for i, ks, cols in _rows(mdl):
+        groups.setdefault(tuple(cols), []).append((i, ks))
+    phi = np.vstack([d[1] for d in data])
+    dx = np.vstack([d[2] for d in data])
+    for cols, members in groups.items():
+        cols = np.array(cols)
+        known = np.setdiff1d(np.arange(mdl.n + mdl.m), cols)
+        rows = [i for i, _ in members]
+        Z = dx[:, rows] - phi[:, known] @ Theta[np.ix_(rows, known)].T
+        sol, *_ = np.linalg.lstsq(phi[:, cols], Z, rcond=None)
+        for c, (_, ks) in enumerate(members):
+            theta[ks] = sol[:, c]
+    return [_trajectory(mdl, t, xs, np.broadcast_to(theta, (len(t), mdl.q)).copy()) for (t, _, _), (xs, _, _) in zip(records, data)]
+
+
+def _ls_regression(mdl: ModelStructure, t, y, u, opts: LSOptions):
+    """(smoothed states on t (N, n), regressor [x; u] (K, n + m), derivative (K, n)) of one record,
+    the edges of the smoothing window left out; a non-uniform record on a uniform grid."""
     import scipy.signal
 
     h, uniform = _uniform(t)
     if not uniform:
         tu, yu, uu = _on_grid(t, y, u)
-        res = least_squares(mdl, tu, yu, uu, opts)
-        x = np.column_stack([np.interp(t, tu, res.x_hat[:, i]) for i in range(mdl.n)])
-        return _trajectory(mdl, t, x, np.broadcast_to(res.theta[0], (len(t), mdl.q)).copy())
+        xs, phi, dx = _ls_regression(mdl, tu, yu, uu, opts)
+        return np.column_stack([np.interp(t, tu, xs[:, i]) for i in range(mdl.n)]), phi, dx
     w = opts.window
     if w is None:
         w = int(round(0.5 / (input_band(t, u) * h))) | 1
@@ -174,21 +202,7 @@ def least_squares(mdl: ModelStructure, t: np.ndarray, y: np.ndarray, u: np.ndarr
     us = scipy.signal.savgol_filter(u, w, opts.order, axis=0)
     edge = w // 2  # the polynomial fits at the ends are the least reliable
     sl = slice(edge, len(t) - edge) if len(t) > 4 * edge else slice(None)
-    phi = np.hstack([xs, us])[sl]
-    Theta = np.hstack([mdl.A, mdl.B])
-    theta = mdl.theta_of(mdl.A, mdl.B)
-    groups: dict[tuple, list] = {}  # rows with the same unknown columns share one regression
-    for i, ks, cols in _rows(mdl):
-        groups.setdefault(tuple(cols), []).append((i, ks))
-    for cols, members in groups.items():
-        cols = np.array(cols)
-        known = np.setdiff1d(np.arange(mdl.n + mdl.m), cols)
-        rows = [i for i, _ in members]
-        Z = dx[sl][:, rows] - phi[:, known] @ Theta[np.ix_(rows, known)].T
-        sol, *_ = np.linalg.lstsq(phi[:, cols], Z, rcond=None)
-        for c, (_, ks) in enumerate(members):
-            theta[ks] = sol[:, c]
-    return _trajectory(mdl, t, xs, np.broadcast_to(theta, (len(t), mdl.q)).copy())
+    return xs, np.hstack([xs, us])[sl], dx[sl]
 
 
 # ---------------------------------------------------------------------------
@@ -227,6 +241,12 @@ def _svf(t: np.ndarray, v: np.ndarray, wn: float, zeta: float) -> tuple[np.ndarr
 
 def recursive_least_squares(mdl: ModelStructure, t, y, u, opts: RLSOptions = RLSOptions()) -> ObserverResult:
     """Exponentially weighted RLS per row, sample by sample (module docstring)."""
+    return _rls(mdl, t, y, u, opts, None)[0]
+
+
+def _rls(mdl: ModelStructure, t, y, u, opts: RLSOptions, carried):
+    """RLS over one record from ``carried`` (theta, the rows' P) of the record before it, or from
+    the initial values and a wide P when None; returns the trajectory and what it carries on."""
     if not 0 < opts.forgetting <= 1:
         raise ConfigError(f"rls.forgetting must be in (0, 1], got {opts.forgetting}")
     fhz = opts.filter_hz if opts.filter_hz is not None else 3.0 * input_band(t, u)
@@ -239,10 +259,13 @@ def recursive_least_squares(mdl: ModelStructure, t, y, u, opts: RLSOptions = RLS
     lam = opts.forgetting
     N = len(t)
     theta = np.empty((N, mdl.q))
-    th = mdl.theta_of(mdl.A, mdl.B)
     rows = list(_rows(mdl))
-    scale = np.maximum(np.abs(phi).max(axis=0), 1e-12)
-    Ps = [np.diag(1e4 / scale[cols] ** 2) for _, _, cols in rows]
+    if carried is None:
+        th = mdl.theta_of(mdl.A, mdl.B)
+        scale = np.maximum(np.abs(phi).max(axis=0), 1e-12)
+        Ps = [np.diag(1e4 / scale[cols] ** 2) for _, _, cols in rows]
+    else:
+        th, Ps = carried[0].copy(), [P.copy() for P in carried[1]]
     knowns = [np.setdiff1d(np.arange(mdl.n + mdl.m), cols) for _, _, cols in rows]
     for k in range(N):
         for (i, ks, cols), P, known in zip(rows, Ps, knowns):
@@ -254,7 +277,7 @@ def recursive_least_squares(mdl: ModelStructure, t, y, u, opts: RLSOptions = RLS
             P -= np.outer(g, Pf)
             P /= lam
         theta[k] = th
-    return _trajectory(mdl, t, xf, theta)
+    return _trajectory(mdl, t, xf, theta), (th.copy(), Ps)
 
 
 # ---------------------------------------------------------------------------
@@ -337,12 +360,18 @@ class AugmentedUKF:
 
 def unscented_kalman(mdl: ModelStructure, t, y, u, opts: UKFOptions = UKFOptions()) -> ObserverResult:
     """Augmented-state UKF over the record (module docstring)."""
+    return _ukf(mdl, t, y, u, opts, None)[0]
+
+
+def _ukf(mdl: ModelStructure, t, y, u, opts: UKFOptions, carried):
+    """The UKF over one record; its parameters' prior ``carried`` (mean, covariance) from the
+    record before it, or when None centred on the initial values and spread by a quick LS
+    estimate's size per row. The state starts at [y(0); 0] in every record."""
     n, p, q = mdl.n, mdl.p, mdl.q
     sig_v = noise_std(y) if opts.measurement_noise is None else np.full(p, float(opts.measurement_noise))
     sig_v = np.maximum(sig_v, 1e-6 * np.maximum(np.abs(y).max(axis=0), 1e-12))
     sx = np.maximum(np.std(y, axis=0), 1e-12)
     sx_all = np.concatenate([sx, np.full(n - p, sx.max())])
-    # the prior of theta: centred on the initial values, spread by a quick LS estimate's size per row
     th0 = mdl.theta_of(mdl.A, mdl.B)
     try:
         ls = least_squares(mdl, t, y, u).theta[0]
@@ -351,14 +380,16 @@ def unscented_kalman(mdl: ModelStructure, t, y, u, opts: UKFOptions = UKFOptions
     sd_th = np.empty(q)
     for _, ks, _ in _rows(mdl):
         sd_th[ks] = 2.0 * max(np.abs(ls[ks]).max(), np.abs(th0[ks]).max(), 1e-3)
-    x0 = np.concatenate([y[0], np.zeros(n - p), th0])
     P0 = np.diag(np.concatenate([np.concatenate([sig_v, sx_all[p:]]) ** 2, sd_th**2]))
+    if carried is not None:
+        th0 = carried[0]
+        P0[n:, n:] = carried[1]
+    x0 = np.concatenate([y[0], np.zeros(n - p), th0])
     Qc = np.concatenate([(opts.state_noise * sx_all) ** 2, (opts.parameter_noise * sd_th) ** 2])
     ukf = AugmentedUKF(mdl, opts, x0, P0, Qc, np.diag(sig_v**2))
     N = len(t)
     xs = np.empty((N, n))
     ths = np.empty((N, q))
-    xs[0], ths[0] = ukf.z[:n], ukf.z[n:]
     ukf.update(y[0])
     xs[0], ths[0] = ukf.z[:n], ukf.z[n:]
     for k in range(1, N):
@@ -367,7 +398,24 @@ def unscented_kalman(mdl: ModelStructure, t, y, u, opts: UKFOptions = UKFOptions
         xs[k], ths[k] = ukf.z[:n], ukf.z[n:]
         if not np.all(np.isfinite(ukf.z)):
             raise DataError(f"the UKF diverged at t = {t[k]:g} s")
-    return _trajectory(mdl, t, xs, ths)
+    return _trajectory(mdl, t, xs, ths), (ukf.z[n:].copy(), ukf.P[n:, n:].copy())
+
+
+def run_baseline_segments(method: str, mdl: ModelStructure, records: Sequence[tuple], options=None) -> list[ObserverResult]:
+    """A baseline over several records (t, y, u) that share one model, one trajectory each: least
+    squares stacks their regressions; RLS and the UKF run over them in order, each record
+    starting where the one before left the estimate and its covariance (the state afresh)."""
+    if method == "ls":
+        return least_squares_segments(mdl, records, options or LSOptions())
+    if method not in ("rls", "ukf"):
+        raise ConfigError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
+    run = _rls if method == "rls" else _ukf
+    opts = options or (RLSOptions() if method == "rls" else UKFOptions())
+    out, carried = [], None
+    for t, y, u in records:
+        res, carried = run(mdl, t, y, u, opts, carried)
+        out.append(res)
+    return out
 
 
 def run_baseline(method: str, mdl: ModelStructure, t, y, u, options=None) -> ObserverResult:

@@ -131,11 +131,9 @@ def fit_segments(
     own initial state."""
     if len(segments) == 0:
         raise DataError("no segments to fit")
-    if method != "adaptive" and len(segments) > 1:
-        raise ConfigError(
-            f"{config.source}: {len(segments)} segments (data.segments, several files, or a validation range inside "
-            f"the record); the {method} baseline fits one record: give one, or use the adaptive method"
-        )
+    if method != "adaptive":  # a baseline over the segments together (baselines.run_baseline_segments)
+        done = _fit_baseline_segments(config, [with_bias_input(config, r) for r in segments], method)
+        return replace(done[-1], segments=tuple(done[:-1]))
     done: list[FitResult] = []
     cfg = config
     for j, rec in enumerate(segments):
@@ -177,36 +175,44 @@ def fit_segments(
 
 def _fit_baseline(config: Config, rec: Recording, method: str) -> FitResult:
     """A baseline (baselines.py) in the same result type; it filters the raw data itself."""
+    return _fit_baseline_segments(config, [rec], method)[0]
+
+
+def _fit_baseline_segments(config: Config, recs: Sequence[Recording], method: str) -> list[FitResult]:
+    """A baseline over segments (baselines.run_baseline_segments), one FitResult per segment."""
     from . import baselines
 
     if method not in baselines.METHODS:
         raise ConfigError(f"--method must be one of {', '.join(baselines.METHODS)}; got {method!r}")
-    check_sizes(config, rec)
+    for rec in recs:
+        check_sizes(config, rec)
     opts = config.method_options.get(method, {})
     cls = {"ls": baselines.LSOptions, "rls": baselines.RLSOptions, "ukf": baselines.UKFOptions}[method]
     options = cls(**{k: (int(v) if k in ("window", "order") else float(v)) for k, v in opts.items()})
-    res = baselines.run_baseline(method, config.model, rec.t, rec.y, rec.u, options)
-    pre = pf.Prefiltered(rec.t, rec.y, rec.y.copy(), rec.u, np.ones(len(rec.t), dtype=bool))
     mdl = config.model
-    mask = config.averaging.mask(res.t)
-    A_avg, B_avg = mdl.matrices_of(time_average(res.t[mask], res.theta[mask]))
-    A_fin, B_fin = mdl.matrices_of(res.theta[-1])
-    return FitResult(
-        config=config,
-        recording=rec,
-        prefiltered=pre,
-        design=None,
-        spec=None,
-        result=res,
-        gram=gram_matrix(rec.t, np.hstack([rec.y, rec.u])),
-        average_from=float(res.t[mask][0]),
-        A_hat=A_fin,
-        B_hat=B_fin,
-        A_hat_avg=A_avg,
-        B_hat_avg=B_avg,
-        method=method,
-        picked={"method": method, "options": dict(vars(options))},
-    )
+    out = []
+    for rec, res in zip(recs, baselines.run_baseline_segments(method, mdl, [(r.t, r.y, r.u) for r in recs], options)):
+        pre = pf.Prefiltered(rec.t, rec.y, rec.y.copy(), rec.u, np.ones(len(rec.t), dtype=bool))
+        mask = config.averaging.mask(res.t)
+        A_avg, B_avg = mdl.matrices_of(time_average(res.t[mask], res.theta[mask]))
+        A_fin, B_fin = mdl.matrices_of(res.theta[-1])
+        out.append(FitResult(
+            config=config,
+            recording=rec,
+            prefiltered=pre,
+            design=None,
+            spec=None,
+            result=res,
+            gram=gram_matrix(rec.t, np.hstack([rec.y, rec.u])),
+            average_from=float(res.t[mask][0]),
+            A_hat=A_fin,
+            B_hat=B_fin,
+            A_hat_avg=A_avg,
+            B_hat_avg=B_avg,
+            method=method,
+            picked={"method": method, "options": dict(vars(options))},
+        ))
+    return out
 
 
 def fit_many(

@@ -109,11 +109,12 @@ def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) ->
         rows = [[_e(c.name), '<span class="ok">holds</span>' if c.holds else ('<span class="bad">fails</span>' if c.required else '<span class="bad">fails (advisory)</span>'), _e(c.detail)] for c in fr.design.conditions]
         parts.append("<h2>Design checks</h2>" + _table(["condition", "", "detail"], rows, left=3))
         parts.append(f"<p>σ* = {_num(fr.design.sigma_star)}</p>" if getattr(fr.design, "sigma_star", None) is not None else "")
-    refined = fr.estimate_kind == "refined"
+    kind = fr.estimate_kind
+    refined = kind != "average"  # a column of its own: refined, or the segments' combination
     est = mdl.theta_of(fr.A_est, fr.B_est)
-    kind = "refined" if refined else "average"
     se = fr.std_errors
-    header = (["entry", "final", f"average (from t = {fr.average_from:.4g} s)"] + (["refined (output error)"] if refined else [])
+    extra = "refined (output error)" if kind == "refined" else f"segments ({fr.combined.which})" if kind == "segments" else ""
+    header = (["entry", "final", f"average (from t = {fr.average_from:.4g} s)"] + ([_e(extra)] if refined else [])
               + (["std. error"] if se is not None else [])
               + (["true", f"error of {kind}"] if truth is not None else []) + (["excitation index"] if exc is not None else []))
     rows = []

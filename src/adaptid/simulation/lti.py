@@ -229,7 +229,7 @@ def _simulate(A, B, t, u, y, x0, hold="linear", weights=None):
             w = np.einsum("kj,ij->ki", u[:-1], G0)
             if hold == "linear":
                 w += np.einsum("kj,ij->ki", np.diff(u, axis=0), G1)
-        if np.any(np.abs(np.linalg.eigvals(F)) ** (N - 1) > GROWTH_LIMIT):
+        if not np.isfinite(F).all() or not np.isfinite(w).all() or np.any(np.abs(np.linalg.eigvals(F)) ** (N - 1) > GROWTH_LIMIT):
             return None
         if x0 is None:
             # min sum_k |W (y_k - forced_k - C_p F^k x0)|^2 (W: output_weights): M x0 = b with
