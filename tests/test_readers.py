@@ -79,8 +79,14 @@ def test_mat_matrix_and_vectors(tmp_path):
     scipy.io.savemat(path, {"log": np.column_stack([SIM.t, SIM.u, SIM.y]), **_columns()})
     _same(read_recording(path, DataSpec(0, (1,), (2, 3), variable="log")))
     _same(read_recording(path, SPEC))
-    with pytest.raises(DataError, match="no variable 'flight'"):
-        read_recording(path, DataSpec(0, (1,), (2, 3), variable="flight"))
+    # a file (a validation run) whose only matrix has another name: read, and the source says so
+    other = read_recording(path, DataSpec(0, (1,), (2, 3), variable="flight"))
+    _same(other)
+    assert "log, its only matrix: data.variable 'flight' is not in it" in other.source
+    two = tmp_path / "two.mat"
+    scipy.io.savemat(two, {"log": np.column_stack([SIM.t, SIM.u, SIM.y]), "other": np.ones((5, 3))})
+    with pytest.raises(DataError, match=r"no variable 'flight' \(there are: log, other\)"):
+        read_recording(two, DataSpec(0, (1,), (2, 3), variable="flight"))
     with pytest.raises(DataError, match="with data.variable, columns are 0-based indices"):
         read_recording(path, DataSpec("t", ("u",), ("x1", "x2"), variable="log"))
     (tmp_path / "bad.mat").write_bytes(b"\x00" * 300)

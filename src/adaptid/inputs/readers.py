@@ -283,7 +283,9 @@ def read_parquet(path: str | Path, spec: DataSpec) -> Recording:
 
 def read_mat(path: str | Path, spec: DataSpec) -> Recording:
     """A MATLAB v5 .mat file (scipy.io.loadmat): with data.variable, columns are 0-based
-    indices into that matrix (one row per sample); without it, each column names a vector."""
+    indices into that matrix (one row per sample), or into the file's only numeric matrix
+    when it has no variable of that name (a validation run saved under another name; the
+    source says so); without it, each column names a vector."""
     import scipy.io
 
     name = str(path)
@@ -296,16 +298,22 @@ def read_mat(path: str | Path, spec: DataSpec) -> Recording:
         raise DataError(f"{name}: not a readable MATLAB .mat file ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
     variables = sorted(k for k in mat if not k.startswith("__"))
     if spec.variable is not None:
-        if spec.variable not in mat:
-            raise DataError(f"{name}: no variable {spec.variable!r} (there are: {', '.join(variables)})")
-        arr = _numeric(mat[spec.variable], f"{name}: variable {spec.variable!r}")
+        var = spec.variable
+        if var not in mat:
+            # another file of the same kind (a validation run) whose one matrix is named otherwise
+            matrices = [k for k in variables if np.ndim(mat[k]) == 2 and min(np.shape(mat[k])) > 1 and np.asarray(mat[k]).dtype.kind in "iuf"]
+            if len(matrices) != 1:
+                raise DataError(f"{name}: no variable {var!r} (there are: {', '.join(variables)})")
+            var = matrices[0]
+        arr = _numeric(mat[var], f"{name}: variable {var!r}")
         if arr.ndim != 2:
-            raise DataError(f"{name}: variable {spec.variable!r} must be a matrix (one row per sample), got shape {arr.shape}")
+            raise DataError(f"{name}: variable {var!r} must be a matrix (one row per sample), got shape {arr.shape}")
         named = [c for c in _wanted(spec) if not isinstance(c, int)]
         if named:
             raise DataError(f"{name}: with data.variable, columns are 0-based indices into it; got the name {named[0]!r}")
-        idx = column_indices([str(i) for i in range(arr.shape[1])], spec, f"{name}: variable {spec.variable!r}")
-        return _recording(f"{name} ({spec.variable})", spec, arr[:, idx], [f"{spec.variable}[:, {i}]" for i in idx])
+        idx = column_indices([str(i) for i in range(arr.shape[1])], spec, f"{name}: variable {var!r}")
+        label = var if var == spec.variable else f"{var}, its only matrix: data.variable {spec.variable!r} is not in it"
+        return _recording(f"{name} ({label})", spec, arr[:, idx], [f"{var}[:, {i}]" for i in idx])
     cols = []
     for w in _wanted(spec):
         if isinstance(w, int):
