@@ -428,3 +428,29 @@ def test_the_observer_over_segments_combines_them():
         assert err(both.A_est, both.B_est) <= 1.25 * min(alone)
         if not order[-1]:  # the poor segment last: its own average is several times worse
             assert err(both.A_hat_avg, both.B_hat_avg) > 5 * err(both.A_est, both.B_est)
+
+
+def test_segments_per_file(tmp_path, capsys):
+    """data.segments as a table: each data file its own ranges (by its name or its path as
+    given); a file not named is fitted whole; a name that is none of the files is an error."""
+    d = full_state_config(gamma_A=40.0, gamma_B=10.0)
+    sim = paper_simulation(duration=40.0, noise=0.02, seed=2)
+    half = len(sim.t) // 2
+    for name, sl in (("a.csv", slice(0, half)), ("b.csv", slice(half + 10, None)), ("c.csv", slice(0, half))):
+        write_csv(tmp_path / name, ["t", "u", "x1", "x2"], np.column_stack([sim.t, sim.u, sim.y])[sl])
+    d["data"]["segments"] = {"a.csv": [[0.0, 8.0], [10.0, 19.0]], str(tmp_path / "b.csv"): [[25.0, 35.0]]}
+    cfg = write_config(tmp_path / "c.toml", d)
+    files = [tmp_path / "a.csv", tmp_path / "b.csv", tmp_path / "c.csv"]
+    code, out, err = run_main(["fit", cfg, "--data", *files, "--out", tmp_path / "r", "--no-plots"], capsys)
+    assert code == 0, err
+    est = json.loads((tmp_path / "r" / "estimates.json").read_text())
+    assert [s["duration"] for s in est["segments"]] == pytest.approx([7.98, 8.98, 9.98, sim.t[half - 1]])
+    assert "4 segments" in out
+    d["data"]["segments"] = {"a.csv": [[0.0, 8.0]], "nowhere.csv": [[0.0, 8.0]]}
+    cfg = write_config(tmp_path / "c2.toml", d)
+    code, out, err = run_main(["fit", cfg, "--data", *files[:2], "--out", tmp_path / "r2", "--no-plots"], capsys)
+    assert code == 2 and "data.segments names the file 'nowhere.csv', which is not among the data files" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "r2").exists()
+    d["data"]["segments"] = {"a.csv": [[8.0, 0.0]]}
+    code, out, err = run_main(["fit", write_config(tmp_path / "c3.toml", d), "--data", *files[:1], "--out", tmp_path / "r3"], capsys)
+    assert code == 2 and "data.segments.a.csv[0]: the end 0 must be after the start 8" in err

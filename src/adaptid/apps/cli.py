@@ -214,12 +214,15 @@ def cmd_fit(args: argparse.Namespace) -> int:
     segments, val = [], None
     notes: list[str] = []  # said once the fit has run (an error is one line)
     dropped: dict[str, int] = {}
+    for key, _ in cfg.data.file_segments:  # data.segments as a table: each key one of the files
+        if not any(cfg.data.file_key(str(p)) == key for p in args.data):
+            raise ConfigError(f"{args.config}: data.segments names the file {key!r}, which is not among the data files ({', '.join(map(str, args.data))})")
     for path in args.data:  # several files: their segments in the order given
         rec = read_recording(path, cfg.data)
         if rec.dropped:
             notes.append(f"{path}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")")
             dropped[str(path)] = rec.dropped
-        segs, v = split(rec, cfg.data)
+        segs, v = split(rec, cfg.data, str(path))
         segments += segs
         if v is not None:
             if val is not None:
@@ -378,7 +381,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         mats[name] = M
     A, B = mats[f"A_hat{key}"], mats[f"B_hat{key}"]
     rec = read_recording(args.data, cfg.data)
-    segments, val = split(rec, cfg.data)
+    segments, val = split(rec, cfg.data, str(args.data))
     # the validation range; else the record (one segment: as fitted, detrended like it)
     part = val if val is not None else (segments[0] if len(segments) == 1 else detrend(rec, cfg.data.detrend))
     part = with_bias_input(cfg, part)

@@ -132,9 +132,27 @@ class DataSpec:
     validation: tuple[float, float] | None = None
     detrend: str = "none"
     missing: str = "error"  # or "drop": rows with an empty, NaN or null cell are left out
+    file_segments: tuple[tuple[str, tuple[tuple[float, float], ...]], ...] = ()  # data.segments as a table:
+    # per data file (its path as given, or its name) its own ranges; a file not named is fitted whole
 
     def factor(self, col: Column) -> float:
         return dict(self.scale).get(str(col), 1.0)
+
+    def file_key(self, path: str) -> str | None:
+        """The key of data.segments (a table) that names the file ``path``, or None."""
+        from pathlib import Path
+
+        for key, _ in self.file_segments:
+            if key == str(path) or key == Path(path).name or Path(key) == Path(path):
+                return key
+        return None
+
+    def segments_of(self, path: str | None) -> tuple[tuple[float, float], ...]:
+        """The [start, end) ranges of the file ``path``: data.segments, or its entry when that is a table."""
+        if not self.file_segments:
+            return self.segments
+        key = None if path is None else self.file_key(path)
+        return dict(self.file_segments).get(key, ()) if key is not None else ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -635,7 +653,7 @@ def _data(dt_: _Table | None, m: int, p: int) -> DataSpec | None:
     if not ((isinstance(tcol, str) and tcol) or (isinstance(tcol, int) and not isinstance(tcol, bool) and tcol >= 0)):
         raise ConfigError(f"data.time must be one column (a name, or a 0-based index), got {tcol!r}")
     scale = _data_scale(dt_)
-    segments = _data_segments(dt_)
+    segments, file_segments = _data_segments(dt_)
     val = dt_.raw("validation")
     variable = dt_.string("variable", None)
     data = DataSpec(
@@ -645,6 +663,7 @@ def _data(dt_: _Table | None, m: int, p: int) -> DataSpec | None:
         scale=tuple((str(k), float(v)) for k, v in scale.items()),
         variable=variable,
         segments=segments,
+        file_segments=file_segments,
         validation=None if val is None else dt_.range("validation", val),
         detrend=dt_.string("detrend", "none", ("none", "mean", "linear")),
         missing=dt_.string("missing", "error", ("error", "drop")),
@@ -664,15 +683,24 @@ def _data_scale(dt_: _Table) -> dict:
     return scale
 
 
-def _data_segments(dt_: _Table) -> tuple[tuple[float, float], ...]:
-    """data.segments: [start, end) time ranges, in order and not overlapping."""
+def _data_segments(dt_: _Table) -> tuple[tuple, tuple]:
+    """data.segments: [start, end) time ranges, in order and not overlapping; or a table of
+    file = such ranges, per data file. Returns (ranges, ()) or ((), per-file ranges)."""
     segs = dt_.raw("segments", [])
+    if isinstance(segs, dict):
+        if not segs:
+            raise ConfigError("data.segments is an empty table: name a data file and its [start, end] time ranges")
+        return (), tuple((str(k), _ranges(dt_, f"segments.{k}", v)) for k, v in segs.items())
+    return _ranges(dt_, "segments", segs), ()
+
+
+def _ranges(dt_: _Table, key: str, segs) -> tuple[tuple[float, float], ...]:
     if not isinstance(segs, list):
-        raise ConfigError("data.segments must be a list of [start, end] time ranges")
-    segments = tuple(dt_.range(f"segments[{i}]", s_) for i, s_ in enumerate(segs))
+        raise ConfigError(f"data.{key} must be a list of [start, end] time ranges" + (" (or a table of file = such a list)" if key == "segments" else ""))
+    segments = tuple(dt_.range(f"{key}[{i}]", s_) for i, s_ in enumerate(segs))
     for i in range(1, len(segments)):
         if segments[i][0] < segments[i - 1][1]:
-            raise ConfigError(f"data.segments[{i}] starts at {segments[i][0]:.12g}, before the segment before it ends ({segments[i - 1][1]:.12g})")
+            raise ConfigError(f"data.{key}[{i}] starts at {segments[i][0]:.12g}, before the segment before it ends ({segments[i - 1][1]:.12g})")
     return segments
 
 

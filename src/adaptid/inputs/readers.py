@@ -427,8 +427,10 @@ def detrend(rec: Recording, how: str) -> Recording:
     return replace(rec, u=line_off(rec.u), y=line_off(rec.y))
 
 
-def split(rec: Recording, spec: DataSpec) -> tuple[list[Recording], Recording | None]:
-    """The estimation segments and the validation part of a recording (DataSpec).
+def split(rec: Recording, spec: DataSpec, path: str | None = None) -> tuple[list[Recording], Recording | None]:
+    """The estimation segments and the validation part of a recording (DataSpec), the
+    segments those of its file ``path`` when data.segments is a table of files (by default
+    the recording's source).
 
     Ranges are half open, [start, end): [[0, 20], [20, 40]] share no sample.
     Without data.segments the estimation data are the samples outside the validation
@@ -442,9 +444,10 @@ def split(rec: Recording, spec: DataSpec) -> tuple[list[Recording], Recording | 
         inside = (t >= a) & (t < b)
         val = _part(rec, inside, f"validation [{a:.12g}, {b:.12g}) s")
         outside = ~inside
-    if spec.segments:
+    ranges = spec.segments_of(rec.source if path is None else str(path))
+    if ranges:
         segs = []
-        for i, (a, b) in enumerate(spec.segments):
+        for i, (a, b) in enumerate(ranges):
             m = (t >= a) & (t < b)
             if spec.validation is not None and (m & ~outside).any():
                 raise DataError(f"{rec.source}: data.segments[{i}] [{a:.12g}, {b:.12g}) overlaps the validation range")
