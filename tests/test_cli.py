@@ -306,7 +306,7 @@ def test_fit_no_plots(tmp_path, good_csv, cfg_path, capsys):
     out_dir = tmp_path / "out"
     code, _, err = run_main(["fit", cfg_path, "--data", good_csv, "--out", out_dir, "--no-plots"], capsys)
     assert code == 0, err
-    assert sorted(p.name for p in out_dir.iterdir()) == ["estimates.json", "trajectories.csv"]
+    assert sorted(p.name for p in out_dir.iterdir() if p.name != ".adaptid-manifest.json") == ["estimates.json", "trajectories.csv"]
 
 
 def test_fit_partial_state(tmp_path, capsys):

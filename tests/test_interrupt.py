@@ -86,4 +86,38 @@ def test_ctrl_c_in_the_cli_writes_a_consistent_partial_result(tmp_path):
     assert est["complete"] is False and est["stopped"]["reason"] == "interrupted"
     rows = (out / "trajectories.csv").read_text().splitlines()
     assert len(rows) - 1 == est["samples_used"] == est["stopped"]["sample"] - 1
-    assert sorted(p.name for p in out.iterdir()) == ["estimates.json", "trajectories.csv"]
+    assert sorted(p.name for p in out.iterdir() if p.name != ".adaptid-manifest.json") == ["estimates.json", "trajectories.csv"]
+
+
+def test_ctrl_c_at_random_moments_keeps_the_older_result(tmp_path):
+    """A user's Ctrl-C at random moments of `adaptid fit` into a folder that holds a result:
+    every one ends with status 130 and one line, no traceback, and the older result whole."""
+    import os
+    import random
+    import signal
+    import time
+
+    exe = [sys.executable, "-m", "adaptid"]
+    cfg = os.path.join(os.path.dirname(__file__), "..", "src", "adaptid", "examples", "full_state.toml")
+    data, out = tmp_path / "rec.csv", tmp_path / "out"
+    subprocess.run([*exe, "simulate", cfg, "--out", str(data)], check=True, capture_output=True)
+    subprocess.run([*exe, "fit", cfg, "--data", str(data), "--out", str(out)], check=True, capture_output=True)
+    before = (out / "estimates.json").read_bytes()
+    t0 = time.perf_counter()
+    subprocess.run([*exe, "fit", cfg, "--data", str(data), "--out", str(tmp_path / "timing"), "--no-plots"], check=True, capture_output=True)
+    whole = time.perf_counter() - t0
+    rng = random.Random(11)
+    for _ in range(6):
+        proc = subprocess.Popen([*exe, "fit", cfg, "--data", str(data), "--out", str(out), "--no-plots"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(rng.uniform(0.15, 0.8) * whole)
+        if proc.poll() is not None:  # finished before the Ctrl-C: nothing to check
+            proc.communicate()
+            subprocess.run([*exe, "fit", cfg, "--data", str(data), "--out", str(out)], check=True, capture_output=True)
+            continue
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 130, err
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "interrupted" in err, err
+        assert (out / "estimates.json").read_bytes() == before
+        assert (out / "states.png").is_file()  # the older result's figure: the new one has none

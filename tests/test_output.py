@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -50,8 +51,88 @@ def test_new_result_removes_the_files_of_an_older_one(tmp_path, capsys):
     (out / "notes.txt").write_text("the user's own file")
     assert run_main(["fit", cfg, "--data", data, "--out", out, "--no-plots"], capsys)[0] == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["estimates.json", "notes.txt", "trajectories.csv"], names
+    assert names == [".adaptid-manifest.json", "estimates.json", "notes.txt", "trajectories.csv"], names
     assert json.loads((out / "estimates.json").read_text())["complete"] is True
+    assert sorted(json.loads((out / ".adaptid-manifest.json").read_text())["files"]) == ["estimates.json", "trajectories.csv"]
+
+
+def test_a_new_result_removes_only_files_adaptid_wrote(tmp_path, capsys):
+    """The user's files in the output folder stay, whatever their names (a photo, a
+    validation.json and a runs.csv of their own): only what the manifest lists goes."""
+    cfg = write_config(tmp_path / "c.toml", small_config())
+    data = tmp_path / "rec.csv"
+    assert run_main(["simulate", cfg, "--out", data], capsys)[0] == 0
+    out = tmp_path / "o1"
+    assert run_main(["fit", cfg, "--data", data, "--out", out], capsys)[0] == 0
+    mine = {"my_photo.png": b"\x89PNG mine", "validation.json": b'{"mine": 1}', "runs.csv": b"a,b\n1,2\n"}
+    for name, body in mine.items():
+        (out / name).write_bytes(body)
+    (out / "sub").mkdir()
+    (out / "sub" / "notes.txt").write_text("kept")
+    assert run_main(["fit", cfg, "--data", data, "--out", out, "--no-plots"], capsys)[0] == 0
+    for name, body in mine.items():
+        assert (out / name).read_bytes() == body, name
+    assert (out / "sub" / "notes.txt").read_text() == "kept"
+    assert not (out / "states.png").exists()  # the older result's own figure
+    assert not [p for p in tmp_path.iterdir() if ".adaptid-" in p.name]
+
+
+def test_a_fit_refuses_to_overwrite_its_input(tmp_path, capsys):
+    cfg = write_config(tmp_path / "c.toml", small_config())
+    data = tmp_path / "rec.csv"
+    assert run_main(["simulate", cfg, "--out", data], capsys)[0] == 0
+    same = tmp_path / "same"
+    assert run_main(["fit", cfg, "--data", data, "--out", same, "--no-plots"], capsys)[0] == 0
+    before = (same / "trajectories.csv").read_bytes()
+    code, out, err = run_main(["fit", cfg, "--data", same / "trajectories.csv", "--out", same], capsys)
+    assert code == 2
+    assert_one_line_error(err, "trajectories.csv", "inside the output folder", "give another --out")
+    assert (same / "trajectories.csv").read_bytes() == before
+
+
+def test_stale_temporary_folders_of_a_killed_run_are_removed(tmp_path, capsys):
+    cfg = write_config(tmp_path / "c.toml", small_config())
+    data = tmp_path / "rec.csv"
+    assert run_main(["simulate", cfg, "--out", data], capsys)[0] == 0
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True).stdout.strip()
+    left = tmp_path / f".out.adaptid-new-{dead}-abc"
+    left.mkdir()
+    (left / "report.html").write_text("half")
+    alive = tmp_path / f".out.adaptid-new-{os.getpid()}-xyz"  # a run still going: kept
+    alive.mkdir()
+    assert run_main(["fit", cfg, "--data", data, "--out", tmp_path / "out", "--no-plots"], capsys)[0] == 0
+    assert not left.exists() and alive.exists()
+
+
+def test_the_older_result_survives_a_kill_at_any_moment(tmp_path):
+    """SIGKILL a second fit into a folder at random moments: the folder holds either the
+    older result or the new one, each whole (its manifest's files, estimates.json among them)."""
+    import random
+    import signal
+    import time
+
+    d = small_config()
+    cfg = write_config(tmp_path / "c.toml", d)
+    data = tmp_path / "rec.csv"
+    exe = [sys.executable, "-m", "adaptid"]
+    subprocess.run([*exe, "simulate", str(cfg), "--out", str(data)], check=True, capture_output=True)
+    out = tmp_path / "out"
+    subprocess.run([*exe, "fit", str(cfg), "--data", str(data), "--out", str(out)], check=True, capture_output=True)
+    (out / "mine.txt").write_text("the user's")
+    t0 = time.perf_counter()
+    subprocess.run([*exe, "fit", str(cfg), "--data", str(data), "--out", str(out), "--no-plots"], check=True, capture_output=True)
+    whole = time.perf_counter() - t0
+    rng = random.Random(3)
+    for k in range(8):
+        proc = subprocess.Popen([*exe, "fit", str(cfg), "--data", str(data), "--out", str(out)] + (["--no-plots"] if k % 2 else []),
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(rng.uniform(0.5, 1.0) * whole)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        files = json.loads((out / ".adaptid-manifest.json").read_text())["files"]
+        assert "estimates.json" in files and all((out / f).is_file() for f in files), (k, sorted(p.name for p in out.iterdir()))
+        assert (out / "mine.txt").read_text() == "the user's"
+        assert json.loads((out / "estimates.json").read_text())["complete"] is True
 
 
 def test_a_folder_without_an_adaptid_result_is_left_alone(tmp_path, capsys):

@@ -16,22 +16,44 @@ package are in docs/architecture.md.
 
 __version__ = "0.1.0"
 
-from .observer.batch import Run, run_many
-from .inputs.config import Config, load as load_config, parse as parse_config
-from .inputs.recording import Recording
-from .model.design import Condition, Design, design
-from .observer.spec import EngineSpec, ObserverResult, ObserverState, StepOutput, Truth
-from .observer.observer import Observer
-from .errors import AdaptidError, ConfigError, DataError, DesignError, DivergenceError
-from .identify.result import FitResult
-from .identify.pipeline import fit, fit_many, fit_segments
-from .identify.configure import make_observer
-from .identify.validation import Validation, validate
-from .inputs.readers import from_table, read_csv, read_recording, split
-from .model.gains import gain_matrix, gram_matrix
-from .model.structure import ModelStructure
-from .observer.prefilter import PrefilterSpec
-from .simulation.truth import SimulationResult, simulate
+# The names below are loaded when first used (PEP 562), so that ``import adaptid`` is quick and
+# the command line can take over Ctrl-C before numpy and scipy load (apps/entry.py).
+_WHERE = {
+    "Run": "observer.batch", "run_many": "observer.batch",
+    "Config": "inputs.config", "load_config": "inputs.config:load", "parse_config": "inputs.config:parse",
+    "Recording": "inputs.recording",
+    "Condition": "model.design", "Design": "model.design", "design": "model.design",
+    "EngineSpec": "observer.spec", "ObserverResult": "observer.spec", "ObserverState": "observer.spec",
+    "StepOutput": "observer.spec", "Truth": "observer.spec",
+    "Observer": "observer.observer",
+    "AdaptidError": "errors", "ConfigError": "errors", "DataError": "errors", "DesignError": "errors", "DivergenceError": "errors",
+    "FitResult": "identify.result",
+    "fit": "identify.pipeline", "fit_many": "identify.pipeline", "fit_segments": "identify.pipeline",
+    "make_observer": "identify.configure",
+    "Validation": "identify.validation", "validate": "identify.validation",
+    "from_table": "inputs.readers", "read_csv": "inputs.readers", "read_recording": "inputs.readers", "split": "inputs.readers",
+    "gain_matrix": "model.gains", "gram_matrix": "model.gains",
+    "ModelStructure": "model.structure",
+    "PrefilterSpec": "observer.prefilter",
+    "SimulationResult": "simulation.truth", "simulate": "simulation.truth",
+}
+
+
+def __getattr__(name: str):
+    where = _WHERE.get(name)
+    if where is None:
+        raise AttributeError(f"module 'adaptid' has no attribute {name!r}")
+    import importlib
+
+    module, _, attr = where.partition(":")
+    value = getattr(importlib.import_module(f".{module}", __name__), attr or name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))
+
 
 __all__ = [
     "AdaptidError", "Condition", "Config", "ConfigError", "DataError", "Design", "DesignError", "DivergenceError",

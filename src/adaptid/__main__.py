@@ -1,7 +1,5 @@
-"""python -m adaptid: the command line (apps/cli.py)."""
+"""python -m adaptid: the command line (apps/entry.py, apps/cli.py)."""
 
-import sys
+from .apps.entry import run
 
-from .apps.cli import main
-
-sys.exit(main())
+run()

@@ -144,13 +144,13 @@ def _say_ignored(cfg, what: str) -> None:
 
 
 def _write_fit_held(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None) -> bool:
-    """_write_fit with Ctrl-C held until the result is written; False when one came meanwhile."""
-    from ..outputs.files import sigint_deferred
+    """_write_fit; False when a Ctrl-C came while the result was swapped in (it is whole). A
+    Ctrl-C before that leaves the folder as it was (KeyboardInterrupt)."""
+    from ..outputs.files import InterruptedAfterWrite
 
     try:
-        with sigint_deferred():
-            _write_fit(out, fr, data, plots, warnings, extra)
-    except KeyboardInterrupt:
+        _write_fit(out, fr, data, plots, warnings, extra)
+    except InterruptedAfterWrite:
         return False
     return True
 
@@ -208,6 +208,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
     from ..inputs.readers import detrend, read_recording, split
     from ..identify.validation import validate
 
+    from ..outputs.files import check_inputs_kept, holds_result
+
+    check_inputs_kept(args.out, [args.config, *args.data] + ([args.validate] if args.validate is not None else []))
     cfg = load(args.config)
     if cfg.data is None:
         raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs columns)")
@@ -244,7 +247,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
         if progress:
             progress.done()
         message = str(e)
-        if e.partial is not None:
+        interrupted = not isinstance(e, DivergenceError)
+        if e.partial is not None and interrupted and holds_result(args.out):  # Ctrl-C: an older result is not replaced
+            message += f"; nothing was written, the older result in {args.out}/ is as it was"
+        elif e.partial is not None:
             _write_fit_held(args.out, e.partial, data_name, not args.no_plots, notes, {"dropped_rows": dropped})
             message += f"; the results up to t = {e.partial.result.t[-1]:.12g} s are in {args.out}/, marked incomplete"
         else:
@@ -338,10 +344,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from ..inputs.config import load
     from ..errors import ConfigError, DataError
     from ..identify.plan import with_bias_input
-    from ..outputs.files import OutputDir, to_jsonable, write_json
+    from ..outputs.files import OutputDir, check_inputs_kept, to_jsonable, write_json
     from ..inputs.readers import detrend, read_recording, split
     from ..identify.validation import validate
 
+    if args.out is not None:
+        check_inputs_kept(args.out, [args.config, args.data])
     cfg = load(args.config)
     if cfg.data is None:
         raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs columns)")
@@ -591,8 +599,9 @@ def main(argv: list[str] | None = None) -> int:
         where = f"{e.filename}: " if e.filename else ""
         print(f"adaptid: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("adaptid: error: interrupted; nothing was written", file=sys.stderr)
+    except KeyboardInterrupt as e:
+        written = type(e).__name__ == "InterruptedAfterWrite"  # (outputs.files) the result was already in place
+        print("adaptid: error: interrupted; " + ("the complete result was written first" if written else "nothing was written"), file=sys.stderr)
         return 130
 
 

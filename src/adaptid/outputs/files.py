@@ -1,21 +1,36 @@
 """Writing results: estimates.json, trajectories.csv, all or nothing.
 
-Files are written into a temporary folder beside the target and moved into
-place only when every file is complete, estimates.json last; a failure part
-way leaves no new file in the output folder.
+A result is written into a new folder beside the output folder and swapped in
+only when every file is complete (OutputDir):
+
+- the files adaptid writes are listed in a manifest (MANIFEST) in the folder;
+  a new result removes the older result's files that it does not write again,
+  those the older manifest lists, and nothing else: a user's own files stay,
+  whatever their names;
+- the swap is one atomic exchange of the two folders (Linux renameat2 with
+  RENAME_EXCHANGE), the user's files carried into the new one as hard links,
+  so that a kill at any moment leaves either the older result whole or the new
+  one; where that cannot be done (another system, a folder on its own file
+  system, the working directory) the files are moved one by one, the marks of
+  a complete result (MARKS) last;
+- temporary folders of a run that was killed are removed by the next run.
 """
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
+import re
 import shutil
 import signal
+import stat
 import tempfile
 import threading
+import time
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -25,13 +40,10 @@ from ..errors import AdaptidError
 from ..identify.result import FitResult
 
 
-# Files adaptid writes into an output folder. When a new result is moved into
-# a folder that holds an older adaptid result (its estimates.json says so), the
-# older result's files that the new one does not have are removed, so that the
-# folder never mixes two runs.
-MARKS = ("estimates.json", "montecarlo.json", "validation.json")  # written last: their presence marks a complete result
-KNOWN_OUTPUTS = (*MARKS, "trajectories.csv", "runs.csv", "report.html")
-KNOWN_SUFFIXES = (".png",)
+MARKS = ("estimates.json", "montecarlo.json", "validation.json")  # their presence marks a complete result
+MANIFEST = ".adaptid-manifest.json"  # the files of the result in a folder: what the next result may remove
+WRITES = (*MARKS, "trajectories.csv", "runs.csv", "report.html")  # what a result may write (and .png figures)
+STALE_AGE = 600.0  # s: a temporary folder of an older version (no process id in its name) this old is left over
 
 
 @contextmanager
@@ -57,20 +69,108 @@ def sigint_deferred():
             raise KeyboardInterrupt
 
 
-def _is_adaptid_result(path: Path) -> bool:
+def manifest_of(folder: Path) -> set[Path]:
+    """The files (relative paths) the folder's manifest lists; empty without one."""
     try:
-        with open(path, encoding="utf-8") as f:
-            return "adaptid_version" in json.load(f)
-    except (OSError, ValueError, TypeError):
+        with open(folder / MANIFEST, encoding="utf-8") as f:
+            doc = json.load(f)
+        return {Path(n) for n in doc["files"] if isinstance(n, str) and not Path(n).is_absolute() and ".." not in Path(n).parts}
+    except (OSError, ValueError, TypeError, KeyError):
+        return set()
+
+
+class InterruptedAfterWrite(KeyboardInterrupt):
+    """A Ctrl-C that came while a complete result was being swapped in: the new result is in place."""
+
+
+def holds_result(folder: str | Path) -> bool:
+    """Whether the folder holds a result of adaptid (its manifest, or a mark that says so)."""
+    folder = Path(folder)
+    if manifest_of(folder):
+        return True
+    for k in MARKS:
+        try:
+            with open(folder / k, encoding="utf-8") as f:
+                if "adaptid_version" in json.load(f):
+                    return True
+        except (OSError, ValueError, TypeError):
+            continue
+    return False
+
+
+def check_inputs_kept(out: str | Path, inputs: Iterable[str | Path]) -> None:
+    """Refuse an input file that a result written into ``out`` would replace or remove (one that
+    the result writes, or one the folder's manifest lists)."""
+    out = Path(out)
+    try:
+        base = out.resolve()
+    except OSError:
+        return
+    owned = manifest_of(out)
+    for f in inputs:
+        try:
+            rel = Path(f).resolve().relative_to(base)
+        except (OSError, ValueError):
+            continue
+        if rel in owned or (len(rel.parts) == 1 and (rel.name in WRITES or rel.suffix == ".png")):
+            raise AdaptidError(f"{f}: an input inside the output folder {out}/, which the result would replace; give another --out")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
         return False
+    except (PermissionError, OverflowError):
+        return True
+    return True
+
+
+def clean_stale(out: Path) -> None:
+    """Remove the temporary folders that a killed run left beside or inside ``out``."""
+    pat = re.compile(r"^\." + re.escape(out.name) + r"\.adaptid-(new|old)-(\d+)-")
+    for where, rx in ((out.parent, pat), (out, re.compile(r"^\.adaptid-tmp-"))):
+        try:
+            entries = list(where.iterdir())
+        except OSError:
+            continue
+        for e in entries:
+            m = rx.match(e.name)
+            if not m or not e.is_dir() or e.is_symlink():
+                continue
+            if m.groups():
+                stale = not _pid_alive(int(m.group(2)))
+            else:  # an older version's, without a process id
+                try:
+                    stale = time.time() - e.stat().st_mtime > STALE_AGE
+                except OSError:
+                    stale = False
+            if stale:
+                shutil.rmtree(e, ignore_errors=True)
+
+
+_RENAME_EXCHANGE = 2
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap the two paths in one step (Linux renameat2); False where that is not available."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    AT_FDCWD = -100
+    if fn(AT_FDCWD, os.fsencode(a), AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    return False
 
 
 class OutputDir:
     """Context manager: ``with OutputDir(path) as tmp: write files into tmp``.
 
-    On success every file is moved into ``path``, estimates.json last (its
-    presence marks a complete result; an older one is removed first). On any
-    error no new file is left, and a folder created here is removed again.
+    On success the result replaces the older one in ``path`` (module docstring); on any
+    error nothing in ``path`` changes, and a folder created here is removed again.
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -79,19 +179,25 @@ class OutputDir:
         self.path = Path(path)
         self.tmp: Path | None = None
         self.created: list[Path] = []
+        self.committed = False  # the new result is in place
 
     def __enter__(self) -> Path:
         p = self.path
         if p.exists() and not p.is_dir():
             raise AdaptidError(f"{p}: exists and is not a directory")
         try:
-            missing = [q for q in (p, *p.parents) if not q.exists()]
-            p.mkdir(parents=True, exist_ok=True)
+            missing = [q for q in p.parents if not q.exists()]
+            p.parent.mkdir(parents=True, exist_ok=True)
             self.created = missing  # deepest first
-            self.tmp = Path(tempfile.mkdtemp(prefix=".adaptid-tmp-", dir=p))
-        except OSError as e:
-            self._remove_created()
-            raise AdaptidError(f"{p}: cannot write the output folder ({e.strerror})") from None
+            clean_stale(p)
+            self.tmp = Path(tempfile.mkdtemp(prefix=f".{p.name}.adaptid-new-{os.getpid()}-", dir=p.parent))
+        except OSError:
+            try:  # a folder whose parent cannot be written: the result is built inside it
+                p.mkdir(parents=True, exist_ok=True)
+                self.tmp = Path(tempfile.mkdtemp(prefix=".adaptid-tmp-", dir=p))
+            except OSError as e:
+                self._remove_created()
+                raise AdaptidError(f"{p}: cannot write the output folder ({e.strerror})") from None
         return self.tmp
 
     def _remove_created(self) -> None:
@@ -101,30 +207,95 @@ class OutputDir:
             except OSError:
                 break
 
-    def _move_into_place(self) -> None:
+    def _commit(self) -> None:
         assert self.tmp is not None
+        if getattr(signal.getsignal(signal.SIGINT), "interrupted", False):
+            raise KeyboardInterrupt  # a Ctrl-C that a library swallowed (apps/entry.py): the older result stays
         names = sorted(f.relative_to(self.tmp) for f in self.tmp.rglob("*") if f.is_file())
-        names.sort(key=lambda n: n.name in MARKS)  # the mark of a complete result: last
         for name in names:
             if (self.path / name).is_dir():
                 raise AdaptidError(f"{self.path / name}: is a directory; cannot write the result there")
-        new = set(names)
-        stale: list[Path] = []
-        if any(_is_adaptid_result(self.path / k) for k in MARKS):
-            stale = [
-                f.relative_to(self.path)
-                for f in self.path.iterdir()
-                if f.is_file() and (f.name in KNOWN_OUTPUTS or f.suffix in KNOWN_SUFFIXES) and f.relative_to(self.path) not in new
-            ]
+        with open(self.tmp / MANIFEST, "w", encoding="utf-8") as f:
+            json.dump({"adaptid_version": __version__, "files": [n.as_posix() for n in names]}, f, indent=1)
+        inside = self.tmp.parent == self.path
+        if not inside and not self.path.exists():
+            with sigint_deferred():
+                os.rename(self.tmp, self.path)
+                self.committed = True
+            return
+        if not inside and self._swap(set(names)):
+            return
+        self._move_into_place(names)
+
+    def _swap(self, new: set[Path]) -> bool:
+        """Carry the user's files into the new folder as hard links and exchange the folders."""
+        assert self.tmp is not None
+        p = self.path
+        try:
+            cwd = Path.cwd().resolve()
+            if p.resolve() in (cwd, *cwd.parents):
+                return False  # the working directory: exchanging it would leave the shell in the old one
+        except OSError:
+            return False
+        owned = manifest_of(p) | {Path(MANIFEST)}
+        try:
+            for root, dirs, files in os.walk(p, followlinks=False):
+                here = Path(root)
+                for d in list(dirs):
+                    src = here / d
+                    rel = src.relative_to(p)
+                    if rel in new or rel in owned:
+                        dirs.remove(d)
+                    elif src.is_symlink():
+                        os.symlink(os.readlink(src), self.tmp / rel)
+                        dirs.remove(d)
+                    else:
+                        (self.tmp / rel).mkdir(exist_ok=True)
+                        os.chmod(self.tmp / rel, stat.S_IMODE(src.stat().st_mode))
+                for f in files:
+                    src = here / f
+                    rel = src.relative_to(p)
+                    if rel in new or rel in owned:
+                        continue
+                    if src.is_symlink():
+                        os.symlink(os.readlink(src), self.tmp / rel)
+                    elif src.is_file():
+                        os.link(src, self.tmp / rel)
+                    else:
+                        return False  # a socket or a pipe: the folder is left as it is
+            os.chmod(self.tmp, stat.S_IMODE(p.stat().st_mode))
+        except OSError:
+            return False
+        with sigint_deferred():
+            if not _exchange(self.tmp, p):
+                return False
+            self.committed = True
+        old = self.tmp.with_name(self.tmp.name.replace(".adaptid-new-", ".adaptid-old-", 1))
+        try:
+            os.rename(self.tmp, old)  # the older result, now beside: removed (the user's files live on as links)
+        except OSError:
+            old = self.tmp
+        shutil.rmtree(old, ignore_errors=True)
+        return True
+
+    def _move_into_place(self, names: list[Path]) -> None:
+        """File by file: the older result's files (its manifest) first, the marks last."""
+        assert self.tmp is not None
+        names = sorted(names, key=lambda n: n.name in MARKS)
+        stale = [n for n in manifest_of(self.path) if n not in set(names)]
         with sigint_deferred():
             for k in MARKS:  # no old mark over a half-moved result
-                (self.path / k).unlink(missing_ok=True)
+                if Path(k) in manifest_of(self.path) or Path(k) in set(names):
+                    (self.path / k).unlink(missing_ok=True)
             for name in stale:
-                (self.path / name).unlink(missing_ok=True)
+                if (self.path / name).is_file() or (self.path / name).is_symlink():
+                    (self.path / name).unlink(missing_ok=True)
             for name in names:
                 dest = self.path / name
                 dest.parent.mkdir(parents=True, exist_ok=True)
                 os.replace(self.tmp / name, dest)
+            os.replace(self.tmp / MANIFEST, self.path / MANIFEST)
+            self.committed = True
 
     def __exit__(self, exc_type, exc, tb) -> bool:
         assert self.tmp is not None
@@ -132,7 +303,11 @@ class OutputDir:
         try:
             if exc_type is None:
                 try:
-                    self._move_into_place()
+                    self._commit()
+                except KeyboardInterrupt:
+                    if self.committed:
+                        raise InterruptedAfterWrite from None
+                    raise
                 except OSError as e:
                     raise AdaptidError(f"{self.path}: cannot write the result ({e.strerror})") from None
                 ok = True
@@ -140,7 +315,8 @@ class OutputDir:
                 where = getattr(exc, "filename", None) or self.path
                 raise AdaptidError(f"{where}: cannot write the result ({exc.strerror or exc})") from None
         finally:
-            shutil.rmtree(self.tmp, ignore_errors=True)
+            if self.tmp.exists():
+                shutil.rmtree(self.tmp, ignore_errors=True)
             if not ok:
                 self._remove_created()
         return False
