@@ -174,3 +174,61 @@ def test_stream_columns_by_index_scale_and_bias(tmp_path):
     last = np.array(rows[-1].split(","), dtype=float)
     theta = dict(zip(header.split(","), last))
     assert abs(theta["A2_1"] + 4.0) < 0.05 and abs(theta["bias1"]) < 0.05 and abs(theta["bias2"]) < 0.05
+
+
+def test_one_corrupted_time_stamp_is_dropped_and_the_stream_goes_on():
+    """0, 0.02, 0.04, 99, 0.08, ...: the 99 is dropped, every other line runs; the same with
+    the bad stamp at the end of a block (fed a line at a time); a real jump of the clock
+    (every line after it later too) is kept."""
+    sim = paper_simulation(duration=20.0, noise=0.05, seed=3)
+    cfg = parse_config(full_state_config(robust=True))
+    lines = csv_lines(sim)
+    for k in (3, 300):
+        bad = list(lines)
+        bad[k] = ",".join(["99" if k == 3 else "1e9"] + bad[k].split(",")[1:])
+        stats, out, err = stream(cfg, "t,u,x1,x2\n" + "\n".join(bad) + "\n")
+        assert stats.skipped == 1 and stats.accepted == len(lines) - 1, err
+        assert f"line {k + 2}: time" in err and "corrupted time stamp" in err
+        # a line at a time: every block ends on a line that waits for the next
+        out1, err1 = io.StringIO(), io.StringIO()
+        chunks = [("t,u,x1,x2\n" + "\n".join(bad[:k + 1]) + "\n").encode()] + [(ln + "\n").encode() for ln in bad[k + 1:]]
+
+        class Slow(io.RawIOBase):
+            def readable(self):
+                return True
+
+            def readinto(self, b):
+                if not chunks:
+                    return 0
+                c = chunks.pop(0)
+                b[: len(c)] = c
+                return len(c)
+
+        s1 = run_stream(cfg, io.BufferedReader(Slow(), buffer_size=1 << 16), out1, err1)
+        assert s1.skipped == 1 and s1.accepted == len(lines) - 1 and out1.getvalue() == out
+    jump = lines[:100] + [",".join([repr(float(v) + 50.0) if i == 0 else v for i, v in enumerate(ln.split(","))]) for ln in lines[100:]]
+    stats, out, err = stream(cfg, "t,u,x1,x2\n" + "\n".join(jump) + "\n")
+    assert stats.skipped == 0 and stats.accepted == len(lines) and "a gap of 50" in err
+
+
+def test_a_stream_that_skips_many_lines_exits_with_an_error(tmp_path):
+    sim = paper_simulation(duration=4.0)
+    lines = csv_lines(sim)
+    text = "t,u,x1,x2\n" + "\n".join(ln if k % 5 else "garbage" for k, ln in enumerate(lines)) + "\n"
+    cfg = tmp_path / "c.toml"
+    from test_cli import write_config
+
+    write_config(cfg, full_state_config(robust=True))
+    r = subprocess.run([sys.executable, "-m", "adaptid", "stream", str(cfg)], input=text, capture_output=True, text=True)
+    assert r.returncode == 2 and "were skipped, more than 5 %" in r.stderr.strip().splitlines()[-1]
+    assert "Traceback" not in r.stderr
+
+
+def test_a_number_with_an_underscore_is_not_a_number():
+    """As the CSV reader of a fit: "1_0" is skipped, not read as 10."""
+    sim = paper_simulation(duration=2.0)
+    cfg = parse_config(full_state_config(robust=True))
+    lines = csv_lines(sim)
+    lines[5] = ",".join(lines[5].split(",")[:2] + ["1_0", lines[5].split(",")[3]])
+    stats, out, err = stream(cfg, "t,u,x1,x2\n" + "\n".join(lines) + "\n")
+    assert stats.skipped == 1 and "line 7: not a number: '1_0'" in err

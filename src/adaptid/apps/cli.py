@@ -449,7 +449,7 @@ def cmd_stream(args: argparse.Namespace) -> int:
 
     from ..inputs.config import load
     from ..errors import DivergenceError
-    from .stream import StreamControl, run_stream
+    from .stream import MAX_SKIPPED, StreamControl, run_stream
 
     cfg = load(args.config)
     _say_ignored(cfg, "a stream")
@@ -485,6 +485,10 @@ def cmd_stream(args: argparse.Namespace) -> int:
         f"adaptid: stream: {stats.accepted} samples, {stats.skipped} lines skipped, {stats.written} estimates written",
         file=sys.stderr,
     )
+    if stats.lines and stats.skipped > MAX_SKIPPED * stats.lines:
+        print(f"adaptid: error: {stats.skipped} of the {stats.lines} data lines were skipped, more than {100 * MAX_SKIPPED:g} %:"
+              " the estimates are of what was left", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -8,8 +8,13 @@ with its line number and skipped, and the stream goes on:
 * a wrong number of fields, a cell that is not a number, a value that is not
   finite or beyond 1e150 (where the observer's products overflow);
 * a time that does not increase;
-* a time that jumps ahead of the next line's (a single outlier, such as a
-  corrupted time stamp, is dropped instead of holding the stream at its time).
+* a time that jumps ahead of most of the LOOK_AHEAD lines after it (a corrupted
+  time stamp: it is dropped instead of holding the stream at its time, and the
+  lines after it go on; Stream._decide). Only a line whose time step is JUMP
+  times the typical interval or more, or above the next line's, waits for its
+  look-ahead; every other line runs as it arrives.
+
+A stream that skipped more than MAX_SKIPPED of its lines ends with status 2.
 
 Lines are read and checked in blocks as they arrive (whatever one read of the
 pipe returns, so a slow logger's samples come out at once) and each block runs
@@ -45,6 +50,9 @@ from ..identify.configure import longest_stable_step, make_observer
 from ..inputs.readers import column_indices, scale_factors
 
 BOM = b"\xef\xbb\xbf"
+LOOK_AHEAD = 8  # lines after a time stamp that tell a corrupted one from a jump of the clock (Stream._decide)
+JUMP = 20.0  # a time step this many times the typical sample interval is looked at before it runs
+MAX_SKIPPED = 0.05  # a stream that skipped more than this share of its lines ends with status 2
 
 
 @dataclass
@@ -89,6 +97,9 @@ class Stream:
         self._notes: list[tuple[int, str]] = []
         mdl = config.model
         self._m, self._p = mdl.m, mdl.p
+        self._pending_sel = np.empty((0, 1 + mdl.inputs + mdl.p))  # checked lines held for the look-ahead of _decide
+        self._pending_lineno = np.empty(0, dtype=int)
+        self._h = 0.0  # the typical sample interval: the median of the last block's steps run
 
     # -- header ---------------------------------------------------------------
     def header(self, line: bytes, lineno: int) -> None:
@@ -150,7 +161,7 @@ class Stream:
                 self._skip(first_lineno + i, f"{len(cells)} fields, the header has {self.nfields}")
                 continue
             try:
-                vals.append(np.array([float(c.strip().strip(b'"')) for c in cells]))
+                vals.append(np.array([_number(c.strip().strip(b'"')) for c in cells]))
             except ValueError:
                 bad = next((c for c in cells if not _is_float(c.strip().strip(b'"'))), b"")
                 self._skip(first_lineno + i, f"not a number: {bad.decode('utf-8', 'replace').strip()[:40]!r}")
@@ -176,23 +187,67 @@ class Stream:
         old = ok & (t <= self.resume_t)
         self.stats.already += int(old.sum())
         ok &= ~old
-        # a sample is accepted if its time exceeds every accepted time before it; rejected
-        # ones never raise that maximum, so it is the running maximum of the valid times
-        prev = np.maximum.accumulate(np.concatenate([[self.last_t], np.where(ok, t, -np.inf)]))[:-1]
-        inc = t > prev
-        for j in np.nonzero(ok & ~inc)[0]:
-            self._skip(int(lineno[j]), f"time {t[j]:g} does not increase (after {prev[j]:g})")
-        ok &= inc
-        # a time that jumps ahead of the next valid line's is an outlier, not a gap
-        idx = np.nonzero(ok)[0]
-        if len(idx) > 1:
-            ahead = t[idx[:-1]] > t[idx[1:]]
-            for j in idx[:-1][ahead]:
-                self._skip(int(lineno[j]), f"time {t[j]:g} jumps ahead of the next line's; dropped as an outlier")
-            ok[idx[:-1][ahead]] = False
-        if not ok.any():
+        self._pending_sel = np.vstack([self._pending_sel, sel[ok]])
+        self._pending_lineno = np.concatenate([self._pending_lineno, lineno[ok]])
+        self._flush(final=False)
+
+    def finish(self) -> None:
+        """The end of the input: the lines held for look-ahead are decided with what there is."""
+        try:
+            self._flush(final=True)
+        finally:
+            self._report()
+
+    def _flush(self, final: bool) -> None:
+        """Decide the held lines' times (_decide), run the accepted ones and keep the undecided."""
+        sel, lineno = self._pending_sel, self._pending_lineno
+        if not len(sel):
             return
-        self._run(sel[ok], lineno[ok])
+        accept, done = self._decide(sel[:, 0], lineno, final)
+        self._pending_sel, self._pending_lineno = sel[done:], lineno[done:]
+        if accept[:done].any():
+            self._run(sel[:done][accept[:done]], lineno[:done][accept[:done]])
+
+    def _decide(self, t: np.ndarray, lineno: np.ndarray, final: bool) -> tuple[np.ndarray, int]:
+        """Which of the held lines (times t, in order) to run, and how many are decided.
+
+        A time at or before the last one run is skipped (it does not increase). A line runs at
+        once when its time step is usual (at most JUMP times the typical sample interval) and
+        it is not above the next line's, when that is at hand: a live stream's samples are not
+        delayed. A time that jumps further ahead, or above the next line's, is a corrupted stamp
+        when most of the next LOOK_AHEAD lines after the last one run lie below it: it is
+        dropped and the stream goes on from the lines after it; otherwise it runs (a jump of
+        the clock: a gap) and a line below it is skipped for not increasing. Such a line waits
+        for its LOOK_AHEAD lines, or for the end of the input."""
+        n = len(t)
+        accept = np.zeros(n, dtype=bool)
+        last = self.last_t
+        steps = np.diff(np.concatenate([[last], t]))
+        h = self._h if self._h > 0 else (float(np.median(steps[np.isfinite(steps) & (steps > 0)])) if np.any(np.isfinite(steps) & (steps > 0)) else 0.0)
+        usual = h > 0 and np.isfinite(last)
+        if n and np.all(steps > 0) and (not np.isfinite(last) or h == 0 or np.all(steps[1 if not np.isfinite(last) else 0 :] <= JUMP * h)):
+            accept[:] = True  # the usual block: increasing in usual steps throughout
+            return accept, n
+        for j in range(n):
+            if not t[j] > last:
+                self._skip(int(lineno[j]), f"time {t[j]:g} does not increase (after {last:g})")
+                continue
+            window = t[j + 1 : j + 1 + LOOK_AHEAD]
+            later = window[window > last]
+            big = not (usual and t[j] - last <= JUMP * h) if np.isfinite(last) else False
+            above = len(later) > 0 and t[j] >= later[0]
+            if not big and not above:
+                accept[j], last = True, t[j]
+                usual = h > 0
+                continue
+            if len(window) < LOOK_AHEAD and not final:
+                return accept, j  # wait for the look-ahead
+            if len(later) and 2 * int(np.sum(later < t[j])) > len(later):
+                self._skip(int(lineno[j]), f"time {t[j]:g} jumps ahead of the lines after it; dropped as a corrupted time stamp")
+            else:
+                accept[j], last = True, t[j]
+                usual = h > 0
+        return accept, n
 
     def _run(self, sel: np.ndarray, lineno: np.ndarray) -> None:
         mdl = self.config.model
@@ -230,6 +285,10 @@ class Stream:
     def _write(self, t: np.ndarray, xs: np.ndarray, ths: np.ndarray) -> None:
         if len(t) == 0:
             return
+        steps = np.diff(np.concatenate([[self.last_t], t]))
+        steps = steps[np.isfinite(steps) & (steps > 0)]
+        if len(steps) >= 3 or (len(steps) and self._h == 0):
+            self._h = float(np.median(steps))
         self.last_t = float(t[-1])
         self.stats.accepted += len(t)
         pick = (self.since + np.arange(len(t)) + 1) % self.every == 0  # every-th accepted sample
@@ -242,9 +301,17 @@ class Stream:
         self.out.flush()
 
 
+def _number(b: bytes) -> float:
+    """A cell as a number, as the CSV reader of a fit reads it: Python's float, without the
+    underscores between digits that it allows ("1_0" is not 10)."""
+    if b"_" in b:
+        raise ValueError(f"not a number: {b!r}")
+    return float(b)
+
+
 def _is_float(b: bytes) -> bool:
     try:
-        float(b)
+        _number(b)
         return True
     except ValueError:
         return False
@@ -339,5 +406,6 @@ def _read(s: Stream, inp: BinaryIO, control: StreamControl) -> None:
             s.lines([rest], lineno)
     if not header_seen:
         raise DataError("<stdin>: no header line (the column names of [data])")
+    s.finish()
     if s.stats.already:
         s.err.write(f"adaptid: <stdin>: {s.stats.already} lines up to the resumed time t = {s.resume_t:g} passed over\n")
