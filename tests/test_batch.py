@@ -70,4 +70,4 @@ def test_montecarlo_command(tmp_path, capsys):
     assert summary["max_abs_error_average"]["median"] == pytest.approx(np.median(errs))
     assert 0.0 < np.median(errs) < 3.0
     code = main(["montecarlo", str(cfg), "--runs", "0", "--out", str(tmp_path / "mc0")])
-    assert code == 2 and "--runs must be >= 1" in capsys.readouterr().err
+    assert code == 2 and "--runs must be between 1 and" in capsys.readouterr().err

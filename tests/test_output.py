@@ -163,7 +163,9 @@ def test_simulate_through_a_symlink_writes_its_target(tmp_path, capsys):
     assert link.is_symlink() and target.is_file() and target.read_text().startswith("t,")
 
 
-@pytest.mark.parametrize("argv,fragment", [(["--workers", "0"], "--workers must be >= 1"), (["--runs", "0"], "--runs must be >= 1")])
+@pytest.mark.parametrize("argv,fragment", [(["--workers", "0"], "--workers must be >= 1"), (["--runs", "0"], "--runs must be between 1 and"),
+                                           (["--runs", str(10**12)], "--runs must be between 1 and 10,000,000, got 1000000000000"),
+                                           (["--seed", str(2**63)], "--seed must be between 0 and")])
 def test_montecarlo_counts_must_be_positive(tmp_path, capsys, argv, fragment):
     cfg = write_config(tmp_path / "c.toml", small_config())
     base = ["montecarlo", cfg, "--runs", "2", "--out", tmp_path / "mc"]
@@ -195,3 +197,28 @@ def test_closed_pipe_on_stdout_is_quiet(tmp_path, capsys):
     )
     assert p.stdout.count("\n") == 2
     assert "Traceback" not in p.stderr and "Broken pipe" not in p.stderr, p.stderr
+
+
+def test_montecarlo_seeds_are_whole_numbers_and_an_unwritable_out_is_found_first(tmp_path, capsys):
+    cfg = write_config(tmp_path / "c.toml", small_config())
+    big = 2**60 + 1  # beyond what a double holds exactly
+    assert run_main(["montecarlo", cfg, "--runs", "2", "--seed", str(big), "--out", tmp_path / "mc"], capsys)[0] == 0
+    rows = (tmp_path / "mc" / "runs.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == [str(big), str(big + 1)]
+    (tmp_path / "file").write_text("not a folder")
+    code, out, err = run_main(["montecarlo", cfg, "--runs", "2", "--out", tmp_path / "file" / "mc"], capsys)
+    assert code == 2 and "runs (seeds" not in out  # refused before the study ran
+    assert_one_line_error(err, "cannot write the output folder")
+
+
+def test_empty_out_of_reproduce_and_a_deeply_nested_estimates_file(tmp_path, capsys):
+    code, out, err = run_main(["reproduce", "full-state", "--out", ""], capsys)
+    assert code == 2
+    assert_one_line_error(err, "--out: empty folder name")
+    cfg = write_config(tmp_path / "c.toml", small_config())
+    data = tmp_path / "rec.csv"
+    assert run_main(["simulate", cfg, "--out", data], capsys)[0] == 0
+    (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
+    code, out, err = run_main(["validate", cfg, "--estimates", tmp_path / "deep.json", "--data", data], capsys)
+    assert code == 2
+    assert_one_line_error(err, "deep.json", "nested too deeply")

@@ -232,3 +232,13 @@ def test_a_number_with_an_underscore_is_not_a_number():
     lines[5] = ",".join(lines[5].split(",")[:2] + ["1_0", lines[5].split(",")[3]])
     stats, out, err = stream(cfg, "t,u,x1,x2\n" + "\n".join(lines) + "\n")
     assert stats.skipped == 1 and "line 7: not a number: '1_0'" in err
+
+
+def test_every_beyond_its_range_is_one_line_error():
+    import pytest
+
+    from adaptid.errors import DataError
+
+    cfg = parse_config(full_state_config(robust=True))
+    with pytest.raises(DataError, match="--every must be between 1 and 2147483647, got 9223372036854775808"):
+        stream(cfg, "t,u,x1,x2\n0,1,1,5\n", every=2**63)

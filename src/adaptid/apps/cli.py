@@ -362,8 +362,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
         doc = json.loads(est.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise DataError(f"{est}: no such file (give the estimates.json of a fit, or its folder)") from None
+    except RecursionError:
+        raise DataError(f"{est}: not a readable estimates.json (nested too deeply)") from None
     except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise DataError(f"{est}: not a readable estimates.json ({e})") from None
+        raise DataError(f"{est}: not a readable estimates.json ({str(e)[:120]})") from None
     which = "final" if args.final else "average" if args.average else "estimate"
     key = {"final": "", "average": "_avg", "estimate": "_est"}[which]
     if which == "estimate" and isinstance(doc, dict) and "A_hat_est" not in doc:
@@ -411,7 +413,22 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Stop(Exception):
+    """Leave an OutputDir without writing, with this exit status."""
+
+    def __init__(self, status: int) -> None:
+        super().__init__(status)
+        self.status = status
+
+
 def cmd_montecarlo(args: argparse.Namespace) -> int:
+    try:
+        return _montecarlo(args)
+    except _Stop as e:
+        return e.status
+
+
+def _montecarlo(args: argparse.Namespace) -> int:
     import time
 
     from ..inputs.config import load
@@ -424,18 +441,18 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     from ..errors import DivergenceError, RunStopped
 
-    try:
-        mc = montecarlo(cfg, args.runs, seed0=args.seed, workers=args.workers)
-    except RunStopped as e:
-        print(f"adaptid: error: {e}; nothing was written", file=sys.stderr)
-        return 3 if isinstance(e, DivergenceError) else 130
-    elapsed = time.perf_counter() - t0
-    summ = mc.summary()
-    with OutputDir(args.out) as tmp:
+    with OutputDir(args.out) as tmp:  # an --out that cannot be written is found before the study runs
+        try:
+            mc = montecarlo(cfg, args.runs, seed0=args.seed, workers=args.workers)
+        except RunStopped as e:
+            print(f"adaptid: error: {e}; nothing was written", file=sys.stderr)
+            raise _Stop(3 if isinstance(e, DivergenceError) else 130) from None
+        elapsed = time.perf_counter() - t0
+        summ = mc.summary()
         names = [n.replace("[", "").replace("]", "").replace(",", "_") for n in mc.names]
         header = ["seed"] + [f"{n}_final" for n in names] + [f"{n}_avg" for n in names] + ["max_abs_error_final", "max_abs_error_avg"]
         cols = np.column_stack([mc.seeds, mc.theta_final, mc.theta_avg, mc.error_final, mc.error_avg])
-        write_csv(tmp / "runs.csv", header, cols)
+        write_csv(tmp / "runs.csv", header, cols, integers={0: mc.seeds})
         write_json(tmp / "montecarlo.json", to_jsonable({"adaptid_version": __version__, "config": str(args.config), "seconds": elapsed, **summ}))
     ef, ea = summ["max_abs_error_final"], summ["max_abs_error_average"]
     print(f"{args.runs} runs (seeds {args.seed} .. {args.seed + args.runs - 1}) in {elapsed:.2f} s; results in {args.out}/")
@@ -495,6 +512,8 @@ def cmd_stream(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import EXAMPLES, run_example, summary
 
+    if not str(args.out).strip():
+        raise AdaptidError("--out: empty folder name")
     names = list(EXAMPLES) if args.example == "all" else [args.example]
     out = Path(args.out)
     for name in names:

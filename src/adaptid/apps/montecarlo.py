@@ -62,17 +62,34 @@ class MonteCarloResult:
         }
 
 
-CHUNK = 256  # runs simulated and fitted together
+CHUNK = 256  # runs simulated and fitted together at most ...
+CHUNK_BYTES = 1 << 30  # ... and as many as keep the records and trajectories of a chunk within this
+MAX_RUNS = 10_000_000  # a study's seeds are held in memory: more is a typing error
+MAX_SEED = 2**63 - 1
+
+
+def chunk_size(config: Config) -> int:
+    """Runs per chunk: CHUNK, fewer for long records (the memory of one run's record, its
+    prefiltered copy and the observer's trajectories: about 8 (3 (n + m + p) + n + q) bytes a sample)."""
+    mdl = config.model
+    N = len(config.simulation.times)
+    per_run = 8 * N * (3 * (mdl.n + mdl.m + mdl.p) + mdl.n + mdl.q)
+    return int(max(1, min(CHUNK, CHUNK_BYTES // max(per_run, 1))))
+
+
+def _short(v) -> str:
+    text = str(v)
+    return text if len(text) <= 24 else text[:20] + "…"
 
 
 def montecarlo(config: Config, runs: int, *, seed0: int = 0, workers: int | None = None, backend: str = "c") -> MonteCarloResult:
     """Simulate and fit ``runs`` seeds, seed0 .. seed0 + runs - 1."""
     if config.simulation is None or not config.has_truth:
         raise ConfigError("a Monte Carlo study needs [truth] and [simulation] in the configuration")
-    if runs < 1:
-        raise ConfigError(f"--runs must be >= 1, got {runs}")
-    if seed0 < 0:
-        raise ConfigError(f"--seed must be >= 0, got {seed0}")
+    if not 1 <= runs <= MAX_RUNS:
+        raise ConfigError(f"--runs must be between 1 and {MAX_RUNS:,}, got {_short(runs)}")
+    if not 0 <= seed0 <= MAX_SEED - runs + 1:
+        raise ConfigError(f"--seed must be between 0 and {MAX_SEED - runs + 1} (the last seed at most 2^63 - 1), got {_short(seed0)}")
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     mdl = config.model
@@ -84,7 +101,8 @@ def montecarlo(config: Config, runs: int, *, seed0: int = 0, workers: int | None
         # once and add each seed's measurement noise (the same numbers simulate draws)
         clean = run_simulation(replace(sim_spec, measurement_noise=0.0), config.truth_A, config.truth_B, mdl.p, bias=mdl.bias)
     theta_final, theta_avg = [], []
-    for chunk in np.array_split(seeds, -(-runs // CHUNK)):  # bounded memory: only the estimates are kept
+    size = chunk_size(config)
+    for chunk in np.array_split(seeds, -(-runs // size)):  # bounded memory: only the estimates are kept
         recs = []
         for s in chunk:
             if clean is not None:

@@ -52,6 +52,7 @@ from ..inputs.readers import column_indices, scale_factors
 BOM = b"\xef\xbb\xbf"
 LOOK_AHEAD = 8  # lines after a time stamp that tell a corrupted one from a jump of the clock (Stream._decide)
 JUMP = 20.0  # a time step this many times the typical sample interval is looked at before it runs
+MAX_EVERY = 2**31 - 1  # --every at most (one estimate in 2^31 samples is none)
 MAX_SKIPPED = 0.05  # a stream that skipped more than this share of its lines ends with status 2
 
 
@@ -81,8 +82,8 @@ class Stream:
     def __init__(self, config: Config, out: TextIO, err: TextIO, every: int = 1) -> None:
         if config.data is None:
             raise DataError("the configuration has no [data] table (time, inputs, outputs column names)")
-        if every < 1:
-            raise DataError(f"--every must be >= 1, got {every}")
+        if not 1 <= every <= MAX_EVERY:
+            raise DataError(f"--every must be between 1 and {MAX_EVERY}, got {str(every)[:24]}")
         self.config = config
         self.obs = make_observer(config)
         self.h_max = longest_stable_step(self.obs.spec)

@@ -93,17 +93,19 @@ class Recording:
         return float(self.t[-1] - self.t[0])
 
 
-def write_csv(path: str | Path, header: list[str], columns: np.ndarray) -> None:
+def write_csv(path: str | Path, header: list[str], columns: np.ndarray, integers: dict[int, np.ndarray] | None = None) -> None:
     """Write a 2-D array with a header row; every number in its shortest form that reads
-    back exactly (pyarrow's CSV writer: some three times numpy.savetxt's speed)."""
+    back exactly (pyarrow's CSV writer: some three times numpy.savetxt's speed). ``integers``:
+    columns (by position) written as the given whole numbers instead (seeds: exact beyond 2^53)."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
     cols = np.asarray(columns, dtype=float)
     if cols.ndim != 2 or cols.shape[1] != len(header):
         raise ValueError(f"write_csv: {len(header)} names for columns of shape {cols.shape}")
+    integers = integers or {}
     with open(path, "wb") as f:
         f.write((",".join(header) + "\n").encode("utf-8"))
         if len(cols):
-            table = pa.table({f"c{i}": cols[:, i] for i in range(cols.shape[1])})
+            table = pa.table({f"c{i}": (np.asarray(integers[i], dtype=np.int64) if i in integers else cols[:, i]) for i in range(cols.shape[1])})
             pacsv.write_csv(table, f, pacsv.WriteOptions(include_header=False))
