@@ -242,3 +242,11 @@ def test_every_beyond_its_range_is_one_line_error():
     cfg = parse_config(full_state_config(robust=True))
     with pytest.raises(DataError, match="--every must be between 1 and 2147483647, got 9223372036854775808"):
         stream(cfg, "t,u,x1,x2\n0,1,1,5\n", every=2**63)
+
+
+def test_a_line_without_an_end_is_skipped_and_not_kept():
+    """16 MB with no newline between two samples: one line skipped, its bytes never joined up."""
+    cfg = parse_config(full_state_config(robust=True))
+    text = "t,u,x1,x2\n0,1,1,5\n" + "7" * (16 << 20) + "\n0.02,1,1,5\n0.04,1,1,5\n"
+    stats, out, err = stream(cfg, text)
+    assert stats.accepted == 3 and stats.skipped == 1 and "line 3: longer than 1048576 bytes; skipped" in err

@@ -52,6 +52,7 @@ from ..inputs.readers import column_indices, scale_factors
 BOM = b"\xef\xbb\xbf"
 LOOK_AHEAD = 8  # lines after a time stamp that tell a corrupted one from a jump of the clock (Stream._decide)
 JUMP = 20.0  # a time step this many times the typical sample interval is looked at before it runs
+MAX_LINE = 1 << 20  # bytes of one line at most: a longer one (no newline in sight) is skipped, its bytes not kept
 MAX_EVERY = 2**31 - 1  # --every at most (one estimate in 2^31 samples is none)
 MAX_SKIPPED = 0.05  # a stream that skipped more than this share of its lines ends with status 2
 
@@ -381,10 +382,28 @@ def _check_writable(path: str) -> None:
 def _read(s: Stream, inp: BinaryIO, control: StreamControl) -> None:
     lineno = 0
     header_seen = False
-    rest = b""
+    pieces: list[bytes] = []  # an unfinished line, joined once its newline comes (not chunk by chunk)
+    size, overlong = 0, False
     for data in _chunks(inp, control):
-        parts = (rest + data).split(b"\n")
-        rest = parts.pop()  # an unfinished line waits for the next chunk
+        nl = data.rfind(b"\n")
+        if nl < 0:
+            if not overlong:
+                pieces.append(data)
+                size += len(data)
+                if size > MAX_LINE:  # a line with no end in sight: its bytes are not kept
+                    pieces, size, overlong = [], 0, True
+            continue
+        parts = (b"".join(pieces) + data[:nl]).split(b"\n")
+        pieces, size = [data[nl + 1 :]], len(data) - nl - 1
+        if overlong:
+            overlong = False
+            lineno += 1
+            if not header_seen:
+                raise DataError(f"<stdin> line {lineno}: longer than {MAX_LINE} bytes: not a header")
+            s.stats.lines += 1
+            s._skip(lineno, f"longer than {MAX_LINE} bytes")
+            s._report()
+            parts.pop(0)
         if not header_seen:
             while parts and not header_seen:
                 line = parts.pop(0)
@@ -398,6 +417,12 @@ def _read(s: Stream, inp: BinaryIO, control: StreamControl) -> None:
         if control.stop:
             s.stats.interrupted = True
             return
+    rest = b"" if overlong else b"".join(pieces)
+    if overlong:
+        lineno += 1
+        s.stats.lines += 1
+        s._skip(lineno, f"longer than {MAX_LINE} bytes")
+        s._report()
     if rest.strip():
         lineno += 1
         if not header_seen:
