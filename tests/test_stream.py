@@ -250,3 +250,34 @@ def test_a_line_without_an_end_is_skipped_and_not_kept():
     text = "t,u,x1,x2\n0,1,1,5\n" + "7" * (16 << 20) + "\n0.02,1,1,5\n0.04,1,1,5\n"
     stats, out, err = stream(cfg, text)
     assert stats.accepted == 3 and stats.skipped == 1 and "line 3: longer than 1048576 bytes; skipped" in err
+
+
+def test_a_reader_that_goes_away_leaves_the_state_at_the_output_it_got(tmp_path):
+    """`adaptid stream --save s | head`: when a block's estimates cannot be written any more,
+    the state saved is the one before that block, not after it."""
+    import json
+
+    import pytest
+
+    sim = paper_simulation(duration=4.0)
+    cfg = parse_config(full_state_config(robust=True))
+    lines = csv_lines(sim)
+    chunks = [("t,u,x1,x2\n" + "\n".join(lines[:100]) + "\n").encode(), ("\n".join(lines[100:]) + "\n").encode()]
+
+    class Blocks:  # what one read of a pipe returns: a block at a time
+        def read(self, size):
+            return chunks.pop(0) if chunks else b""
+
+    class Head(io.StringIO):
+        writes = 0
+
+        def write(self, s):
+            Head.writes += 1
+            if Head.writes > 2:  # the header, the first block, then the reader is gone
+                raise BrokenPipeError
+            return super().write(s)
+
+    state = tmp_path / "s.json"
+    with pytest.raises(BrokenPipeError):
+        run_stream(cfg, Blocks(), Head(), io.StringIO(), save=str(state))
+    assert json.loads(state.read_text())["t"] == pytest.approx(float(sim.t[99]))

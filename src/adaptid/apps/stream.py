@@ -253,6 +253,9 @@ class Stream:
 
     def _run(self, sel: np.ndarray, lineno: np.ndarray) -> None:
         mdl = self.config.model
+        # the state before the block: a reader that goes away (`| head`) gets the block's output
+        # in part at most, and the state saved then must not be ahead of what it got
+        self._before = (self.obs.get_state(), self.since, self.last_t, self._h)
         t = sel[:, 0]
         mi = mdl.inputs  # measured inputs; the observer appends the 1 of a bias column
         u = sel[:, 1 : 1 + mi]
@@ -295,12 +298,17 @@ class Stream:
         self.stats.accepted += len(t)
         pick = (self.since + np.arange(len(t)) + 1) % self.every == 0  # every-th accepted sample
         self.since = (self.since + len(t)) % self.every
-        if pick.any():
-            block = np.column_stack([t[pick], xs[pick], ths[pick]])
-            fmt = ",".join(["%.12g"] * block.shape[1])
-            self.out.write("\n".join([fmt % tuple(r) for r in block.tolist()]) + "\n")
-            self.stats.written += int(pick.sum())
-        self.out.flush()
+        try:
+            if pick.any():
+                block = np.column_stack([t[pick], xs[pick], ths[pick]])
+                fmt = ",".join(["%.12g"] * block.shape[1])
+                self.out.write("\n".join([fmt % tuple(r) for r in block.tolist()]) + "\n")
+                self.stats.written += int(pick.sum())
+            self.out.flush()
+        except BrokenPipeError:
+            state, self.since, self.last_t, self._h = self._before
+            self.obs.set_state(state)  # what --save writes: the state the delivered output ends at, or before
+            raise
 
 
 def _number(b: bytes) -> float:
