@@ -237,3 +237,21 @@ def test_an_unstable_plant_in_closed_loop_is_refined_in_pieces():
     assert np.linalg.eigvals(fr.A_est).real.max() > 0.5
     assert fr.verdict.level == QUESTIONABLE and "unstable" in rules(fr)
     assert not {"fit", "initial-state"} & rules(fr)
+
+
+def test_estimates_that_still_swing_over_the_averaging_window_are_questionable():
+    """The observer path ([refine] output_error = false): gains ten times the paper's on its noisy
+    record swing the estimates over the averaging window, and the verdict says so; on the
+    noise-free record at the paper's gains they settle, and the rule is quiet."""
+    from conftest import full_state_config
+
+    noisy = paper_simulation(duration=200.0, noise=0.1, seed=1)
+    d = full_state_config(gamma_A=400.0, gamma_B=10.0)
+    d["refine"] = {"output_error": False}
+    fr = fit(parse_config(d), Recording(noisy.t, noisy.u, noisy.y))
+    assert "unsettled" in rules(fr) and fr.verdict.level != GOOD
+    assert any("still swing over the averaging window" in r.message for r in fr.verdict.reasons)
+    clean = paper_simulation(duration=200.0)
+    d = full_state_config()
+    d["refine"] = {"output_error": False}
+    assert "unsettled" not in rules(fit(parse_config(d), Recording(clean.t, clean.u, clean.y)))

@@ -30,6 +30,8 @@ error bars do not hold, and says which.
 - the input looks noisy (noise/signal above NOISY_INPUT): questionable, the
   standard errors assume an exact input;
 - the output-error refinement ran and was not kept: questionable;
+- (the observer's estimate returned) an entry's spread over the averaging
+  window is more than UNSETTLED of its size: questionable;
 - the record is shorter than SHORT_RECORD times the slowest time constant of
   the model: questionable;
 - the sample interval is long for the model's fastest mode (h max|lambda| >
@@ -60,6 +62,7 @@ SHORT_RECORD = 3.0  # the record should last this many slowest time constants of
 UNDERSAMPLED = 1.0  # h max|eig(A)| above this: fewer than about 6 samples per fastest time constant
 GROWING = 10.0  # RMS of the last quarter this many times that of the first: the record grows
 UNSTABLE_TOL = 1e-3  # max Re(eig) above this share of max|eig| counts as unstable
+UNSETTLED = 0.1  # the observer's estimate swings over the averaging window by more than this share of its size
 PERFECT_FIT = 99.99  # fit % above which the residual is rounding (a noise-free record): its colour says nothing
 
 
@@ -209,6 +212,10 @@ def judge(fr, validation: Validation | None = None) -> Verdict:
             else "; standard errors that assume white residuals would be too small"
         reasons.append(Reason("coloured-residuals", QUESTIONABLE, f"the residuals are not white (Ljung-Box p = {white_p:.2g}, autocorrelation up to {white_r:.2f}):"
                               f" the model misses dynamics or the noise is coloured{bars}"))
+    swing = _unsettled(fr) if fr.estimate_kind != "refined" and fr.method == "adaptive" else []
+    if swing:
+        reasons.append(Reason("unsettled", QUESTIONABLE, "the observer's estimates still swing over the averaging window ("
+                              + ", ".join(swing) + "): the adaptation gains are too high or the record too short, and the averaged estimate is unreliable"))
     exc = fr.excitation()
     poor = exc.poorly_excited()
     if poor:
@@ -241,6 +248,25 @@ def judge(fr, validation: Validation | None = None) -> Verdict:
     if h >= 1.0 and np.all(t == np.round(t)):
         reasons.append(Reason("time-units", QUESTIONABLE, f"the time stamps are whole numbers {h:g} apart: if they are milliseconds, set data.scale = {{ {_time_column(fr)} = 0.001 }}"))
     return Verdict(_level(reasons), tuple(reasons))
+
+
+def _unsettled(fr) -> list[str]:
+    """The unknown entries whose spread over the averaging window (std of the observer's
+    estimate) exceeds UNSETTLED times their size (the averaged value, or for a value near 0 the
+    largest averaged entry of its row of [A B])."""
+    res = fr.result
+    if res is None or res.theta is None or res.samples < 3:
+        return []
+    mdl = fr.config.model
+    win = res.theta[: res.samples][res.t[: res.samples] >= fr.average_from]
+    if len(win) < 3:
+        return []
+    mean, sd = win.mean(axis=0), win.std(axis=0)
+    rows = mdl.rows
+    row_size = {int(i): float(np.abs(mean[rows == i]).max()) for i in np.unique(rows)}
+    size = np.maximum(np.abs(mean), np.array([row_size[int(i)] for i in rows]) * 1e-2)
+    names = mdl.parameter_names()
+    return [f"{names[k]}: std {sd[k]:.3g} against {mean[k]:.3g}" for k in np.flatnonzero(sd > UNSETTLED * np.maximum(size, 1e-300))]
 
 
 def _time_column(fr) -> str:
