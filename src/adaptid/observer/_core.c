@@ -5,26 +5,75 @@
  * module only moves buffers (float64, or int32 for the index arrays, C
  * contiguous) in and out and releases the GIL around whole-record runs.
  * The workspace is allocated once per Core object, never on the step path.
+ *
+ * It is still the last line of defence for memory: every size and length given to it
+ * (n, m, p, q, klen, N and each buffer's length) is checked here, with products that
+ * cannot overflow, so that a bad call raises ValueError or OverflowError and never
+ * writes past a buffer. A Core serves one thread at a time (see refuse_if_busy).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include <limits.h>
 #include <string.h>
 
 #include "adaptid/adaptid.h"
+
+/* Largest n, m or p accepted: with them, every index the core computes in int
+ * (n n, p (p + m), q <= p (p + m)) stays far below INT_MAX. */
+#define MAX_DIM 16384
+
+#define BUSY_MESSAGE "this Observer is being run by another thread; give each thread its own Observer"
 
 typedef struct {
     PyObject_HEAD adaptid_observer obs;
     void *work;
     size_t work_size;
+    int busy; /* a run (GIL released) is in progress: see refuse_if_busy */
 } CoreObject;
 
 static PyTypeObject CoreType;
 
-/* A read-only (or writable) contiguous buffer of `count` items of format fmt ("d" or "i"). */
+/* One call at a time on a Core. Core.run sets busy while it runs without the GIL; every
+ * method that touches the workspace checks it with the GIL held, right before the touch
+ * (nothing in between can let another thread in), and a call from another thread
+ * meanwhile raises RuntimeError instead of racing on the workspace. */
+static int refuse_if_busy(const CoreObject *self) {
+    if (!self->busy) return 0;
+    PyErr_SetString(PyExc_RuntimeError, BUSY_MESSAGE);
+    return -1;
+}
+
+/* *count = a * b (a, b >= 0) items of itemsize bytes, or OverflowError naming the
+ * product when its bytes would not fit in a Py_ssize_t. */
+static int product(Py_ssize_t a, Py_ssize_t b, Py_ssize_t itemsize, const char *what, Py_ssize_t *count) {
+    if (b != 0 && a > PY_SSIZE_T_MAX / itemsize / b) {
+        PyErr_Format(PyExc_OverflowError, "%s = %zd x %zd items overflows the size of a buffer", what, a, b);
+        return -1;
+    }
+    *count = a * b;
+    return 0;
+}
+
+/* ValueError unless lo <= value <= hi. */
+static int in_range(Py_ssize_t value, Py_ssize_t lo, Py_ssize_t hi, const char *what) {
+    if (value >= lo && value <= hi) return 0;
+    PyErr_Format(PyExc_ValueError, "%s must be between %zd and %zd, got %zd", what, lo, hi, value);
+    return -1;
+}
+
+static Py_ssize_t itemsize_of(const char *fmt) {
+    return fmt[0] == 'd' ? (Py_ssize_t)sizeof(double) : fmt[0] == 'i' ? (Py_ssize_t)sizeof(int) : 1;
+}
+
+/* A read-only (or writable) contiguous buffer of `count` items of format fmt ("d", "i" or "B"). */
 static int get_buffer(PyObject *obj, Py_buffer *view, const char *fmt, Py_ssize_t count, int writable, const char *name) {
     int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
-    Py_ssize_t itemsize = fmt[0] == 'd' ? (Py_ssize_t)sizeof(double) : (Py_ssize_t)sizeof(int);
+    Py_ssize_t itemsize = itemsize_of(fmt);
+    if (count < 0 || count > PY_SSIZE_T_MAX / itemsize) { /* callers check their sizes; never compare a wrapped length */
+        PyErr_Format(PyExc_OverflowError, "%s: %zd items do not fit in a buffer", name, count);
+        return -1;
+    }
     if (PyObject_GetBuffer(obj, view, flags) != 0) return -1;
     if (view->format == NULL || strcmp(view->format, fmt) != 0 || view->itemsize != itemsize) {
         PyErr_Format(PyExc_TypeError, "%s: expected a contiguous buffer of format '%s'", name, fmt);
@@ -45,14 +94,75 @@ static void release_all(Py_buffer *views, int count) {
         if (views[i].obj) PyBuffer_Release(&views[i]);
 }
 
+/* The sizes of a configuration: 1 <= n, m <= MAX_DIM, 1 <= p <= n, 1 <= q <= p (p + m),
+ * and a known gain_kind. */
+static int check_sizes(const adaptid_config *c) {
+    if (in_range(c->n, 1, MAX_DIM, "Core: n") || in_range(c->m, 1, MAX_DIM, "Core: m") ||
+        in_range(c->p, 1, c->n, "Core: p") || in_range(c->q, 1, (Py_ssize_t)c->p * (c->p + c->m), "Core: q"))
+        return -1;
+    if (c->gain_kind < ADAPTID_GAIN_DIAGONAL || c->gain_kind > ADAPTID_GAIN_DENSE) {
+        PyErr_Format(PyExc_ValueError, "Core: gain_kind must be 0 (diagonal), 1 (row blocks) or 2 (dense), got %d",
+                     c->gain_kind);
+        return -1;
+    }
+    return 0;
+}
+
+/* Values of K that the core reads for its gain_kind: q (diagonal), q x q (dense), or the
+ * sum of q_i^2 over the runs of equal entries of row (row blocks; row holds q ints). */
+static long long gain_length(const adaptid_config *c, const int *row) {
+    long long total = 0, run = 0;
+    int k;
+    if (c->gain_kind == ADAPTID_GAIN_DIAGONAL) return c->q;
+    if (c->gain_kind == ADAPTID_GAIN_DENSE) return (long long)c->q * c->q;
+    for (k = 0; k < c->q; ++k) {
+        run++;
+        if (k == c->q - 1 || row[k + 1] != row[k]) {
+            total += run * run;
+            run = 0;
+        }
+    }
+    return total;
+}
+
+/* klen must be the length the gain kind needs (K itself is then checked against klen),
+ * and within the core's int offsets into K. */
+static int check_gain(const adaptid_config *c, const int *row, Py_ssize_t klen) {
+    static const char *kinds[3] = {"diagonal: q", "row blocks: the sum of q_i^2", "dense: q x q"};
+    long long need = gain_length(c, row);
+    if (need > INT_MAX) {
+        PyErr_Format(PyExc_OverflowError, "Core: K of gain_kind %d would hold %lld values, more than the core can index",
+                     c->gain_kind, need);
+        return -1;
+    }
+    if ((long long)klen != need) {
+        PyErr_Format(PyExc_ValueError, "Core: klen must be %lld for gain_kind %d (%s), got %zd", need, c->gain_kind,
+                     kinds[c->gain_kind], klen);
+        return -1;
+    }
+    return 0;
+}
+
+/* The 11 configuration buffers, K (index 5) last: its length depends on row (index 6). */
+static int get_config_buffers(const adaptid_config *c, Py_ssize_t klen, PyObject **objs, Py_buffer *views) {
+    static const char *names[11] = {"A_H", "L", "B_bar", "P", "G_u2", "K", "row", "col", "x0_hat", "P_tilde", "Q"};
+    const Py_ssize_t n = c->n, m = c->m, p = c->p, q = c->q; /* each <= MAX_DIM (q <= 2 MAX_DIM^2): no overflow */
+    const Py_ssize_t counts[11] = {n * n, n * p, n * m, p * p, n * p, klen, q, q, n, n * n, n * n};
+    int i;
+    for (i = 0; i < 11; ++i)
+        if (i != 5 && get_buffer(objs[i], &views[i], i == 6 || i == 7 ? "i" : "d", counts[i], 0, names[i]) != 0)
+            return -1;
+    if (check_gain(c, (const int *)views[6].buf, klen) != 0) return -1;
+    return get_buffer(objs[5], &views[5], "d", klen, 0, names[5]);
+}
+
 static PyObject *Core_new(PyTypeObject *type, PyObject *args, PyObject *kwds) {
     adaptid_config c;
     PyObject *objs[11];
     Py_buffer views[11];
-    const char *names[11] = {"A_H", "L", "B_bar", "P", "G_u2", "K", "row", "col", "x0_hat", "P_tilde", "Q"};
     Py_ssize_t klen;
     CoreObject *self;
-    int i, rc;
+    int rc;
     (void)kwds;
     memset(&c, 0, sizeof c);
     memset(views, 0, sizeof views);
@@ -62,19 +172,10 @@ static PyObject *Core_new(PyTypeObject *type, PyObject *args, PyObject *kwds) {
                           &objs[0], &objs[1], &objs[2], &objs[3], &objs[4], &objs[5], &objs[6], &objs[7], &objs[8],
                           &objs[9], &objs[10]))
         return NULL;
-    if (c.n < 1 || c.m < 1 || c.p < 1 || c.q < 1) {
-        PyErr_SetString(PyExc_ValueError, "sizes must be >= 1");
+    if (check_sizes(&c) != 0) return NULL;
+    if (get_config_buffers(&c, klen, objs, views) != 0) {
+        release_all(views, 11);
         return NULL;
-    }
-    {
-        Py_ssize_t n = c.n, m = c.m, p = c.p, q = c.q;
-        Py_ssize_t counts[11] = {n * n, n * p, n * m, p * p, n * p, klen, q, q, n, n * n, n * n};
-        for (i = 0; i < 11; ++i) {
-            if (get_buffer(objs[i], &views[i], i == 6 || i == 7 ? "i" : "d", counts[i], 0, names[i]) != 0) {
-                release_all(views, 11);
-                return NULL;
-            }
-        }
     }
     c.A_H = (const double *)views[0].buf;
     c.L = (const double *)views[1].buf;
@@ -122,6 +223,7 @@ static void Core_dealloc(CoreObject *self) {
 
 static PyObject *Core_reset(CoreObject *self, PyObject *unused) {
     (void)unused;
+    if (refuse_if_busy(self)) return NULL;
     adaptid_reset(&self->obs);
     Py_RETURN_NONE;
 }
@@ -137,7 +239,7 @@ static PyObject *Core_step(CoreObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "dOOOOO", &t, &oy, &oyf, &ou, &ox, &oth)) return NULL;
     if (get_buffer(oy, &v[0], "d", p, 0, "y") || get_buffer(oyf, &v[1], "d", p, 0, "y_f") ||
         get_buffer(ou, &v[2], "d", m, 0, "u") || get_buffer(ox, &v[3], "d", n, 1, "x_out") ||
-        get_buffer(oth, &v[4], "d", q, 1, "theta_out")) {
+        get_buffer(oth, &v[4], "d", q, 1, "theta_out") || refuse_if_busy(self)) {
         release_all(v, 5);
         return NULL;
     }
@@ -148,37 +250,49 @@ static PyObject *Core_step(CoreObject *self, PyObject *args) {
     return PyLong_FromLong(rc != ADAPTID_OK ? (long)rc : (long)flags);
 }
 
-/* run(t, y, y_f, u, x_out, theta_out, error_out, flags_out) -> (code, done); the GIL is released */
+/* The 8 buffers of run for N samples: t (N), y, y_f (N x p), u (N x m), and the outputs
+ * x_out (N x n), theta_out (N x q), error_out (N x p), flags_out (N bytes). */
+static int get_run_buffers(const adaptid_observer *obs, Py_ssize_t N, PyObject **o, Py_buffer *v) {
+    static const char *names[8] = {"t", "y", "y_f", "u", "x_out", "theta_out", "error_out", "flags_out"};
+    static const char *what[8] = {"run: N (t)", "run: N x p (y)", "run: N x p (y_f)", "run: N x m (u)",
+                                  "run: N x n (x_out)", "run: N x q (theta_out)", "run: N x p (error_out)",
+                                  "run: N (flags_out)"};
+    const Py_ssize_t width[8] = {1, obs->p, obs->p, obs->m, obs->n, obs->q, obs->p, 1};
+    int i;
+    if (N < 0) {
+        PyErr_Format(PyExc_ValueError, "run: N must be >= 0, got %zd", N);
+        return -1;
+    }
+    for (i = 0; i < 8; ++i) {
+        const char *fmt = i == 7 ? "B" : "d";
+        Py_ssize_t count;
+        if (product(N, width[i], itemsize_of(fmt), what[i], &count) ||
+            get_buffer(o[i], &v[i], fmt, count, i >= 4, names[i]))
+            return -1;
+    }
+    return 0;
+}
+
+/* run(N, t, y, y_f, u, x_out, theta_out, error_out, flags_out) -> (code, done); the GIL is
+ * released, and the Core is busy meanwhile (refuse_if_busy) */
 static PyObject *Core_run(CoreObject *self, PyObject *args) {
     PyObject *o[8];
     Py_buffer v[8];
     Py_ssize_t N;
     size_t done = 0;
-    int rc, i, n = self->obs.n, m = self->obs.m, p = self->obs.p, q = self->obs.q;
+    int rc;
     memset(v, 0, sizeof v);
     if (!PyArg_ParseTuple(args, "nOOOOOOOO", &N, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7])) return NULL;
-    {
-        Py_ssize_t counts[8] = {N, N * p, N * p, N * m, N * n, N * q, N * p, N};
-        const char *fmts[8] = {"d", "d", "d", "d", "d", "d", "d", "B"};
-        const char *names[8] = {"t", "y", "y_f", "u", "x_out", "theta_out", "error_out", "flags_out"};
-        for (i = 0; i < 8; ++i) {
-            int ok;
-            if (i == 7) { /* flags: uint8 */
-                ok = PyObject_GetBuffer(o[i], &v[i], PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) == 0 && v[i].len == N;
-                if (!ok && !PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "flags_out: expected N bytes");
-            } else {
-                ok = get_buffer(o[i], &v[i], fmts[i], counts[i], i >= 4, names[i]) == 0;
-            }
-            if (!ok) {
-                release_all(v, 8);
-                return NULL;
-            }
-        }
+    if (get_run_buffers(&self->obs, N, o, v) || refuse_if_busy(self)) {
+        release_all(v, 8);
+        return NULL;
     }
+    self->busy = 1; /* set with the GIL held, right after the check: no other thread in between */
     Py_BEGIN_ALLOW_THREADS rc = adaptid_run(&self->obs, (size_t)N, (const double *)v[0].buf, (const double *)v[1].buf,
                                             (const double *)v[2].buf, (const double *)v[3].buf, (double *)v[4].buf,
                                             (double *)v[5].buf, (double *)v[6].buf, (unsigned char *)v[7].buf, &done);
-    Py_END_ALLOW_THREADS release_all(v, 8);
+    Py_END_ALLOW_THREADS self->busy = 0;
+    release_all(v, 8);
     return Py_BuildValue("in", rc, (Py_ssize_t)done);
 }
 
@@ -192,6 +306,10 @@ static PyObject *Core_get_state(CoreObject *self, PyObject *args) {
     Py_buffer v;
     if (!PyArg_ParseTuple(args, "O", &o)) return NULL;
     if (get_buffer(o, &v, "d", (Py_ssize_t)adaptid_state_size(&self->obs), 1, "state")) return NULL;
+    if (refuse_if_busy(self)) {
+        PyBuffer_Release(&v);
+        return NULL;
+    }
     adaptid_get_state(&self->obs, (double *)v.buf);
     PyBuffer_Release(&v);
     Py_RETURN_NONE;
@@ -203,6 +321,10 @@ static PyObject *Core_set_state(CoreObject *self, PyObject *args) {
     int rc;
     if (!PyArg_ParseTuple(args, "O", &o)) return NULL;
     if (get_buffer(o, &v, "d", (Py_ssize_t)adaptid_state_size(&self->obs), 0, "state")) return NULL;
+    if (refuse_if_busy(self)) {
+        PyBuffer_Release(&v);
+        return NULL;
+    }
     rc = adaptid_set_state(&self->obs, (const double *)v.buf);
     PyBuffer_Release(&v);
     return PyLong_FromLong(rc);
@@ -220,6 +342,10 @@ static PyObject *Core_copy(CoreObject *self, PyObject *unused) {
         return PyErr_NoMemory();
     }
     dst->work_size = self->work_size;
+    if (refuse_if_busy(self)) { /* here, after tp_alloc, which may run Python code (a collection) */
+        Py_DECREF(dst);
+        return NULL;
+    }
     rc = adaptid_copy(&dst->obs, dst->work, dst->work_size, &self->obs);
     if (rc != ADAPTID_OK) {
         Py_DECREF(dst);
@@ -260,13 +386,17 @@ static PyObject *lti(PyObject *module, PyObject *args) {
     (void)module;
     memset(v, 0, sizeof v);
     if (!PyArg_ParseTuple(args, "nnOOOO", &n, &N, &o[0], &o[1], &o[2], &o[3])) return NULL;
-    if (n < 1 || N < 1) {
-        PyErr_SetString(PyExc_ValueError, "lti: n and N must be positive");
+    if (in_range(n, 1, MAX_DIM, "lti: n")) return NULL;
+    if (N < 1) {
+        PyErr_Format(PyExc_ValueError, "lti: N must be >= 1, got %zd", N);
         return NULL;
     }
     {
-        Py_ssize_t counts[4] = {n * n, (N - 1) * n, n, N * n};
         const char *names[4] = {"F", "w", "x0", "x_out"};
+        Py_ssize_t counts[4] = {n * n, 0, n, 0}; /* n <= MAX_DIM: n n cannot overflow */
+        if (product(N - 1, n, sizeof(double), "lti: (N - 1) x n (w)", &counts[1]) ||
+            product(N, n, sizeof(double), "lti: N x n (x_out)", &counts[3]))
+            return NULL;
         for (i = 0; i < 4; ++i)
             if (get_buffer(o[i], &v[i], "d", counts[i], i == 3, names[i]) != 0) {
                 release_all(v, 4);

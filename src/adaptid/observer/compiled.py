@@ -89,7 +89,7 @@ class CCore:
             scalars, arrays = config_arrays(spec)
             try:
                 _core_obj = native.Core(*scalars, *arrays)
-            except ValueError as e:
+            except (ValueError, OverflowError) as e:  # the binding checks every size again
                 raise DesignError(f"the C core refused the design: {e}") from None
         self._c = _core_obj
         self._x = np.zeros(mdl.n)

@@ -9,6 +9,8 @@ reference.py. :meth:`Observer.run` is a loop over the same step and returns an
 from __future__ import annotations
 
 import copy
+import functools
+import threading
 from dataclasses import replace
 
 import numpy as np
@@ -26,6 +28,65 @@ def _jsonable_state(d: dict) -> dict:
 
 BACKENDS = ("c", "numpy")
 
+BUSY = "this Observer is being run by another thread; give each thread its own Observer"
+
+
+class _Guard:
+    """Which thread uses an Observer. A method that changes the state holds it alone (the
+    same thread may nest such calls), one that only reads it shares it with other readers;
+    a call from another thread meanwhile raises RuntimeError at once (it never waits, so a
+    shared Observer is an error, not a silent mix of two streams or a deadlock). The C
+    binding refuses the same way while Core.run has released the GIL. A copy of an
+    Observer gets a guard of its own."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._owner = None  # ident of the thread holding it alone
+        self._depth = 0
+        self._readers = 0
+
+    def __reduce__(self):  # copy.deepcopy and pickle: a new, free guard
+        return (_Guard, ())
+
+    def enter(self, alone: bool) -> None:
+        me = threading.get_ident()
+        with self._lock:
+            if self._owner not in (None, me) or (alone and self._owner is None and self._readers):
+                raise RuntimeError(BUSY)
+            if alone:
+                self._owner, self._depth = me, self._depth + 1
+            else:
+                self._readers += 1
+
+    def leave(self, alone: bool) -> None:
+        with self._lock:
+            if alone:
+                self._depth -= 1
+                if not self._depth:
+                    self._owner = None
+            else:
+                self._readers -= 1
+
+
+def _guarded(alone: bool):
+    """Method decorator: the call holds the Observer's guard (alone, or shared for reading)."""
+
+    def wrap(method):
+        @functools.wraps(method)
+        def guarded(self, *args, **kwargs):
+            self._guard.enter(alone)
+            try:
+                return method(self, *args, **kwargs)
+            finally:
+                self._guard.leave(alone)
+
+        return guarded
+
+    return wrap
+
+
+_changes, _reads = _guarded(True), _guarded(False)
+
 
 class Observer:
     """Streaming adaptive observer.
@@ -42,6 +103,10 @@ class Observer:
 
     ``backend``: "c" (default) runs the per-sample work in the compiled core;
     "numpy" in the NumPy reference. Both give the same results to rounding.
+
+    One thread at a time: while a thread is in a method of an Observer (a run, a step,
+    a reset, ...), a call from another thread raises RuntimeError instead of silently
+    mixing the two; give each thread its own Observer (:meth:`copy`).
     """
 
     def __init__(self, spec: EngineSpec, prefilter: StreamPrefilter | None = None, backend: str = "c") -> None:
@@ -50,6 +115,7 @@ class Observer:
         self.spec = spec
         self.backend = backend
         self._prefilter = prefilter
+        self._guard = _Guard()
         if backend == "c":
             from .compiled import CCore
 
@@ -59,19 +125,23 @@ class Observer:
         self.reset()
 
     # -- state -------------------------------------------------------------
+    @_changes
     def reset(self) -> None:
         """Back to no sample seen, x^ = x^_0, estimates at their initial values."""
         self._core.reset()
         if self._prefilter is not None:
             self._prefilter.reset()
 
+    @_reads
     def copy(self) -> "Observer":
         """An independent observer in the same state."""
         other = copy.copy(self)
+        other._guard = _Guard()
         other._core = self._core.copy()
         other._prefilter = copy.deepcopy(self._prefilter)
         return other
 
+    @_reads
     def get_state(self) -> ObserverState:
         mdl = self.spec.model
         s = self._core.get_state()
@@ -86,6 +156,7 @@ class Observer:
             prefilter=None if self._prefilter is None else self._prefilter.get_state(),
         )
 
+    @_changes
     def set_state(self, state: ObserverState) -> None:
         mdl = self.spec.model
         if state.last is None:
@@ -96,6 +167,7 @@ class Observer:
         if self._prefilter is not None and state.prefilter is not None:
             self._prefilter.set_state(state.prefilter)
 
+    @_reads
     def save_state(self, path, extra: dict | None = None) -> None:
         """Write the complete state to a file (JSON; floats round-trip exactly),
         written to a temporary name and renamed, so a crash leaves the old file.
@@ -124,6 +196,7 @@ class Observer:
                 os.unlink(tmp)
             raise DataError(f"{path}: cannot write the observer state ({e.strerror})") from None
 
+    @_changes
     def load_state(self, path) -> dict:
         """Resume from a file written by :meth:`save_state` for the same configuration;
         returns the ``extra`` values saved with it."""
@@ -179,6 +252,7 @@ class Observer:
         return self._core.x.copy()
 
     # -- one sample ----------------------------------------------------------
+    @_changes
     def step(self, t: float, y, u, y_f=None) -> StepOutput:
         """Feed one sample; returns the estimates at time t. With a bias column
         (ModelStructure.with_bias) u may hold only the measured inputs: the 1 is appended (with_one)."""
@@ -201,6 +275,7 @@ class Observer:
         A, B = mdl.matrices_of(self.theta)
         return StepOutput(t, self._core.x.copy(), A, B, self._core.error(), active, clipped)
 
+    @_changes
     def hold(self, t: float, y, u) -> None:
         """Move to the sample at t without integrating (a gap in the data): x^
         and the estimates are held, the next interval starts at this sample, and
@@ -219,6 +294,7 @@ class Observer:
         s = np.concatenate([[1.0, float(t)], s[2 : 2 + n + q], y_f, s_a, u])
         self._core.set_state(s)
 
+    @_changes
     def feed(self, t, y, u):
         """Continue the stream with a block of samples (no reset): the same as
         calling :meth:`step` on each, returned as arrays
@@ -247,6 +323,7 @@ class Observer:
         return y_f, u
 
     # -- whole record ----------------------------------------------------------
+    @_changes
     def run(self, t, y, u, y_f=None, truth: Truth | None = None, theta_start=None, x_start=None) -> ObserverResult:
         """Reset, then feed a whole record sample by sample (the same step).
 
