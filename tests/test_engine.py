@@ -264,3 +264,46 @@ def test_divergence_at_the_same_sample_in_both_backends():
             fit(cfg, Recording(sim.t, sim.u, sim.y), backend=backend)
         idx.append((ei.value.index, ei.value.what.split(" = ")[0]))
     assert idx[0] == idx[1]
+
+
+def test_a_state_file_fits_only_its_prefilter_and_every_damage_is_named(tmp_path):
+    """The state of a stream under a 2 Hz causal prefilter does not resume under 5 Hz, under
+    order 2 or under none; a damaged field (a wrong shape, a NaN, a missing key, a wrong type)
+    is a one-line DataError naming the file and the field."""
+    import json
+
+    sim = paper_simulation(duration=4.0, noise=0.1, seed=6)
+    base = full_state_config(robust=True)
+
+    def observer(prefilter):
+        return make_observer(parse_config(base | ({"prefilter": prefilter} if prefilter else {})))
+
+    obs = observer({"method": "causal-butterworth", "cutoff_hz": 2.0, "order": 4})
+    for k in range(50):
+        obs.step(sim.t[k], sim.y[k], sim.u[k])
+    path = tmp_path / "state.json"
+    obs.save_state(path)
+    for other, words in (({"method": "causal-butterworth", "cutoff_hz": 5.0, "order": 4}, "at 5 Hz"),
+                         ({"method": "causal-butterworth", "cutoff_hz": 2.0, "order": 2}, "order 2"),
+                         (None, "this configuration has none")):
+        with pytest.raises(DataError, match="saved under the prefilter") as ei:
+            observer(other).load_state(path)
+        assert words in str(ei.value) and str(path) in str(ei.value)
+    good = json.loads(path.read_text())
+    same = observer({"method": "causal-butterworth", "cutoff_hz": 2.0, "order": 4})
+    for change, words in ((lambda d: d["x_hat"].append(1.0), "x_hat must be a list of 2 numbers"),
+                          (lambda d: d["theta"].__setitem__(0, float("nan")), "theta holds a value that is not finite"),
+                          (lambda d: d.pop("last"), "no 'last'"),
+                          (lambda d: d.__setitem__("t", "soon"), "t must be a finite number or null"),
+                          (lambda d: d["prefilter"]["z"].pop(), "prefilter z must be 4 rows of 3 numbers"),
+                          (lambda d: d["prefilter"].__setitem__("v", [1.0, 2.0, float("inf")]), "prefilter v holds a value that is not finite"),
+                          (lambda d: d["last"].__setitem__(2, [1.0, 2.0]), "last[2] must be a list of 1 numbers")):
+        d = json.loads(json.dumps(good))
+        change(d)
+        path.write_text(json.dumps(d))
+        with pytest.raises(DataError, match="damaged observer state file") as ei:
+            same.load_state(path)
+        assert words in str(ei.value) and str(path) in str(ei.value) and "\n" not in str(ei.value)
+    path.write_text(json.dumps(good))
+    same.load_state(path)  # the undamaged file still resumes
+    np.testing.assert_array_equal(same.theta, obs.theta)

@@ -21,6 +21,11 @@ from .reference import NumpyCore
 from .spec import EngineSpec, ObserverResult, ObserverState, StepOutput, Truth
 
 
+def _cut(v, n: int = 60) -> str:
+    text = repr(v)
+    return text if len(text) <= n else text[: n - 1] + "…"
+
+
 def _jsonable_state(d: dict) -> dict:
     return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
 
@@ -179,7 +184,8 @@ class Observer:
         data = {
             "extra": extra or {},
             "adaptid_observer_state": 1,
-            "fingerprint": self.spec.fingerprint(),
+            "fingerprint": self._fingerprint(),
+            "prefilter_spec": self._prefilter_text(),
             "t": st.t,
             "x_hat": st.x_hat.tolist(),
             "theta": st.theta.tolist(),
@@ -213,34 +219,79 @@ class Observer:
             raise DataError(f"{path}: not an observer state file ({type(e).__name__})") from None
         if not isinstance(data, dict) or data.get("adaptid_observer_state") != 1:
             raise DataError(f"{path}: not an observer state file")
-        if data.get("fingerprint") != self.spec.fingerprint():
+        if data.get("prefilter_spec", self._prefilter_text()) != self._prefilter_text():
+            raise DataError(f"{path}: the state was saved under the prefilter {_cut(data.get('prefilter_spec'))};"
+                            f" this configuration has {self._prefilter_text()}")
+        if data.get("fingerprint") != self._fingerprint():
             raise DataError(f"{path}: the state was saved by an observer with another configuration")
-        try:
-            last = None if data["last"] is None else tuple(np.array(a, dtype=float) for a in data["last"])
-            pre = data["prefilter"]
-            if pre is not None:
-                pre = {k: (None if v is None else (np.array(v, dtype=float) if isinstance(v, list) else float(v))) for k, v in pre.items()}
-            state = ObserverState(
-                t=None if data["t"] is None else float(data["t"]),
-                x_hat=np.array(data["x_hat"], dtype=float),
-                theta=np.array(data["theta"], dtype=float),
-                last=last,
-                prefilter=pre,
-            )
-        except (KeyError, TypeError, ValueError) as e:
-            raise DataError(f"{path}: damaged observer state file ({e})") from None
-        mdl = self.spec.model
-        sizes = state.x_hat.shape == (mdl.n,) and state.theta.shape == (mdl.q,)
-        if state.last is not None:
-            sizes &= [a.shape for a in state.last] == [(mdl.p,), (mdl.p,), (mdl.m,)]
-        if not sizes:
-            raise DataError(f"{path}: damaged observer state file (array sizes)")
+        state = self._state_from(data, path)
         try:
             self.set_state(state)
         except DataError as e:
             raise DataError(f"{path}: {e}") from None
         extra = data.get("extra", {})
         return extra if isinstance(extra, dict) else {}
+
+    def _prefilter_text(self) -> str:
+        """What shapes the prefilter's state, in words: part of the state file's fingerprint."""
+        if self._prefilter is None:
+            return "none"
+        f = self._prefilter.filter
+        cutoff = float(np.abs(np.linalg.eigvals(f.F)).mean()) / (2 * np.pi)  # a Butterworth's poles lie on |s| = 2 pi f_c
+        return f"causal Butterworth of order {f.F.shape[0]} at {cutoff:.6g} Hz" + (" on y and u" if self._prefilter.inputs else " on y")
+
+    def _fingerprint(self) -> str:
+        import hashlib
+
+        return hashlib.sha256((self.spec.fingerprint() + self._prefilter_text()).encode()).hexdigest()[:32]
+
+    def _state_from(self, data: dict, path) -> ObserverState:
+        """The state a file holds, every field checked against this observer: a damaged file is
+        a DataError naming the file and the field, never accepted with a wrong shape or a NaN."""
+        mdl = self.spec.model
+
+        def bad(why: str) -> DataError:
+            return DataError(f"{path}: damaged observer state file ({why})")
+
+        def vector(name: str, v, size: int) -> np.ndarray:
+            if not isinstance(v, list) or len(v) != size or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+                raise bad(f"{name} must be a list of {size} numbers")
+            a = np.array(v, dtype=float)
+            if not np.all(np.isfinite(a)):
+                raise bad(f"{name} holds a value that is not finite")
+            return a
+
+        for key in ("t", "x_hat", "theta", "last", "prefilter"):
+            if key not in data:
+                raise bad(f"no {key!r}")
+        t = data["t"]
+        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not np.isfinite(t)):
+            raise bad("t must be a finite number or null")
+        last = data["last"]
+        if last is not None:
+            if not isinstance(last, list) or len(last) != 3:
+                raise bad("last must be a list of the last y, y_f and u")
+            last = tuple(vector(f"last[{i}]", v, k) for i, (v, k) in enumerate(zip(last, (mdl.p, mdl.p, mdl.m))))
+        if (t is None) != (last is None):
+            raise bad("t and last must both be null (no sample seen) or both be given")
+        pre = data["prefilter"]
+        if (pre is None) != (self._prefilter is None) or (pre is not None and (not isinstance(pre, dict) or set(pre) != {"t", "v", "z"})):
+            raise bad("its prefilter state does not fit this configuration's prefilter")
+        if pre is not None:  # CausalButterworth: t and v of the last sample (or null), z (order, channels)
+            f = self._prefilter.filter
+            order, channels = f.F.shape[0], f.channels
+            pt, pv = pre["t"], pre["v"]
+            if (pt is None) != (pv is None):
+                raise bad("prefilter t and v must both be null or both be given")
+            if pt is not None and (isinstance(pt, bool) or not isinstance(pt, (int, float)) or not np.isfinite(pt)):
+                raise bad("prefilter t must be a finite number")
+            z = pre["z"]
+            if not isinstance(z, list) or len(z) != order or any(not isinstance(r, list) for r in z):
+                raise bad(f"prefilter z must be {order} rows of {channels} numbers")
+            pre = {"t": None if pt is None else float(pt), "v": None if pv is None else vector("prefilter v", pv, channels),
+                   "z": np.array([vector(f"prefilter z[{i}]", r, channels) for i, r in enumerate(z)])}
+        return ObserverState(t=None if t is None else float(t), x_hat=vector("x_hat", data["x_hat"], mdl.n),
+                             theta=vector("theta", data["theta"], mdl.q), last=last, prefilter=pre)
 
     @property
     def theta(self) -> np.ndarray:
