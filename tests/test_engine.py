@@ -307,3 +307,17 @@ def test_a_state_file_fits_only_its_prefilter_and_every_damage_is_named(tmp_path
     path.write_text(json.dumps(good))
     same.load_state(path)  # the undamaged file still resumes
     np.testing.assert_array_equal(same.theta, obs.theta)
+
+
+def test_an_endless_state_file_is_refused_at_its_limit(tmp_path, monkeypatch):
+    obs = make_observer(parse_config(full_state_config(robust=True)))
+    monkeypatch.setenv("ADAPTID_MAX_READ_MB", "1")
+    with pytest.raises(DataError, match=r"/dev/zero: larger than the 1 MiB read for a state file \(set ADAPTID_MAX_READ_MB"):
+        obs.load_state("/dev/zero")
+    big = tmp_path / "big.json"
+    big.write_text(" " * (2 << 20) + "{}")
+    with pytest.raises(DataError, match="larger than the 1 MiB"):
+        obs.load_state(big)
+    monkeypatch.delenv("ADAPTID_MAX_READ_MB")
+    with pytest.raises(DataError, match="not an observer state file"):
+        obs.load_state(big)  # within the default limit: read, and refused for what it holds

@@ -358,8 +358,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
         est = est / "estimates.json"
     if args.out is not None and (Path(args.out) / "estimates.json").exists():
         raise ConfigError(f"--out {args.out}: holds a fit (estimates.json), which a validation result would replace; give another folder")
+    from ..limits import read_limited
+
     try:
-        doc = json.loads(est.read_text(encoding="utf-8"))
+        doc = json.loads(read_limited(est, "estimates", DataError).decode("utf-8"))
     except FileNotFoundError:
         raise DataError(f"{est}: no such file (give the estimates.json of a fit, or its folder)") from None
     except RecursionError:

@@ -208,9 +208,10 @@ class Observer:
         returns the ``extra`` values saved with it."""
         import json
 
+        from ..limits import read_limited
+
         try:
-            with open(path, encoding="utf-8") as f:
-                data = json.load(f)
+            data = json.loads(read_limited(path, "state", DataError).decode("utf-8"))
         except FileNotFoundError:
             raise DataError(f"{path}: no such state file") from None
         except IsADirectoryError:
