@@ -51,3 +51,13 @@ class DivergenceError(RunStopped):
 
 class FitInterrupted(RunStopped):
     """The run was interrupted (Ctrl-C)."""
+
+
+BRIEF = 60  # characters of a value an error message shows at most
+
+
+def brief(value, limit: int = BRIEF) -> str:
+    """repr(value) cut to at most ``limit`` characters, ending in "…" when cut, so that a
+    message never echoes a huge bad value back (a long string, a long list)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 1] + "…"

@@ -208,6 +208,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     from ..inputs.readers import detrend, read_recording, split
     from ..identify.validation import validate
 
+    from ..errors import brief
     from ..outputs.files import check_inputs_kept, holds_result
 
     check_inputs_kept(args.out, [args.config, *args.data] + ([args.validate] if args.validate is not None else []))
@@ -219,7 +220,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     dropped: dict[str, int] = {}
     for key, _ in cfg.data.file_segments:  # data.segments as a table: each key one of the files
         if not any(cfg.data.file_key(str(p)) == key for p in args.data):
-            raise ConfigError(f"{args.config}: data.segments names the file {key!r}, which is not among the data files ({', '.join(map(str, args.data))})")
+            raise ConfigError(f"{args.config}: data.segments names the file {brief(key)}, which is not among the data files ({', '.join(map(str, args.data))})")
     for path in args.data:  # several files: their segments in the order given
         rec = read_recording(path, cfg.data)
         if rec.dropped:

@@ -32,32 +32,60 @@ import numpy as np
 
 from ..observer.spec import ObserverResult
 from ..errors import ConfigError, DataError
+from ..inputs.config import check_method_options
 from ..model.structure import ModelStructure
 
 METHODS = ("adaptive", "ls", "rls", "ukf")
 
 
+# Every option has a valid range (inputs/config.py METHOD_OPTION_RANGES, the one place they are
+# defined), checked when the [ls], [rls] or [ukf] table is parsed and when an options object is made.
+
+
+def _checked(method: str, opts) -> None:
+    check_method_options(method, {k: v for k, v in vars(opts).items() if v is not None})
+
+
 @dataclass(frozen=True)
 class LSOptions:
+    """[ls]: ``window`` an odd integer >= 3 and > ``order`` (at most the record's length);
+    ``order`` an integer in [1, 10]."""
+
     window: int | None = None  # Savitzky-Golay window (samples, odd); None: about 1/(2 f_band)
     order: int = 3
+
+    def __post_init__(self) -> None:
+        _checked("ls", self)
 
 
 @dataclass(frozen=True)
 class RLSOptions:
+    """[rls]: ``forgetting`` in [0.9, 1] (a memory of at least 10 samples); ``filter_hz`` in
+    [1e-9, 1e9] Hz and at least 1 / the record's length; ``damping`` in [0.1, 10]."""
+
     forgetting: float = 0.9995  # lambda per sample
     filter_hz: float | None = None  # state-variable filter bandwidth; None: 3 x the input band
     damping: float = 0.9
 
+    def __post_init__(self) -> None:
+        _checked("rls", self)
+
 
 @dataclass(frozen=True)
 class UKFOptions:
+    """[ukf]: ``measurement_noise`` > 0; ``parameter_noise`` and ``state_noise`` in [0, 1];
+    ``alpha`` in [1e-4, 1]; ``beta`` in [0, 10]; ``kappa`` in [min(0, 3 - L), 100] with L = n + q
+    the dimension of the augmented state (checked against L when the filter starts)."""
+
     measurement_noise: float | None = None  # std of v; None: estimated from the data
     parameter_noise: float = 1e-6  # std of the theta random walk per sqrt(s), relative to the prior std
     state_noise: float = 1e-3  # std of the state process noise per sqrt(s), relative to the signal std
     alpha: float = 1.0
     beta: float = 2.0
     kappa: float = 0.0
+
+    def __post_init__(self) -> None:
+        _checked("ukf", self)
 
 
 # ---------------------------------------------------------------------------
@@ -247,8 +275,12 @@ def recursive_least_squares(mdl: ModelStructure, t, y, u, opts: RLSOptions = RLS
 def _rls(mdl: ModelStructure, t, y, u, opts: RLSOptions, carried):
     """RLS over one record from ``carried`` (theta, the rows' P) of the record before it, or from
     the initial values and a wide P when None; returns the trajectory and what it carries on."""
-    if not 0 < opts.forgetting <= 1:
-        raise ConfigError(f"rls.forgetting must be in (0, 1], got {opts.forgetting}")
+    span = float(t[-1] - t[0])
+    if opts.filter_hz is not None and opts.filter_hz * span < 1.0:
+        raise ConfigError(
+            f"rls.filter_hz = {opts.filter_hz:g} Hz is below 1 / the record's length ({1.0 / span:.3g} Hz for {span:.6g} s): "
+            "the state-variable filter would leave little more than the record's mean"
+        )
     fhz = opts.filter_hz if opts.filter_hz is not None else 3.0 * input_band(t, u)
     wn = 2 * np.pi * fhz
     x = reconstruct_states(mdl, t, y, u)
@@ -277,6 +309,11 @@ def _rls(mdl: ModelStructure, t, y, u, opts: RLSOptions, carried):
             P -= np.outer(g, Pf)
             P /= lam
         theta[k] = th
+        if not (np.all(np.isfinite(th)) and all(np.all(np.isfinite(P)) for P in Ps)):
+            raise DataError(
+                f"RLS diverged at t = {t[k]:.6g} s: its covariance grew without bound, as forgetting does where the "
+                f"record does not excite the regressors (rls.forgetting = {lam:g}; raise it toward 1)"
+            )
     return _trajectory(mdl, t, xf, theta), (th.copy(), Ps)
 
 
@@ -292,12 +329,14 @@ class AugmentedUKF:
         n, q = mdl.n, mdl.q
         self.L = L = n + q
         a, b, kap = opts.alpha, opts.beta, opts.kappa
-        lam = a * a * (L + kap) - L
-        self.c = np.sqrt(L + lam)
-        self.Wm = np.full(2 * L + 1, 0.5 / (L + lam))
+        check_method_options("ukf", {"kappa": kap}, L)
+        spread = a * a * (L + kap)  # = L + lambda, computed without the cancellation of lambda + L
+        lam = spread - L
+        self.c = np.sqrt(spread)
+        self.Wm = np.full(2 * L + 1, 0.5 / spread)
         self.Wc = self.Wm.copy()
-        self.Wm[0] = lam / (L + lam)
-        self.Wc[0] = lam / (L + lam) + (1 - a * a + b)
+        self.Wm[0] = lam / spread
+        self.Wc[0] = lam / spread + (1 - a * a + b)
         self.z = np.asarray(x0, dtype=float).copy()
         self.P = np.asarray(P0, dtype=float).copy()
         self.Qc = Qc  # continuous-time process noise intensity (diagonal, L)
@@ -390,15 +429,30 @@ def _ukf(mdl: ModelStructure, t, y, u, opts: UKFOptions, carried):
     N = len(t)
     xs = np.empty((N, n))
     ths = np.empty((N, q))
-    ukf.update(y[0])
-    xs[0], ths[0] = ukf.z[:n], ukf.z[n:]
-    for k in range(1, N):
-        ukf.predict(float(t[k] - t[k - 1]), u[k - 1], u[k])
-        ukf.update(y[k])
-        xs[k], ths[k] = ukf.z[:n], ukf.z[n:]
-        if not np.all(np.isfinite(ukf.z)):
-            raise DataError(f"the UKF diverged at t = {t[k]:g} s")
+    k = 0
+    try:
+        with np.errstate(all="ignore"):
+            ukf.update(y[0])
+            xs[0], ths[0] = ukf.z[:n], ukf.z[n:]
+            for k in range(1, N):
+                ukf.predict(float(t[k] - t[k - 1]), u[k - 1], u[k])
+                ukf.update(y[k])
+                xs[k], ths[k] = ukf.z[:n], ukf.z[n:]
+                if not (np.all(np.isfinite(ukf.z)) and np.all(np.isfinite(ukf.P))):
+                    raise np.linalg.LinAlgError("not finite")
+    except np.linalg.LinAlgError:  # non-finite, or a covariance no factorisation takes
+        raise DataError(f"the UKF diverged at t = {t[k]:g} s: {_ukf_cause(mdl, opts, th0, ls)}") from None
     return _trajectory(mdl, t, xs, ths), (ukf.z[n:].copy(), ukf.P[n:, n:].copy())
+
+
+def _ukf_cause(mdl: ModelStructure, opts: UKFOptions, th0: np.ndarray, ls: np.ndarray) -> str:
+    """The likely cause of a UKF divergence, for its message."""
+    big = float(np.abs(th0).max()) if th0.size else 0.0
+    ref = float(np.abs(ls).max()) if ls.size and np.all(np.isfinite(ls)) else 0.0
+    if big > 1e3 * max(ref, 1.0):
+        return (f"its prior is centred on the initial values in [model] A and B, up to {big:.3g}, far from the "
+                f"least-squares estimate (up to {ref:.3g}); give initial values nearer the system's")
+    return "lower ukf.parameter_noise or ukf.state_noise, or give ukf.measurement_noise (the std of the noise in y)"
 
 
 def run_baseline_segments(method: str, mdl: ModelStructure, records: Sequence[tuple], options=None) -> list[ObserverResult]:

@@ -181,17 +181,28 @@ def _fit_baseline(config: Config, rec: Recording, method: str) -> FitResult:
 def _fit_baseline_segments(config: Config, recs: Sequence[Recording], method: str) -> list[FitResult]:
     """A baseline over segments (baselines.run_baseline_segments), one FitResult per segment."""
     from . import baselines
+    from ..inputs.config import check_method_options, ukf_dimension
 
     if method not in baselines.METHODS:
         raise ConfigError(f"--method must be one of {', '.join(baselines.METHODS)}; got {method!r}")
     for rec in recs:
         check_sizes(config, rec)
-    opts = config.method_options.get(method, {})
-    cls = {"ls": baselines.LSOptions, "rls": baselines.RLSOptions, "ukf": baselines.UKFOptions}[method]
-    options = cls(**{k: (int(v) if k in ("window", "order") else float(v)) for k, v in opts.items()})
     mdl = config.model
+    try:
+        # the options were checked when [ls], [rls] or [ukf] was parsed; a Config made in Python
+        # is checked here (check_method_options: ranges, integers for ls.window and ls.order)
+        opts = check_method_options(method, dict(config.method_options.get(method, {})), ukf_dimension(mdl))
+        cls = {"ls": baselines.LSOptions, "rls": baselines.RLSOptions, "ukf": baselines.UKFOptions}[method]
+        options = cls(**opts)
+        results = baselines.run_baseline_segments(method, mdl, [(r.t, r.y, r.u) for r in recs], options)
+    except ConfigError as e:
+        msg = str(e)
+        raise ConfigError(msg if msg.startswith(config.source) else f"{config.source}: {msg}") from None
+    except DataError as e:
+        msg, src = str(e), recs[0].source if len(recs) == 1 else None
+        raise DataError(msg if src is None or msg.startswith(src) else f"{src}: {msg}") from None
     out = []
-    for rec, res in zip(recs, baselines.run_baseline_segments(method, mdl, [(r.t, r.y, r.u) for r in recs], options)):
+    for rec, res in zip(recs, results):
         pre = pf.Prefiltered(rec.t, rec.y, rec.y.copy(), rec.u, np.ones(len(rec.t), dtype=bool))
         mask = config.averaging.mask(res.t)
         A_avg, B_avg = mdl.matrices_of(time_average(res.t[mask], res.theta[mask]))

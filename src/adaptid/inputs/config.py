@@ -14,12 +14,14 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import AdaptidError, ConfigError
+from ..limits import read_limited
+from ..errors import AdaptidError, ConfigError, brief
 from ..model.structure import ModelStructure
-from ..observer.prefilter import PrefilterSpec
+from ..observer.prefilter import CUTOFF_HZ_RANGE, PrefilterSpec
 from ..simulation.signals import make_components
 
 MAX_VALUE = 1e150  # configuration numbers beyond this overflow in the observer's products
+MIN_VALUE = 1.0 / MAX_VALUE  # non-zero numbers below this overflow when inverted (Q, P, a gain)
 
 _SCHEMA: dict[str, set[str]] = {
     "": {"model", "observer", "prefilter", "averaging", "passes", "refine", "data", "truth", "simulation", "ls", "rls", "ukf"},
@@ -250,7 +252,7 @@ class _Table:
             key = sorted(unknown)[0]
             where = f"[{path}]" if path else "the top level"
             allowed = ", ".join(sorted(_SCHEMA[path]))
-            raise ConfigError(f"unknown key {self._key(key)!r} in {where} (allowed: {allowed})")
+            raise ConfigError(f"unknown key {brief(self._key(key))} in {where} (allowed: {allowed})")
 
     def _key(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path else key
@@ -278,7 +280,7 @@ class _Table:
             return default
         v = self.data[key]
         if isinstance(v, bool) or not isinstance(v, int):
-            raise ConfigError(f"{self._key(key)} must be an integer, got {v!r}")
+            raise ConfigError(f"{self._key(key)} must be an integer, got {brief(v)}")
         if minimum is not None and v < minimum:
             raise ConfigError(f"{self._key(key)} must be >= {minimum}, got {v}")
         if maximum is not None and v > maximum:
@@ -290,12 +292,14 @@ class _Table:
             return default
         v = self.data[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ConfigError(f"{self._key(key)} must be a number, got {v!r}")
+            raise ConfigError(f"{self._key(key)} must be a number, got {brief(v)}")
         v = float(v)
         if not np.isfinite(v):
             raise ConfigError(f"{self._key(key)} must be finite, got {v}")
         if abs(v) > MAX_VALUE:
             raise ConfigError(f"{self._key(key)} = {v:g} is beyond {MAX_VALUE:.0e}, where the observer overflows")
+        if 0 < abs(v) < MIN_VALUE:
+            raise ConfigError(f"{self._key(key)} = {v:g} is below {MIN_VALUE:.0e} in magnitude (give 0 or a larger value): its reciprocal overflows")
         if positive and v <= 0:
             raise ConfigError(f"{self._key(key)} must be > 0, got {v:g}")
         if nonneg and v < 0:
@@ -307,7 +311,7 @@ class _Table:
             return default
         v = self.data[key]
         if not isinstance(v, bool):
-            raise ConfigError(f"{self._key(key)} must be true or false, got {v!r}")
+            raise ConfigError(f"{self._key(key)} must be true or false, got {brief(v)}")
         return v
 
     def string(self, key: str, default: str | None, choices: tuple[str, ...] | None = None) -> str | None:
@@ -315,9 +319,9 @@ class _Table:
             return default
         v = self.data[key]
         if not isinstance(v, str):
-            raise ConfigError(f"{self._key(key)} must be a string, got {v!r}")
+            raise ConfigError(f"{self._key(key)} must be a string, got {brief(v)}")
         if choices is not None and v not in choices:
-            raise ConfigError(f"{self._key(key)} must be one of {', '.join(repr(c) for c in choices)}; got {v!r}")
+            raise ConfigError(f"{self._key(key)} must be one of {', '.join(repr(c) for c in choices)}; got {brief(v)}")
         return v
 
     def numeric(self, key: str, default: Any = None) -> Any:
@@ -326,7 +330,7 @@ class _Table:
             return default
         v = self.data[key]
         if not _is_numeric(v):
-            raise ConfigError(f"{self._key(key)} must be a number or a (nested) list of numbers, got {v!r}")
+            raise ConfigError(f"{self._key(key)} must be a number or a (nested) list of numbers, got {brief(v)}")
         try:
             arr = np.array(v, dtype=float)
         except ValueError:
@@ -335,6 +339,9 @@ class _Table:
             raise ConfigError(f"{self._key(key)} contains a value that is not finite")
         if np.any(np.abs(arr) > MAX_VALUE):
             raise ConfigError(f"{self._key(key)} contains a value beyond {MAX_VALUE:.0e}, where the observer overflows")
+        tiny = arr[(arr != 0) & (np.abs(arr) < MIN_VALUE)]
+        if tiny.size:
+            raise ConfigError(f"{self._key(key)} contains {tiny.flat[0]:g}, below {MIN_VALUE:.0e} in magnitude (give 0 or a larger value): its reciprocal overflows")
         return v
 
     def columns(self, key: str) -> tuple[Column, ...]:
@@ -349,8 +356,9 @@ class _Table:
         return tuple(v)
 
     def range(self, key: str, value: Any) -> tuple[float, float]:
-        if not (isinstance(value, list) and len(value) == 2 and _is_numeric(value) and all(np.isfinite(value))):
-            raise ConfigError(f"{self._key(key)} must be a [start, end] pair of times, got {value!r}")
+        pair = isinstance(value, list) and len(value) == 2 and all(_is_numeric(x) and not isinstance(x, list) for x in value)
+        if not (pair and all(np.isfinite(value))):
+            raise ConfigError(f"{self._key(key)} must be a [start, end] pair of times, got {brief(value)}")
         a, b = float(value[0]), float(value[1])
         if not b > a:
             raise ConfigError(f"{self._key(key)}: the end {b:.12g} must be after the start {a:.12g}")
@@ -365,6 +373,11 @@ class _Table:
         if not isinstance(v, list) or not v or not all(isinstance(s, str) and s for s in v):
             raise ConfigError(f"{self._key(key)} must be a column name or a non-empty list of column names")
         return tuple(v)
+
+
+def cut(name: str, limit: int = 60) -> str:
+    """A name (a key, a column) cut to at most ``limit`` characters for a message, "…" marking the cut."""
+    return name if len(name) <= limit else name[: limit - 1] + "…"
 
 
 def _is_numeric(v: Any) -> bool:
@@ -388,7 +401,7 @@ def load(path: str | Path) -> Config:
     if p.is_dir():
         raise ConfigError(f"{name}: is a directory, not a configuration file")
     try:
-        raw = p.read_bytes()
+        raw = read_limited(p, "configuration", ConfigError)
     except FileNotFoundError:
         raise ConfigError(f"{name}: no such file") from None
     except OSError as e:
@@ -424,7 +437,7 @@ def parse(data: dict, source: str = "<config>") -> Config:
     for key in ("ls", "rls", "ukf"):
         tb = top.table(key)
         if tb is not None:
-            method_options[key] = _method_options(tb)
+            method_options[key] = _method_options(tb, model)
     averaging = _averaging(top.table("averaging"))
     data_spec = _data(top.table("data"), m, model.p)
     truth_A, truth_B = _truth(top.table("truth"), model, m)
@@ -503,7 +516,7 @@ def _check_gammas(ot: _Table) -> None:
         g = ot.raw(key, "auto")
         if isinstance(g, str):
             if g != "auto":
-                raise ConfigError(f'observer.{key} must be a positive number, a list, a matrix or "auto"; got {g!r}')
+                raise ConfigError(f'observer.{key} must be a positive number, a list, a matrix or "auto"; got {brief(g)}')
             continue
         g = ot.numeric(key)
         if np.ndim(g) == 0 and g <= 0:
@@ -515,7 +528,7 @@ def _regressor_gain(ot: _Table) -> Any:
     rg = ot.raw("regressor_gain", None)
     if isinstance(rg, str):
         if rg not in ("none", "whiten"):
-            raise ConfigError(f'observer.regressor_gain must be "none", "whiten" or a matrix; got {rg!r}')
+            raise ConfigError(f'observer.regressor_gain must be "none", "whiten" or a matrix; got {brief(rg)}')
     elif rg is not None:
         rg = ot.numeric("regressor_gain")
     return rg
@@ -624,12 +637,95 @@ def _refine(rt: _Table | None) -> RefineSpec:
     )
 
 
-def _method_options(tb: _Table) -> dict:
-    """One [ls], [rls] or [ukf] table: finite numbers, kept as given."""
-    for k, v in tb.data.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-            raise ConfigError(f"{tb.path}.{k} must be a finite number, got {v!r}")
-    return dict(tb.data)
+def _method_options(tb: _Table, model: ModelStructure) -> dict:
+    """One [ls], [rls] or [ukf] table: every option checked against its range
+    (METHOD_OPTION_RANGES), integers kept as integers, the rest as floats."""
+    return check_method_options(tb.path, tb.data, ukf_dimension(model))
+
+
+# The options of the baselines ([ls], [rls], [ukf]; identify/baselines.py LSOptions,
+# RLSOptions, UKFOptions) and their valid ranges, closed unless "(": checked when the
+# configuration is parsed, and again when an options object is made in Python.
+#   ls.window             odd integer >= 3, > ls.order (and at most the record's length: at fit time)
+#   ls.order              integer in [1, 10] (order 0 would make every derivative 0)
+#   rls.forgetting        [0.9, 1]: a memory 1 / (1 - forgetting) of at least 10 samples
+#   rls.filter_hz         [1e-9, 1e9] Hz (and at fit time at least 1 / the record's length)
+#   rls.damping           [0.1, 10]: the state-variable filter neither rings nor becomes two lags
+#   ukf.measurement_noise > 0 (a std, in the outputs' units; at most MAX_VALUE)
+#   ukf.parameter_noise   [0, 1] (relative to the prior std, per sqrt(s))
+#   ukf.state_noise       [0, 1] (relative to the signal std, per sqrt(s))
+#   ukf.alpha             [1e-4, 1] (the sigma-point spread)
+#   ukf.beta              [0, 10] (2 is optimal for Gaussian priors)
+#   ukf.kappa             [min(0, 3 - L), 100], L = n + q the UKF's state dimension (3 - L: Julier's choice)
+METHOD_OPTION_RANGES: dict[str, dict[str, tuple[float, float, str]]] = {
+    "ls": {"window": (3, np.inf, "an odd integer >= 3"), "order": (1, 10, "[1, 10]")},
+    "rls": {
+        "forgetting": (0.9, 1.0, "[0.9, 1]"),
+        "filter_hz": (CUTOFF_HZ_RANGE[0], CUTOFF_HZ_RANGE[1], "[1e-9, 1e9] Hz"),
+        "damping": (0.1, 10.0, "[0.1, 10]"),
+    },
+    "ukf": {
+        "measurement_noise": (0.0, MAX_VALUE, "> 0"),  # 0 excluded: the UKF needs R > 0
+        "parameter_noise": (0.0, 1.0, "[0, 1]"),
+        "state_noise": (0.0, 1.0, "[0, 1]"),
+        "alpha": (1e-4, 1.0, "[1e-4, 1]"),
+        "beta": (0.0, 10.0, "[0, 10]"),
+        "kappa": (-np.inf, 100.0, "[min(0, 3 - L), 100]"),  # the lower bound depends on L
+    },
+}
+_INTEGER_OPTIONS = {("ls", "window"), ("ls", "order")}
+LS_DEFAULT_ORDER = 3  # LSOptions.order
+
+
+def ukf_dimension(model: ModelStructure) -> int:
+    """L = n + q: the dimension of the UKF's augmented state [x; theta]."""
+    return int(model.n + model.q)
+
+
+def check_method_options(method: str, options: dict, L: int | None = None) -> dict:
+    """The options of one baseline (``method`` "ls", "rls" or "ukf") checked against
+    METHOD_OPTION_RANGES, as a new dict; a value out of range raises a ConfigError such as
+    "ukf.alpha must be in [1e-4, 1], got 1e-12". ``L`` (n + q), when known, bounds ukf.kappa
+    from below; None values (left to the data) pass."""
+    ranges = METHOD_OPTION_RANGES[method]
+    out: dict = {}
+    for k, v in options.items():
+        key = f"{method}.{cut(str(k))}"
+        if k not in ranges:
+            raise ConfigError(f"unknown option {key} (allowed: {', '.join(sorted(ranges))})")
+        if v is None:
+            out[k] = None
+            continue
+        lo, hi, text = ranges[k]
+        if (method, k) in _INTEGER_OPTIONS:
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+                raise ConfigError(f"{key} must be an integer, got {brief(v)}")
+            v = int(v)
+        else:
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise ConfigError(f"{key} must be a number, got {brief(v)}")
+            v = float(v)
+            if not np.isfinite(v):
+                raise ConfigError(f"{key} must be a finite number, got {v}")
+        if method == "ukf" and k == "kappa" and L is not None:
+            lo = min(0.0, 3.0 - L)
+            text = f"[{lo:g}, 100] (min(0, 3 - L), L = n + q = {L})"
+        if method == "ukf" and k == "measurement_noise":
+            if not v > 0:
+                raise ConfigError(f"{key} must be > 0 (the std of the measurement noise), got {v:g}")
+            if v > hi:
+                raise ConfigError(f"{key} = {v:g} is beyond {MAX_VALUE:.0e}, where the filter overflows")
+        elif method == "ls" and k == "window":
+            if v < 3 or v % 2 == 0:
+                raise ConfigError(f"{key} must be an odd integer >= 3 (samples), got {v}")
+        elif not lo <= v <= hi:
+            raise ConfigError(f"{key} must be in {text}, got {v:g}")
+        out[k] = v
+    if method == "ls" and out.get("window") is not None:
+        order = out.get("order", LS_DEFAULT_ORDER)
+        if out["window"] <= order:
+            raise ConfigError(f"ls.window must be more than ls.order ({order}), got {out['window']}")
+    return out
 
 
 def _averaging(at: _Table | None) -> AveragingSpec:
@@ -651,7 +747,7 @@ def _data(dt_: _Table | None, m: int, p: int) -> DataSpec | None:
         return None
     tcol = dt_.raw("time", "t")
     if not ((isinstance(tcol, str) and tcol) or (isinstance(tcol, int) and not isinstance(tcol, bool) and tcol >= 0)):
-        raise ConfigError(f"data.time must be one column (a name, or a 0-based index), got {tcol!r}")
+        raise ConfigError(f"data.time must be one column (a name, or a 0-based index), got {brief(tcol)}")
     scale = _data_scale(dt_)
     segments, file_segments = _data_segments(dt_)
     val = dt_.raw("validation")
@@ -679,7 +775,7 @@ def _data_scale(dt_: _Table) -> dict:
         raise ConfigError("data.scale must be a table of column = factor")
     for k, v in scale.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v == 0:
-            raise ConfigError(f"data.scale.{k} must be a finite, non-zero number, got {v!r}")
+            raise ConfigError(f"data.scale.{cut(str(k))} must be a finite, non-zero number, got {brief(v)}")
     return scale
 
 
@@ -690,7 +786,7 @@ def _data_segments(dt_: _Table) -> tuple[tuple, tuple]:
     if isinstance(segs, dict):
         if not segs:
             raise ConfigError("data.segments is an empty table: name a data file and its [start, end] time ranges")
-        return (), tuple((str(k), _ranges(dt_, f"segments.{k}", v)) for k, v in segs.items())
+        return (), tuple((str(k), _ranges(dt_, f"segments.{cut(str(k))}", v)) for k, v in segs.items())
     return _ranges(dt_, "segments", segs), ()
 
 
@@ -713,10 +809,10 @@ def _check_data_columns(data: DataSpec, m: int, p: int) -> None:
     cols = (data.time,) + data.inputs + data.outputs
     dup = sorted({str(c) for c in cols if cols.count(c) > 1})
     if dup:
-        raise ConfigError(f"data: column {dup[0]!r} is named more than once")
+        raise ConfigError(f"data: column {brief(dup[0])} is named more than once")
     stray = sorted(set(dict(data.scale)) - {str(c) for c in cols})
     if stray:
-        raise ConfigError(f"data.scale.{stray[0]}: not one of the columns in data.time, data.inputs, data.outputs")
+        raise ConfigError(f"data.scale.{cut(stray[0])}: not one of the columns in data.time, data.inputs, data.outputs")
 
 
 def _truth(tt: _Table | None, model: ModelStructure, m: int) -> tuple[np.ndarray | None, np.ndarray | None]:

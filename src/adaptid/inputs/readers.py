@@ -22,9 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from .config import Column, DataSpec
+from .config import Column, DataSpec, cut
 from .recording import MAX_VALUE, Recording
-from ..errors import DataError
+from ..limits import read_limited
+from ..errors import DataError, brief
 
 
 def read_recording(path: str | Path, spec: DataSpec) -> Recording:
@@ -42,7 +43,7 @@ def _wanted(spec: DataSpec) -> tuple[Column, ...]:
 
 
 def _label(col: Column) -> str:
-    return repr(col) if isinstance(col, str) else f"#{col}"
+    return brief(col) if isinstance(col, str) else f"#{col}"
 
 
 def column_indices(header: list[str], spec: DataSpec, where: str) -> list[int]:
@@ -56,13 +57,32 @@ def column_indices(header: list[str], spec: DataSpec, where: str) -> list[int]:
             out.append(col)
             continue
         if col not in header:
-            shown = ", ".join(header)
-            shown = shown if len(shown) <= 200 else shown[:200] + "..."
-            raise DataError(f"{where}: missing column {col!r} (there are: {shown})")
+            shown = ", ".join(cut(h, 40) for h in header)
+            shown = shown if len(shown) <= 200 else shown[:199] + "…"
+            raise DataError(f"{where}: missing column {brief(col)} (there are: {shown})")
         if header.count(col) > 1:
-            raise DataError(f"{where}: column {col!r} appears more than once")
+            raise DataError(f"{where}: column {brief(col)} appears more than once")
         out.append(header.index(col))
+    _check_once(_wanted(spec), out, header, where)
     return out
+
+
+def _check_once(wanted: tuple[Column, ...], positions: list[int], header: list[str], where: str) -> None:
+    """Each column of the file used once: the configuration refuses a name or an index given
+    twice, but only the header tells that a name and an index are the same column."""
+    seen: dict[int, Column] = {}
+    for col, pos in zip(wanted, positions):
+        if pos not in seen:
+            seen[pos] = col
+            continue
+        other = seen[pos]
+        if isinstance(col, str) != isinstance(other, str):
+            name, index = (col, other) if isinstance(col, str) else (other, col)
+            raise DataError(
+                f"{where}: column {brief(name)} is used more than once in [data], by name and by index ({index}); "
+                "each column may be one of data.time, data.inputs, data.outputs only once"
+            )
+        raise DataError(f"{where}: column {_label(col)} ({brief(header[pos])}) is used more than once in [data]")
 
 
 def scale_factors(spec: DataSpec) -> np.ndarray:
@@ -118,7 +138,7 @@ def _read_bytes(path: str | Path, kind: str) -> bytes:
     if p.is_dir():
         raise DataError(f"{name}: is a directory, not a {kind} file")
     try:
-        return p.read_bytes()
+        return read_limited(p, "data", DataError)
     except FileNotFoundError:
         raise DataError(f"{name}: no such file") from None
     except OSError as e:
@@ -225,11 +245,11 @@ def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
                 v = float(cell)
             except ValueError:
                 hint = " (an empty cell; data.missing = \"drop\" leaves such rows out)" if not cell else ""
-                raise DataError(f"{name}: line {ln}, column {_label(w)}: not a number: {cell!r}{hint}") from None
+                raise DataError(f"{name}: line {ln}, column {_label(w)}: not a number: {brief(cell)}{hint}") from None
             if not math.isfinite(v):
-                raise DataError(f"{name}: line {ln}, column {_label(w)}: value is not finite: {cell!r}")
+                raise DataError(f"{name}: line {ln}, column {_label(w)}: value is not finite: {brief(cell)}")
             if abs(v * spec.factor(w)) > MAX_VALUE and w != spec.time:
-                raise DataError(f"{name}: line {ln}, column {_label(w)}: {cell} is beyond {MAX_VALUE:.0e}, where the observer overflows")
+                raise DataError(f"{name}: line {ln}, column {_label(w)}: {cut(cell)} is beyond {MAX_VALUE:.0e}, where the observer overflows")
             vals.append(v)
         rows.append(vals)
     if not rows:
@@ -265,16 +285,23 @@ def read_parquet(path: str | Path, spec: DataSpec) -> Recording:
         numeric = pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_decimal(col.type)
         if not (numeric or pa.types.is_timestamp(col.type)):
             raise DataError(f"{name}: column {_label(w)} holds {col.type}, not numbers")
-        if col.null_count and numeric:  # only with data.missing = "drop": nulls were refused above
-            col = col.cast(pa.float64()).fill_null(float("nan"))
-        typ = col.type
-        if pa.types.is_timestamp(typ):
-            # seconds since 1970-01-01 UTC; int64 nanoseconds do not fit a double exactly, so
-            # the cast to float may round (by less than a microsecond today)
-            ns = col.cast(pa.timestamp("ns")).cast(pa.int64()).cast(pa.float64(), safe=False).fill_null(float("nan"))
-            out[:, j] = ns.to_numpy(zero_copy_only=False) / 1e9
-        else:
-            out[:, j] = col.cast(pa.float64()).to_numpy(zero_copy_only=False)
+        try:
+            if col.null_count and numeric:  # only with data.missing = "drop": nulls were refused above
+                col = col.cast(pa.float64(), safe=False).fill_null(float("nan"))
+            typ = col.type
+            if pa.types.is_timestamp(typ):
+                # seconds since 1970-01-01 UTC; int64 nanoseconds do not fit a double exactly, so
+                # the cast to float may round (by less than a microsecond today)
+                ns = col.cast(pa.timestamp("ns")).cast(pa.int64()).cast(pa.float64(), safe=False).fill_null(float("nan"))
+                out[:, j] = ns.to_numpy(zero_copy_only=False) / 1e9
+            else:
+                # integers beyond 2**53 (a uint64 up to 2**64 - 1) round to the nearest double, as
+                # the same digits in a CSV file do; the checks of _recording then apply to them
+                out[:, j] = col.cast(pa.float64(), safe=False).to_numpy(zero_copy_only=False)
+        except pa.ArrowException as e:
+            if pa.types.is_timestamp(col.type):
+                raise DataError(f"{name}: column {_label(w)} ({col.type}): a time stamp outside the years 1677-2262, which nanoseconds since 1970 cover") from None
+            raise DataError(f"{name}: column {_label(w)} ({col.type}): cannot be read as numbers ({brief(str(e).splitlines()[0] if str(e) else type(e).__name__)})") from None
     return _recording(name, spec, out, [header[i] for i in idx])
 
 
@@ -303,26 +330,26 @@ def read_mat(path: str | Path, spec: DataSpec) -> Recording:
             # another file of the same kind (a validation run) whose one matrix is named otherwise
             matrices = [k for k in variables if np.ndim(mat[k]) == 2 and min(np.shape(mat[k])) > 1 and np.asarray(mat[k]).dtype.kind in "iuf"]
             if len(matrices) != 1:
-                raise DataError(f"{name}: no variable {var!r} (there are: {', '.join(variables)})")
+                raise DataError(f"{name}: no variable {brief(var)} (there are: {cut(', '.join(variables), 200)})")
             var = matrices[0]
-        arr = _numeric(mat[var], f"{name}: variable {var!r}")
+        arr = _numeric(mat[var], f"{name}: variable {brief(var)}")
         if arr.ndim != 2:
-            raise DataError(f"{name}: variable {var!r} must be a matrix (one row per sample), got shape {arr.shape}")
+            raise DataError(f"{name}: variable {brief(var)} must be a matrix (one row per sample), got shape {arr.shape}")
         named = [c for c in _wanted(spec) if not isinstance(c, int)]
         if named:
-            raise DataError(f"{name}: with data.variable, columns are 0-based indices into it; got the name {named[0]!r}")
-        idx = column_indices([str(i) for i in range(arr.shape[1])], spec, f"{name}: variable {var!r}")
-        label = var if var == spec.variable else f"{var}, its only matrix: data.variable {spec.variable!r} is not in it"
+            raise DataError(f"{name}: with data.variable, columns are 0-based indices into it; got the name {brief(named[0])}")
+        idx = column_indices([str(i) for i in range(arr.shape[1])], spec, f"{name}: variable {brief(var)}")
+        label = var if var == spec.variable else f"{var}, its only matrix: data.variable {brief(spec.variable)} is not in it"
         return _recording(f"{name} ({label})", spec, arr[:, idx], [f"{var}[:, {i}]" for i in idx])
     cols = []
     for w in _wanted(spec):
         if isinstance(w, int):
             raise DataError(f"{name}: column {w} is an index; give data.variable (the matrix it indexes) or name a vector")
         if w not in mat:
-            raise DataError(f"{name}: no variable {w!r} (there are: {', '.join(variables)})")
-        v = _numeric(mat[w], f"{name}: variable {w!r}")
+            raise DataError(f"{name}: no variable {brief(w)} (there are: {cut(', '.join(variables), 200)})")
+        v = _numeric(mat[w], f"{name}: variable {brief(w)}")
         if v.ndim > 2 or (v.ndim == 2 and min(v.shape) != 1):
-            raise DataError(f"{name}: variable {w!r} must be a vector, got shape {v.shape}")
+            raise DataError(f"{name}: variable {brief(w)} must be a vector, got shape {v.shape}")
         cols.append(v.ravel())
     lengths = {len(c) for c in cols}
     if len(lengths) > 1:
@@ -373,7 +400,7 @@ def from_table(data: Any, spec: DataSpec, source: str = "<table>") -> Recording:
             raise DataError(f"{source}: an array recording must be 2-D (one row per sample), got shape {arr.shape}")
         named = [c for c in _wanted(spec) if not isinstance(c, int)]
         if named:
-            raise DataError(f"{source}: columns of an array are 0-based indices; got the name {named[0]!r}")
+            raise DataError(f"{source}: columns of an array are 0-based indices; got the name {brief(named[0])}")
         idx = column_indices([str(i) for i in range(arr.shape[1])], spec, source)
         return _recording(source, spec, _numeric(arr[:, idx], source))
     if hasattr(data, "column_names") and hasattr(data, "to_pydict"):  # a pyarrow Table
@@ -382,13 +409,13 @@ def from_table(data: Any, spec: DataSpec, source: str = "<table>") -> Recording:
         header = [str(c) for c in data.columns]
         idx = column_indices(header, spec, source)
         keys = list(data.columns)
-        cols = [_numeric(data[keys[i]], f"{source}: column {header[i]!r}") for i in idx]
+        cols = [_numeric(data[keys[i]], f"{source}: column {brief(header[i])}") for i in idx]
         return _recording(source, spec, np.column_stack(cols), [header[i] for i in idx])
     if isinstance(data, Mapping):
         header = [str(k) for k in data]
         idx = column_indices(header, spec, source)
         vals = list(data.values())
-        cols = [_numeric(np.ravel(vals[i]), f"{source}: column {header[i]!r}") for i in idx]
+        cols = [_numeric(np.ravel(vals[i]), f"{source}: column {brief(header[i])}") for i in idx]
         if len({len(c) for c in cols}) > 1:
             raise DataError(f"{source}: the columns have different lengths")
         return _recording(source, spec, np.column_stack(cols), [header[i] for i in idx])
@@ -416,7 +443,7 @@ def detrend(rec: Recording, how: str) -> Recording:
     if how == "mean":
         return replace(rec, u=rec.u - rec.u.mean(axis=0), y=rec.y - rec.y.mean(axis=0))
     if how != "linear":
-        raise DataError(f"data.detrend must be 'none', 'mean' or 'linear', got {how!r}")
+        raise DataError(f"data.detrend must be 'none', 'mean' or 'linear', got {brief(how)}")
     tc = rec.t - rec.t.mean()
     X = np.column_stack([np.ones_like(tc), tc])
 

@@ -37,9 +37,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError, DataError
+from ..errors import ConfigError, DataError, brief
 
 METHODS = ("auto", "none", "butterworth", "savgol", "causal-butterworth")
+CUTOFF_HZ_RANGE = (1e-9, 1e9)  # a Butterworth cutoff beyond it under- or overflows the analog filter's
+# gain (2 pi f)^order; the fit checks it against the record too (prepare: 1 / length <= f < Nyquist)
+CUTOFF_HZ_TEXT = "[1e-9, 1e9] Hz"
 
 
 @dataclass(frozen=True)
@@ -55,14 +58,16 @@ class PrefilterSpec:
 
     def __post_init__(self) -> None:
         if self.trim is not None and not (np.isfinite(self.trim) and self.trim >= 0):
-            raise ConfigError(f"prefilter.trim must be a number of seconds >= 0, got {self.trim}")
+            raise ConfigError(f"prefilter.trim must be a number of seconds >= 0, got {brief(self.trim)}")
         if self.method not in METHODS:
-            raise ConfigError(f"prefilter.method must be one of {', '.join(METHODS)}; got {self.method!r}")
+            raise ConfigError(f"prefilter.method must be one of {', '.join(METHODS)}; got {brief(self.method)}")
         if self.method in ("butterworth", "causal-butterworth"):
             if self.cutoff_hz is None:
                 raise ConfigError(f"prefilter.cutoff_hz is required for method {self.method!r}")
             if not (np.isfinite(self.cutoff_hz) and self.cutoff_hz > 0):
-                raise ConfigError(f"prefilter.cutoff_hz must be > 0, got {self.cutoff_hz}")
+                raise ConfigError(f"prefilter.cutoff_hz must be > 0, got {brief(self.cutoff_hz)}")
+            if not CUTOFF_HZ_RANGE[0] <= self.cutoff_hz <= CUTOFF_HZ_RANGE[1]:
+                raise ConfigError(f"prefilter.cutoff_hz must be in {CUTOFF_HZ_TEXT}, got {self.cutoff_hz:g}")
             if not (1 <= self.order <= 10):
                 raise ConfigError(f"prefilter.order must be between 1 and 10 for Butterworth, got {self.order}")
         if self.method == "savgol":
@@ -122,11 +127,14 @@ def prepare(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray, u: np.ndarray) ->
         return Prefiltered(t, y, y.copy(), u, np.ones(len(t), dtype=bool))
     p = y.shape[1]
     if spec.method == "causal-butterworth":  # the very code a stream runs
+        check_cutoff(spec, t)
         f = StreamPrefilter(spec, p, u.shape[1])
         y_f = np.empty_like(y)
         u_f = np.empty_like(u)
         for k in range(len(t)):
             y_f[k], u_f[k] = f.step(float(t[k]), y[k], u[k])
+        if not (np.all(np.isfinite(y_f)) and np.all(np.isfinite(u_f))):
+            raise DataError("the causal-butterworth prefilter overflows on this record: its values are too large")
         return Prefiltered(t, y, y_f, u_f, np.ones(len(t), dtype=bool))
     sig = np.hstack([y, u]) if spec.inputs else y
     with np.errstate(all="ignore"):
@@ -151,6 +159,7 @@ def apply(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     if spec.method == "none":
         return y.copy()
     if spec.method == "causal-butterworth":
+        check_cutoff(spec, np.asarray(t, dtype=float))
         f = CausalButterworth(spec.order, float(spec.cutoff_hz), y.shape[1])
         out = np.empty_like(y)
         for k in range(len(t)):
@@ -171,13 +180,20 @@ def apply(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray) -> np.ndarray:
         nyq = 0.5 / h
         if spec.cutoff_hz >= nyq:
             raise ConfigError(
-                f"prefilter.cutoff_hz = {spec.cutoff_hz} must be below the Nyquist frequency {nyq:.6g} Hz of the data"
+                f"prefilter.cutoff_hz = {spec.cutoff_hz:g} must be below the Nyquist frequency {nyq:.6g} Hz of the data"
             )
         sos = scipy.signal.butter(spec.order, spec.cutoff_hz, btype="low", fs=1.0 / h, output="sos")
         padlen = 3 * (2 * len(sos) + 1)
         if len(tu) <= padlen:
             raise DataError(f"the record has {len(tu)} samples; the zero-phase Butterworth needs more than {padlen}")
-        yf = scipy.signal.sosfiltfilt(sos, yu, axis=0)
+        check_cutoff(spec, t)
+        try:
+            yf = scipy.signal.sosfiltfilt(sos, yu, axis=0)
+        except (np.linalg.LinAlgError, ValueError):  # poles that round to 1: a cutoff far below the sample rate
+            raise ConfigError(
+                f"prefilter.cutoff_hz = {spec.cutoff_hz:g} Hz is too far below the sample rate {1.0 / h:.6g} Hz for a "
+                f"Butterworth of order {spec.order} in double precision: raise it, or lower prefilter.order"
+            ) from None
     else:  # savgol
         if len(tu) < spec.window:
             raise DataError(f"the record has {len(tu)} samples, fewer than prefilter.window = {spec.window}")
@@ -185,6 +201,24 @@ def apply(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     if uniform:
         return yf
     return np.column_stack([np.interp(t, tu, yf[:, i]) for i in range(y.shape[1])])
+
+
+def check_cutoff(spec: PrefilterSpec, t: np.ndarray) -> None:
+    """A Butterworth cutoff checked against the record sampled at times t: at least 1 / its
+    length (below, the filter leaves little more than the record's mean) and, for the causal
+    filter, below the Nyquist frequency (the zero-phase one checks that itself)."""
+    if spec.method not in ("butterworth", "causal-butterworth") or len(t) < 2:
+        return
+    fc = float(spec.cutoff_hz)
+    T = float(t[-1] - t[0])
+    if fc * T < 1.0:
+        raise ConfigError(
+            f"prefilter.cutoff_hz = {fc:g} Hz is below 1 / the record's length ({1.0 / T:.3g} Hz for {T:.6g} s): "
+            "the filter would leave little more than the record's mean"
+        )
+    nyq = 0.5 / float(np.median(np.diff(t)))
+    if spec.method == "causal-butterworth" and fc >= nyq:
+        raise ConfigError(f"prefilter.cutoff_hz = {fc:g} Hz must be below the Nyquist frequency {nyq:.6g} Hz of the data")
 
 
 class CausalButterworth:
