@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed
 BUILD  := build
 VECTORS := $(CURDIR)/$(BUILD)/vectors
 
-.PHONY: demo test test-c test-python bench clean
+.PHONY: demo test test-c test-python fuzz bench clean
 
 $(STAMP): pyproject.toml CMakeLists.txt core/CMakeLists.txt core/src/adaptid.c core/include/adaptid/adaptid.h src/adaptid/observer/_core.c
 	$(PYTHON) -c 'import sys; sys.exit("adaptid needs Python >= 3.11, found " + sys.version.split()[0]) if sys.version_info < (3, 11) else None'
@@ -42,6 +42,13 @@ test-c: $(STAMP) $(VECTORS)/index.txt
 
 test-python: $(STAMP) $(VECTORS)/index.txt
 	ADAPTID_VECTORS=$(VECTORS) $(BIN)/python -m pytest -q
+
+# a longer run of the fuzzers of tests/test_fuzz_cases.py (configurations; recordings, state files,
+# estimates.json): FUZZ_SECONDS each, a new seed with FUZZ_SEED
+FUZZ_SECONDS ?= 600
+FUZZ_SEED ?= 1
+fuzz: $(STAMP)
+	ADAPTID_FUZZ_SECONDS=$(FUZZ_SECONDS) ADAPTID_FUZZ_SEED=$(FUZZ_SEED) $(BIN)/python -m pytest -q -s tests/test_fuzz_cases.py -k fuzzer
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py --write docs/performance.md

@@ -396,3 +396,124 @@ def test_endless_and_oversized_files_are_refused_at_their_limit(tmp_path, capsys
     big.write_text("t,u,x1,x2\n" + "0,0,0,0\n" * 200_000)
     with pytest.raises(DataError, match="big.csv: larger than the 1 MiB read for a data file"):
         read_recording(big, DataSpec("t", ("u",), ("x1", "x2")))
+
+
+# ---------------------------------------------------------------------------
+# a small fuzzer of files: data (CSV, Parquet, .mat), state files, estimates.json
+
+FILE_FUZZ_SECONDS = float(os.environ.get("ADAPTID_FUZZ_SECONDS", "20"))
+
+
+def _mutate_bytes(rng: np.random.Generator, raw: bytes) -> bytes:
+    b = bytearray(raw)
+    for _ in range(int(rng.integers(1, 6))):
+        kind = rng.integers(5)
+        if not b:
+            b += b"0"
+        k = int(rng.integers(len(b)))
+        if kind == 0:
+            b[k] = int(rng.integers(256))  # a byte changed
+        elif kind == 1:
+            del b[k : k + int(rng.integers(1, 64))]  # bytes cut
+        elif kind == 2:
+            b[k:k] = bytes(rng.choice(list(b",.\n-e+x9_\"'# \x00\xff"), int(rng.integers(1, 16))))  # bytes put in
+        elif kind == 3:
+            b = b[: int(rng.integers(len(b) + 1))]  # truncated
+        else:
+            j = int(rng.integers(len(b)))
+            b[k:k] = b[j : j + int(rng.integers(1, 200))]  # a piece repeated
+    return bytes(b)
+
+
+def _mutate_json(rng: np.random.Generator, doc):
+    """A value deep in a JSON document replaced by a wrong one."""
+    wrong = [None, True, "x", -1, 0, 1e308, float("nan"), [], {}, [[1, 2], [3]], "1e400", 2**70]
+    if isinstance(doc, dict) and doc:
+        k = list(doc)[int(rng.integers(len(doc)))]
+        doc[k] = _mutate_json(rng, doc[k]) if rng.random() < 0.6 else wrong[int(rng.integers(len(wrong)))]
+        return doc
+    if isinstance(doc, list) and doc:
+        i = int(rng.integers(len(doc)))
+        doc[i] = _mutate_json(rng, doc[i]) if rng.random() < 0.6 else wrong[int(rng.integers(len(wrong)))]
+        return doc
+    return wrong[int(rng.integers(len(wrong)))]
+
+
+def test_file_fuzzer(tmp_path, capsys):
+    """Mutated recordings (CSV, Parquet, .mat), state files and estimates.json through fit,
+    validate and stream: every run ends with exit 0, 2, 3 or 4 and no traceback."""
+    import io
+    import json
+    import sys
+
+    import scipy.io
+
+    rng = np.random.default_rng(FUZZ_SEED + 1)
+    sim = paper_simulation(duration=4.0, noise=0.05, seed=3)
+    cols = np.column_stack([sim.t, sim.u, sim.y])
+    cfg_d = full_state_config()
+    cfg_d["refine"] = {"output_error": False}
+    cfg = write_config(tmp_path / "c.toml", cfg_d)
+    stream_d = full_state_config(robust=True)
+    stream_d.pop("prefilter", None)
+    scfg = write_config(tmp_path / "s.toml", stream_d)
+    csv = tmp_path / "r.csv"
+    csv.write_text("t,u,x1,x2\n" + "\n".join(",".join(repr(float(v)) for v in r) for r in cols) + "\n")
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    pqf = tmp_path / "r.parquet"
+    pq.write_table(pa.table({"t": cols[:, 0], "u": cols[:, 1], "x1": cols[:, 2], "x2": cols[:, 3]}), pqf)
+    matf = tmp_path / "r.mat"
+    scipy.io.savemat(matf, {"t": cols[:, 0], "u": cols[:, 1], "x1": cols[:, 2], "x2": cols[:, 3]})
+    assert main(["fit", str(cfg), "--data", str(csv), "--out", str(tmp_path / "fit"), "--no-plots"]) == 0
+    state = tmp_path / "state.json"
+    old_stdin = sys.stdin
+    try:
+        sys.stdin = io.TextIOWrapper(io.BytesIO(csv.read_bytes()))
+        assert main(["stream", str(scfg), "--save", str(state)]) == 0
+    finally:
+        sys.stdin = old_stdin
+    capsys.readouterr()
+    originals = {"csv": csv.read_bytes(), "parquet": pqf.read_bytes(), "mat": matf.read_bytes(),
+                 "state": state.read_bytes(), "estimates": (tmp_path / "fit" / "estimates.json").read_bytes()}
+    failures, runs, codes = [], 0, {}
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < FILE_FUZZ_SECONDS and runs < 2000 * max(1.0, FILE_FUZZ_SECONDS / 20):
+        kind = list(originals)[int(rng.integers(len(originals)))]
+        raw = originals[kind]
+        if kind in ("state", "estimates") and rng.random() < 0.7:
+            bad = json.dumps(_mutate_json(rng, json.loads(raw)), allow_nan=True).encode()
+        else:
+            bad = _mutate_bytes(rng, raw)
+        f = tmp_path / f"m{runs}.{ {'csv': 'csv', 'parquet': 'parquet', 'mat': 'mat', 'state': 'json', 'estimates': 'json'}[kind] }"
+        f.write_bytes(bad)
+        stdin = None
+        if kind in ("csv", "parquet", "mat"):
+            argv = ["fit", str(cfg), "--data", str(f), "--out", str(tmp_path / f"o{runs}"), "--no-plots"]
+        elif kind == "state":
+            argv = ["stream", str(scfg), "--resume", str(f)]
+            stdin = io.TextIOWrapper(io.BytesIO(originals["csv"]))
+        else:
+            argv = ["validate", str(cfg), "--estimates", str(f), "--data", str(csv)]
+        runs += 1
+        old_stdin = sys.stdin
+        try:
+            if stdin is not None:
+                sys.stdin = stdin
+            code = main(argv)
+        except SystemExit as e:
+            code = e.code
+        except BaseException as e:  # noqa: BLE001 - a traceback: what this test looks for
+            failures.append(f"{kind} {f}: {type(e).__name__}: {str(e)[:300]}\n{traceback.format_exc(limit=-4)}")
+            capsys.readouterr()
+            continue
+        finally:
+            sys.stdin = old_stdin
+        _, err = capsys.readouterr()
+        codes[code] = codes.get(code, 0) + 1
+        if code not in (0, 2, 3, 4) or "Traceback" in err:
+            failures.append(f"{kind} {f}: exit {code}\n{err[-1500:]}")
+    print(f"file fuzzer: {runs} runs, exit codes {codes}, {len(failures)} failures")
+    assert runs >= 10
+    assert not failures, f"{len(failures)} of {runs} runs failed:\n\n" + "\n\n".join(failures[:3])

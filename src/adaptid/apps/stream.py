@@ -370,7 +370,9 @@ def run_stream(
         extra = s.obs.load_state(resume)
         t0 = s.obs.get_state().t
         s.last_t = s.resume_t = -np.inf if t0 is None else t0
-        s.since = int(extra.get("every_phase", 0)) % every if extra.get("every") == every else 0
+        phase = extra.get("every_phase", 0)
+        ok = isinstance(phase, int) and not isinstance(phase, bool) and extra.get("every") == every
+        s.since = phase % every if ok else 0  # the phase of --every travels with the state; anything else starts it afresh
     try:
         _read(s, inp, control or StreamControl())
     finally:

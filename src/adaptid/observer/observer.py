@@ -21,6 +21,20 @@ from .reference import NumpyCore
 from .spec import EngineSpec, ObserverResult, ObserverState, StepOutput, Truth
 
 
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _finite(x) -> bool:
+    """A finite number that a double holds (a JSON integer of 2^1100 is not)."""
+    import math
+
+    try:
+        return math.isfinite(float(x))
+    except OverflowError:
+        return False
+
+
 def _cut(v, n: int = 60) -> str:
     text = repr(v)
     return text if len(text) <= n else text[: n - 1] + "…"
@@ -255,18 +269,17 @@ class Observer:
             return DataError(f"{path}: damaged observer state file ({why})")
 
         def vector(name: str, v, size: int) -> np.ndarray:
-            if not isinstance(v, list) or len(v) != size or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+            if not isinstance(v, list) or len(v) != size or any(not _is_number(x) for x in v):
                 raise bad(f"{name} must be a list of {size} numbers")
-            a = np.array(v, dtype=float)
-            if not np.all(np.isfinite(a)):
+            if not all(_finite(x) for x in v):
                 raise bad(f"{name} holds a value that is not finite")
-            return a
+            return np.array([float(x) for x in v])
 
         for key in ("t", "x_hat", "theta", "last", "prefilter"):
             if key not in data:
                 raise bad(f"no {key!r}")
         t = data["t"]
-        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not np.isfinite(t)):
+        if t is not None and not (_is_number(t) and _finite(t)):
             raise bad("t must be a finite number or null")
         last = data["last"]
         if last is not None:
@@ -284,7 +297,7 @@ class Observer:
             pt, pv = pre["t"], pre["v"]
             if (pt is None) != (pv is None):
                 raise bad("prefilter t and v must both be null or both be given")
-            if pt is not None and (isinstance(pt, bool) or not isinstance(pt, (int, float)) or not np.isfinite(pt)):
+            if pt is not None and not (_is_number(pt) and _finite(pt)):
                 raise bad("prefilter t must be a finite number")
             z = pre["z"]
             if not isinstance(z, list) or len(z) != order or any(not isinstance(r, list) for r in z):
