@@ -236,3 +236,20 @@ def test_row_numbers_count_the_dropped_rows(tmp_path):
     pq.write_table(pa.table({"t": [0.0, 0.1, 0.2], "u": [1.0, 2.0, None], "x1": [1.0, None, 3.0], "x2": [1.0, 2.0, 3.0]}), tmp_path / "n.parquet")
     with pytest.raises(DataError, match=r"column 'x1', data row 2: missing value"):  # the first in row order
         read_recording(tmp_path / "n.parquet", SPEC)
+
+
+def test_a_mat_file_that_crashes_scipy_is_a_one_line_error(tmp_path):
+    """A data tag with the unknown type code 8 sends scipy's MATLAB reader to a NULL pointer (a
+    segmentation fault); the file is read in a child process, so it is an error, not a crash."""
+    import io
+    import struct
+
+    buf = io.BytesIO()
+    scipy.io.savemat(buf, {"x": np.array([[1.0]])})
+    b = bytearray(buf.getvalue())
+    off = next(o for o in range(128, len(b) - 8, 4) if struct.unpack("<II", b[o : o + 8]) == (9, 8))  # the miDOUBLE data tag
+    b[off : off + 4] = struct.pack("<I", 8)
+    path = tmp_path / "crafted.mat"
+    path.write_bytes(bytes(b))
+    with pytest.raises(DataError, match=r"crafted.mat: not a readable MATLAB .mat file \(the reader crashed on it, signal 11\)"):
+        read_recording(path, SPEC)

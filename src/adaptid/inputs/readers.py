@@ -308,21 +308,62 @@ def read_parquet(path: str | Path, spec: DataSpec) -> Recording:
 # -- MATLAB ---------------------------------------------------------------------------------
 
 
+_LOADMAT = """
+import sys, numpy as np, scipy.io
+try:
+    mat = scipy.io.loadmat(sys.argv[1])
+except NotImplementedError:
+    sys.exit(5)
+except Exception as e:  # ValueError, TypeError, MatReadError for damaged files
+    sys.stderr.write(str(e).splitlines()[0] if str(e) else type(e).__name__)
+    sys.exit(6)
+out = {}
+for k, v in mat.items():
+    if k.startswith("__"):
+        continue
+    a = np.asarray(v)
+    out[k] = a if a.dtype.kind in "biuf" else np.array(["not numbers: " + a.dtype.name])
+np.savez(sys.argv[2], **out)
+"""
+
+
+def _loadmat_apart(path: str | Path, name: str) -> dict:
+    """scipy.io.loadmat in a child process, its numeric variables back through an .npz: scipy's
+    MATLAB reader is not hardened against damaged files, and some crash the process that reads
+    them (a segmentation fault), which must not take the fit with it."""
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="adaptid-mat-") as d:
+        npz = Path(d) / "m.npz"
+        try:
+            r = subprocess.run([sys.executable, "-c", _LOADMAT, str(path), str(npz)], capture_output=True, text=True)
+        except OSError as e:
+            raise DataError(f"{name}: cannot read ({e.strerror})") from None
+        if r.returncode == 5:
+            raise DataError(f"{name}: a MATLAB v7.3 (HDF5) file; save it with save(..., '-v7') or export CSV")
+        if r.returncode == 6:
+            raise DataError(f"{name}: not a readable MATLAB .mat file ({r.stderr.strip()[:200]})")
+        if r.returncode != 0 or not npz.exists():
+            why = f"the reader crashed on it, signal {-r.returncode}" if r.returncode < 0 else f"the reader failed, status {r.returncode}"
+            raise DataError(f"{name}: not a readable MATLAB .mat file ({why})")
+        with np.load(npz, allow_pickle=False) as z:
+            out = {}
+            for k in z.files:
+                a = z[k]
+                out[k] = np.array(a, dtype=object) if a.dtype.kind == "U" else a
+            return out
+
+
 def read_mat(path: str | Path, spec: DataSpec) -> Recording:
     """A MATLAB v5 .mat file (scipy.io.loadmat): with data.variable, columns are 0-based
     indices into that matrix (one row per sample), or into the file's only numeric matrix
     when it has no variable of that name (a validation run saved under another name; the
     source says so); without it, each column names a vector."""
-    import scipy.io
-
     name = str(path)
     _read_bytes(path, ".mat")
-    try:
-        mat = scipy.io.loadmat(path)
-    except NotImplementedError:
-        raise DataError(f"{name}: a MATLAB v7.3 (HDF5) file; save it with save(..., '-v7') or export CSV") from None
-    except Exception as e:  # scipy raises ValueError, TypeError, MatReadError for damaged files
-        raise DataError(f"{name}: not a readable MATLAB .mat file ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+    mat = _loadmat_apart(path, name)
     variables = sorted(k for k in mat if not k.startswith("__"))
     if spec.variable is not None:
         var = spec.variable
