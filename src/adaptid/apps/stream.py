@@ -226,7 +226,6 @@ class Stream:
         last = self.last_t
         steps = np.diff(np.concatenate([[last], t]))
         h = self._h if self._h > 0 else (float(np.median(steps[np.isfinite(steps) & (steps > 0)])) if np.any(np.isfinite(steps) & (steps > 0)) else 0.0)
-        usual = h > 0 and np.isfinite(last)
         if n and np.all(steps > 0) and (not np.isfinite(last) or h == 0 or np.all(steps[1 if not np.isfinite(last) else 0 :] <= JUMP * h)):
             accept[:] = True  # the usual block: increasing in usual steps throughout
             return accept, n
@@ -236,11 +235,10 @@ class Stream:
                 continue
             window = t[j + 1 : j + 1 + LOOK_AHEAD]
             later = window[window > last]
-            big = not (usual and t[j] - last <= JUMP * h) if np.isfinite(last) else False
+            big = np.isfinite(last) and not (h > 0 and t[j] - last <= JUMP * h)  # a step far beyond the usual one
             above = len(later) > 0 and t[j] >= later[0]
             if not big and not above:
                 accept[j], last = True, t[j]
-                usual = h > 0
                 continue
             if len(window) < LOOK_AHEAD and not final:
                 return accept, j  # wait for the look-ahead
@@ -248,7 +246,6 @@ class Stream:
                 self._skip(int(lineno[j]), f"time {t[j]:g} jumps ahead of the lines after it; dropped as a corrupted time stamp")
             else:
                 accept[j], last = True, t[j]
-                usual = h > 0
         return accept, n
 
     def _run(self, sel: np.ndarray, lineno: np.ndarray) -> None:

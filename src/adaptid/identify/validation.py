@@ -104,12 +104,13 @@ def validate(
     if B.ndim == 2 and B.shape[1] == u.shape[1] + 1:
         u = np.hstack([u, np.ones((len(t), 1))])
     bounds = []
-    for a, b in gap_parts(t):  # a record with gaps: each part from its own initial state
+    parts = gap_parts(t)
+    for a, b in parts:  # a record with gaps: each part from its own initial state
         k = shooting_pieces(A, t[a:b]) if pieces is None else pieces
         bounds += [(a + i, a + j) for i, j in piece_bounds(b - a, k)]
     sim = simulate_model(A, B, t, u, y, hold=hold, pieces=bounds)
     y = np.asarray(y, dtype=float)
-    parts = len(gap_parts(t))
+    parts = len(parts)
     if not sim.stable:
         p = y.shape[1]
         return Validation(source, sim, y, np.full(p, -np.inf), tuple(Residuals(np.nan, np.nan, 1.0, 0.0) for _ in range(p)), parts)

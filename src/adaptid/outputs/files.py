@@ -282,10 +282,11 @@ class OutputDir:
         """File by file: the older result's files (its manifest) first, the marks last."""
         assert self.tmp is not None
         names = sorted(names, key=lambda n: n.name in MARKS)
-        stale = [n for n in manifest_of(self.path) if n not in set(names)]
+        owned, new = manifest_of(self.path), set(names)
+        stale = [n for n in owned if n not in new]
         with sigint_deferred():
             for k in MARKS:  # no old mark over a half-moved result
-                if Path(k) in manifest_of(self.path) or Path(k) in set(names):
+                if Path(k) in owned or Path(k) in new:
                     (self.path / k).unlink(missing_ok=True)
             for name in stale:
                 if (self.path / name).is_file() or (self.path / name).is_symlink():
