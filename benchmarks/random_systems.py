@@ -10,7 +10,8 @@ all states measured, A a Gaussian matrix shifted to be stable with a margin of
 [model] (zeros, every entry unknown) and [data]: every choice comes from the
 data. Prints the max relative error max|theta^ - theta| / max|theta| per trial
 of the estimates the fit returns (refined by output error) and of the observer's
-averaged estimates, and their medians; asserts that every noise-free trial is
+averaged estimates, the output-error criterion (-2 log L / N) at the returned
+model and at the truth (lower: fits the record better), and their medians; asserts that every noise-free trial is
 within 1e-2.
 """
 
@@ -21,6 +22,8 @@ import argparse
 import numpy as np
 
 from adaptid import Recording, fit, parse_config
+from adaptid.identify.refine import _likelihood, _residuals
+from adaptid.simulation.lti import effective_hold
 from adaptid.simulation.signals import make_components
 from adaptid.simulation.truth import simulate
 
@@ -45,7 +48,13 @@ def trial(rng: np.random.Generator, noise: float) -> tuple[int, int, float, floa
     def rel(A_hat, B_hat) -> float:
         return float(np.abs(np.hstack([A_hat, B_hat]) - truth).max() / np.abs(truth).max())
 
-    return n, m, rel(fr.A_est, fr.B_est), rel(fr.A_hat_avg, fr.B_hat_avg)
+    # the criterion of the output-error search at the returned model and at the truth (-2 log L / N):
+    # a returned model that fits better than the truth is the criterion's optimum, not a search stopped short
+    mdl, rec = fr.config.model, fr.recording
+    recs, holds = [(rec.t, rec.u, rec.y)], [effective_hold(rec.t, rec.u, "auto")]
+    lik = _likelihood(_residuals(mdl, recs, mdl.theta_of(fr.A_est, fr.B_est), holds))
+    lik_true = _likelihood(_residuals(mdl, recs, mdl.theta_of(A, B), holds))
+    return n, m, rel(fr.A_est, fr.B_est), rel(fr.A_hat_avg, fr.B_hat_avg), lik, lik_true
 
 
 def main() -> int:
@@ -58,10 +67,11 @@ def main() -> int:
     errs, avgs = [], []
     print(f"random stable plants, 120 s at 50 Hz, noise {args.noise:g} x std(y), no gain given")
     for k in range(args.trials):
-        n, m, e, a = trial(rng, args.noise)
+        n, m, e, a, lik, lik_true = trial(rng, args.noise)
         errs.append(e)
         avgs.append(a)
-        print(f"  trial {k:2d}: n = {n}, m = {m}: max relative error {e:.2e} (observer's averaged estimate {a:.2e})", flush=True)
+        print(f"  trial {k:2d}: n = {n}, m = {m}: max relative error {e:.2e} (observer's averaged estimate {a:.2e});"
+              f" -2 log L / N {lik:.6g}, at the truth {lik_true:.6g}", flush=True)
     print(f"returned estimates: median {np.median(errs):.2e}, max {max(errs):.2e}; "
           f"observer's averaged: median {np.median(avgs):.2e}, max {max(avgs):.2e}")
     if args.noise == 0.0:
