@@ -91,7 +91,9 @@ def test_ctrl_c_in_the_cli_writes_a_consistent_partial_result(tmp_path):
 
 def test_ctrl_c_at_random_moments_keeps_the_older_result(tmp_path):
     """A user's Ctrl-C at random moments of `adaptid fit` into a folder that holds a result:
-    every one ends with status 130 and one line, no traceback, and the older result whole."""
+    every one ends with one line and no traceback, and the folder holds one whole result, the
+    older one unless the line says the new one was written first. A Ctrl-C that comes while the
+    finished command shuts down leaves its status 0 (never death by SIGINT)."""
     import os
     import random
     import signal
@@ -117,7 +119,57 @@ def test_ctrl_c_at_random_moments_keeps_the_older_result(tmp_path):
             continue
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
-        assert proc.returncode == 130, err
-        assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "interrupted" in err, err
-        assert (out / "estimates.json").read_bytes() == before
-        assert (out / "states.png").is_file()  # the older result's figure: the new one has none
+        assert proc.returncode in (0, 130), (proc.returncode, err)
+        assert "Traceback" not in err, err
+        new = proc.returncode == 0 or "complete result was written" in err
+        if proc.returncode == 130:
+            assert len(err.strip().splitlines()) == 1 and "interrupted" in err, err
+        est = json.loads((out / "estimates.json").read_text())
+        assert est["complete"] is True
+        assert (out / "states.png").is_file() is not new  # the older result's figure: the new one has none
+        if not new:
+            assert (out / "estimates.json").read_bytes() == before
+        else:  # the new result in place: put the older one back for the next Ctrl-C
+            subprocess.run([*exe, "fit", cfg, "--data", str(data), "--out", str(out)], check=True, capture_output=True)
+            before = (out / "estimates.json").read_bytes()
+
+
+LATE = textwrap.dedent(
+    """
+    import atexit, os, signal, sys
+    import adaptid.apps.cli as cli
+    from adaptid.apps import entry
+    when, cfg, data, out = sys.argv[1:5]
+    if when == "shutdown":  # the command has ended; the interpreter is shutting down
+        atexit.register(lambda: os.kill(os.getpid(), signal.SIGINT))
+    else:  # the result is in place; the summary is being printed
+        write = cli._write_fit_held
+        def interrupt(*a, **k):
+            done = write(*a, **k)
+            os.kill(os.getpid(), signal.SIGINT)
+            return done
+        cli._write_fit_held = interrupt
+    sys.argv = ["adaptid", "fit", cfg, "--data", data, "--out", out, "--no-plots"]
+    entry.run()
+    """
+)
+
+
+def test_a_late_ctrl_c_does_not_hide_the_written_result(tmp_path):
+    """A Ctrl-C once the result is in place says so (not "nothing was written"); one that comes
+    while the finished command shuts down leaves its status 0, no traceback."""
+    import os
+
+    exe = [sys.executable, "-m", "adaptid"]
+    cfg = os.path.join(os.path.dirname(__file__), "..", "src", "adaptid", "examples", "full_state.toml")
+    data = tmp_path / "rec.csv"
+    subprocess.run([*exe, "simulate", cfg, "--out", str(data)], check=True, capture_output=True)
+    for when in ("summary", "shutdown"):
+        out = tmp_path / when
+        p = subprocess.run([sys.executable, "-c", LATE, when, cfg, str(data), str(out)], capture_output=True, text=True, timeout=300)
+        assert "Traceback" not in p.stderr and "Exception ignored" not in p.stderr, p.stderr
+        assert json.loads((out / "estimates.json").read_text())["complete"] is True
+        if when == "shutdown":
+            assert p.returncode == 0, p.stderr
+        else:
+            assert p.returncode == 130 and "the complete result was written first" in p.stderr, p.stderr

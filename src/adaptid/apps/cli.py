@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -626,7 +627,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"adaptid: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:
-        written = type(e).__name__ == "InterruptedAfterWrite"  # (outputs.files) the result was already in place
+        # the result was already in place: swapped in during the Ctrl-C, or before it (the
+        # command's handler was told so, outputs.files._note_written)
+        written = type(e).__name__ == "InterruptedAfterWrite" or getattr(signal.getsignal(signal.SIGINT), "written", False)
         print("adaptid: error: interrupted; " + ("the complete result was written first" if written else "nothing was written"), file=sys.stderr)
         return 130
 

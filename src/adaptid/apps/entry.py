@@ -18,17 +18,25 @@ MESSAGE = "adaptid: error: interrupted; nothing was written"
 
 
 class Interrupt:
-    """The SIGINT handler of the command: raise KeyboardInterrupt, and remember it."""
+    """The SIGINT handler of the command: raise KeyboardInterrupt, and remember it. ``written``
+    is set by outputs.files once a complete result is in place: a later Ctrl-C says so."""
 
     def __init__(self) -> None:
         self.interrupted = False
+        self.written = False
+
+    def message(self) -> str:
+        return MESSAGE.replace("nothing was written", "the complete result was written first") if self.written else MESSAGE
 
     def __call__(self, signum, frame) -> None:
         self.interrupted = True
         raise KeyboardInterrupt
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, last: bool = False) -> int:
+    """The command line with its Ctrl-C handler. ``last``: the command ends when this returns
+    (run), so SIGINT is ignored from then on instead of restored. Otherwise a Ctrl-C in the
+    interpreter's shutdown would end a finished command by SIGINT (status -2, no message)."""
     handler = Interrupt()
     try:
         previous = _signal.signal(_signal.SIGINT, handler)
@@ -40,23 +48,23 @@ def main(argv: list[str] | None = None) -> int:
 
             code = cli_main(argv)
         except KeyboardInterrupt:
-            print(MESSAGE, file=sys.stderr)
+            print(handler.message(), file=sys.stderr)
             return INTERRUPTED
         except Exception:
             if not handler.interrupted:
                 raise
             # the interrupt broke a module while it was imported (pandas under pyarrow): what
             # follows from that is the interrupt's doing, not a fault of the input
-            print(MESSAGE, file=sys.stderr)
+            print(handler.message(), file=sys.stderr)
             return INTERRUPTED
         if handler.interrupted and code != INTERRUPTED:  # an interrupt swallowed on the way
             if code == 0:
-                print(MESSAGE.replace("nothing was written", "a library held the interrupt; the command may have finished"), file=sys.stderr)
+                print(handler.message() if handler.written else MESSAGE.replace("nothing was written", "a library held the interrupt; the command may have finished"), file=sys.stderr)
             return INTERRUPTED
         return code
     finally:
         if previous is not None:
-            _signal.signal(_signal.SIGINT, previous)
+            _signal.signal(_signal.SIGINT, _signal.SIG_IGN if last else previous)
 
 
 def run() -> None:
@@ -64,7 +72,12 @@ def run() -> None:
     interrupt the process ends at once with 130 (os._exit, the output flushed): CPython marks an
     interrupt that passed through a nested evaluation as unhandled even when it was handled,
     and would then end the process by SIGINT instead of the status."""
-    code = main()
+    try:
+        code = main(last=True)
+    except KeyboardInterrupt:  # a Ctrl-C in the moment between the command's end and SIG_IGN
+        _signal.signal(_signal.SIGINT, _signal.SIG_IGN)
+        print(MESSAGE.replace("nothing was written", "the command had ended"), file=sys.stderr)
+        code = INTERRUPTED
     if code == INTERRUPTED:
         import os
 

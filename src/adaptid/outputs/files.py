@@ -83,6 +83,14 @@ class InterruptedAfterWrite(KeyboardInterrupt):
     """A Ctrl-C that came while a complete result was being swapped in: the new result is in place."""
 
 
+def _note_written() -> None:
+    """Tell the command's Ctrl-C handler (apps/entry.py) that a complete result is in place, so
+    that a later Ctrl-C is not reported as "nothing was written"."""
+    handler = signal.getsignal(signal.SIGINT)
+    if hasattr(handler, "written"):
+        handler.written = True
+
+
 def holds_result(folder: str | Path) -> bool:
     """Whether the folder holds a result of adaptid (its manifest, or a mark that says so)."""
     folder = Path(folder)
@@ -305,8 +313,10 @@ class OutputDir:
             if exc_type is None:
                 try:
                     self._commit()
+                    _note_written()
                 except KeyboardInterrupt:
                     if self.committed:
+                        _note_written()
                         raise InterruptedAfterWrite from None
                     raise
                 except OSError as e:
