@@ -29,9 +29,10 @@ SCALARS = "n m p q integrator u2 measured projection gain_kind kappa theta_max e
 ARRAYS = "A_H L B_bar P G_u2 K row col x0_hat P_tilde Q".split()
 
 
-def _prelude() -> str:
-    """Child code: the extension as `core`, buffer makers d/i32/u8, and args(**changes):
-    Core's arguments for the paper's system (n = p = 2, m = 1, q = 6, diagonal gain)."""
+def _prelude(extension: str | None = None) -> str:
+    """Child code: the extension as `core` (the installed one, or the file given), buffer
+    makers d/i32/u8, and args(**changes): Core's arguments for the paper's system (n = p = 2,
+    m = 1, q = 6, diagonal gain)."""
     scalars, arrays = compiled.config_arrays(paper_spec())
     values = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in zip(SCALARS, scalars)}
     bufs = {k: ("i" if a.dtype == np.int32 else "d", a.tolist()) for k, a in zip(ARRAYS, arrays)}
@@ -39,7 +40,7 @@ def _prelude() -> str:
         f"""
         import importlib.machinery, importlib.util, sys
         from array import array
-        _loader = importlib.machinery.ExtensionFileLoader("_core", {native.__file__!r})
+        _loader = importlib.machinery.ExtensionFileLoader("_core", {extension or native.__file__!r})
         core = importlib.util.module_from_spec(importlib.util.spec_from_loader("_core", _loader))
         _loader.exec_module(core)
 
@@ -188,6 +189,61 @@ for i in range(CALLS):
         pass
 print("done")
 """
+
+
+@pytest.fixture(scope="module")
+def sanitized(tmp_path_factory) -> tuple[str, dict, str]:
+    """The extension compiled with AddressSanitizer (the binding also with UBSan; the C core's
+    own tests run it under both in make test), the environment that loads their runtime into
+    an interpreter built without them, and the compiler."""
+    import os
+    import shutil
+    import sysconfig
+    from pathlib import Path
+
+    folder = tmp_path_factory.mktemp("asan")
+    root = Path(__file__).resolve().parents[1]
+    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    assert cc, "no C compiler: make test builds the C core and needs one"
+    flags = ["-fPIC", "-O0", "-g", "-fno-omit-frame-pointer", "-I", str(root / "core" / "include"), "-I", sysconfig.get_paths()["include"]]
+    objs = []
+    for src, extra in ((root / "src" / "adaptid" / "observer" / "_core.c", ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"]),
+                       (root / "core" / "src" / "adaptid.c", ["-fsanitize=address"])):
+        objs.append(str(folder / (src.stem + ".o")))
+        subprocess.run([cc, "-c", *flags, *extra, str(src), "-o", objs[-1]], check=True)
+    so = str(folder / ("_core" + sysconfig.get_config_var("EXT_SUFFIX")))
+    subprocess.run([cc, "-shared", "-fsanitize=address,undefined", *objs, "-lm", "-o", so], check=True)
+    asan = subprocess.run([cc, "-print-file-name=libasan.so"], capture_output=True, text=True, check=True).stdout.strip()
+    assert os.path.isabs(asan), f"{cc} has no AddressSanitizer runtime (libasan.so)"
+    env = dict(os.environ, LD_PRELOAD=asan, PYTHONMALLOC="malloc", ASAN_OPTIONS="detect_leaks=0:exitcode=86",
+               UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1:exitcode=87")
+    return so, env, cc
+
+
+def test_fuzz_of_the_binding_under_sanitizers(sanitized):
+    """The size fuzz against the extension built with AddressSanitizer and UBSan: a read or
+    write past a buffer that does not crash the plain build (or undefined arithmetic) ends
+    the child with the sanitizer's report here."""
+    so, env, _ = sanitized
+    src = _prelude(so) + textwrap.dedent(FUZZ.replace("SEED", "20261217").replace("CALLS", "3000"))
+    src += "\ngood = core.Core(*args())\nx = d(6); th = d(18); e = d(6)\nprint(good.run(3, array('d', [0, 1, 2]), d(6), d(6), d(3), x, th, e, u8(3)))\n"
+    res = subprocess.run([sys.executable, "-c", src], capture_output=True, text=True, timeout=600, env=env)
+    assert "ERROR: AddressSanitizer" not in res.stderr and "runtime error" not in res.stderr, res.stderr[-4000:]
+    assert res.returncode == 0 and res.stdout.splitlines()[-2:] == ["done", "(0, 3)"], (res.returncode, res.stderr[-4000:])
+
+
+def test_the_sanitizers_are_live_in_that_child(sanitized, tmp_path):
+    """The same flags and environment catch a write past a heap buffer (a probe library
+    built beside the extension): a clean fuzz above means no such write, not a blind eye."""
+    so, env, cc = sanitized
+    probe = tmp_path / "probe.c"
+    probe.write_text("#include <stdlib.h>\nint probe(int k) { char *p = malloc(8); p[k] = 1; int r = p[0]; free(p); return r; }\n")
+    subprocess.run([cc, "-shared", "-fPIC", "-O0", "-fsanitize=address,undefined", str(probe), "-o", str(tmp_path / "probe.so")], check=True)
+    call = "import ctypes\nlib = ctypes.CDLL(%r)\nprint(lib.probe(%d))\n"
+    ok = subprocess.run([sys.executable, "-c", _prelude(so) + call % (str(tmp_path / "probe.so"), 7)], capture_output=True, text=True, timeout=120, env=env)
+    assert ok.returncode == 0, ok.stderr[-2000:]
+    bad = subprocess.run([sys.executable, "-c", _prelude(so) + call % (str(tmp_path / "probe.so"), 8)], capture_output=True, text=True, timeout=120, env=env)
+    assert bad.returncode == 86 and "heap-buffer-overflow" in bad.stderr, (bad.returncode, bad.stderr[-2000:])
 
 
 def test_fuzz_of_the_size_arguments():
