@@ -9,6 +9,7 @@ the environment variable ADAPTID_MAX_READ_MB raises (or lowers) all of them.
 from __future__ import annotations
 
 import os
+import stat
 from pathlib import Path
 
 MIB = 1 << 20
@@ -36,15 +37,24 @@ def read_limited(path: str | Path, kind: str, error: type[Exception]) -> bytes:
     limit = limit_bytes(kind)
     parts, size = [], 0
     with open(path, "rb") as f:
-        while True:
-            block = f.read(min(CHUNK, limit + 1 - size))
-            if not block:
-                break
-            parts.append(block)
-            size += len(block)
-            if size > limit:
-                raise error(f"{path}: larger than the {limit / MIB:g} MiB read for a {kind} file"
-                            f" (set {ENV} to read more)")
+        st = os.fstat(f.fileno())
+        regular = stat.S_ISREG(st.st_mode) and st.st_size > 0  # (a file of /proc reports size 0)
+        if regular and st.st_size > limit:
+            size = st.st_size  # refused unread
+        elif regular:  # one buffer of the file's size, not blocks joined
+            data = f.read()
+            if len(data) <= limit:
+                return data
+            size = len(data)  # it grew while it was read
+        else:
+            while size <= limit:
+                block = f.read(min(CHUNK, limit + 1 - size))
+                if not block:
+                    break
+                parts.append(block)
+                size += len(block)
+    if size > limit:
+        raise error(f"{path}: larger than the {limit / MIB:g} MiB read for a {kind} file (set {ENV} to read more)")
     return b"".join(parts)
 
 

@@ -97,7 +97,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise ConfigError(f"{out}: is not a regular file; --out needs a file name")
     tmp = out.with_name(f".{out.name}.tmp")
     try:
-        write_csv(tmp, header, np.hstack([sim.t[:, None], u, sim.y, sim.x]))
+        write_csv(tmp, header, [sim.t[:, None], u, sim.y, sim.x])
         tmp.replace(out)
     except OSError as e:
         raise AdaptidError(f"{out}: cannot write ({e.strerror})") from None

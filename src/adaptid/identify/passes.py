@@ -69,7 +69,7 @@ def _with_V(plan: Plan, fr: FitResult) -> FitResult:
     if plan.truth is None or res.V is not None:
         return fr
     tr = plan.truth if plan.truth.x is None else replace(plan.truth, x=plan.truth.x[: res.samples])
-    return replace(fr, result=replace(res, V=lyapunov(plan.spec, res.t, res.x_hat, res.theta - plan.spec.theta0, res.error, tr)))
+    return replace(fr, result=replace(res, V=lyapunov(plan.spec, res.t, res.x_hat, res.theta, res.error, tr)))
 
 
 def pass_spec(plan: Plan, k: int) -> EngineSpec:

@@ -258,7 +258,7 @@ def _unsettled(fr) -> list[str]:
     if res is None or res.theta is None or res.samples < 3:
         return []
     mdl = fr.config.model
-    win = res.theta[: res.samples][res.t[: res.samples] >= fr.average_from]
+    win = res.theta[int(np.searchsorted(res.t[: res.samples], fr.average_from)) : res.samples]  # a view (t increases)
     if len(win) < 3:
         return []
     mean, sd = win.mean(axis=0), win.std(axis=0)

@@ -149,13 +149,14 @@ def read_csv(path: str | Path, spec: DataSpec) -> Recording:
     """A CSV file with a header row (lines starting with # and blank lines are skipped)."""
     name = str(path)
     raw = _read_bytes(path, "CSV")
+    fast = _fast_csv(name, raw, spec)
+    if fast is not None:
+        return fast
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
         raise DataError(f"{name}: not UTF-8 text (byte {e.start})") from None
-    fast = _fast_csv(name, text, spec)
-    if fast is not None:
-        return fast
+    del raw
     reader = csv.reader(io.StringIO(text), strict=True)
     try:
         return _parse_csv(name, reader, spec)
@@ -163,25 +164,26 @@ def read_csv(path: str | Path, spec: DataSpec) -> Recording:
         raise DataError(f"{name}: line {reader.line_num}: malformed CSV ({e})") from None
 
 
-def _fast_csv(name: str, text: str, spec: DataSpec) -> Recording | None:
+def _fast_csv(name: str, raw: bytes, spec: DataSpec) -> Recording | None:
     """pyarrow's CSV parser for a plain, well-formed file: ASCII, no quotes, comments or
     underscores, the same number of fields on every line, finite numbers in range, no
-    missing cells. None for anything else: the careful parser then names the problem."""
+    missing cells. None for anything else: the careful parser then names the problem. It
+    reads the file's bytes where they lie (no decoded or copied text of the whole file)."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
-    if not text.isascii() or spec.missing != "error":
+    start = 3 if raw.startswith(b"\xef\xbb\xbf") else 0  # a UTF-8 byte order mark
+    if spec.missing != "error" or not len(raw) > start or np.frombuffer(raw, dtype=np.uint8, offset=start).max() >= 128:
         return None
-    head_end = 0
-    while head_end < len(text) and text[head_end] in "\r\n \t":  # blank lines before the header
+    head_end = start
+    while head_end < len(raw) and raw[head_end] in b"\r\n \t":  # blank lines before the header
         head_end += 1
-    nl = text.find("\n", head_end)
+    nl = raw.find(b"\n", head_end)
     if nl < 0:
         return None
-    body = text[nl + 1 :]
-    if any(c in body for c in '"#_') or any(c in text[head_end:nl] for c in '"#'):
+    if any(raw.find(c, nl + 1) >= 0 for c in (b'"', b"#", b"_")) or any(c in raw[head_end:nl] for c in (b'"', b"#")):
         return None
-    header = [c.strip() for c in text[head_end:nl].split(",")]
+    header = [c.strip() for c in raw[head_end:nl].decode("ascii").split(",")]
     try:
         cols = column_indices(header, spec, name)
     except DataError:
@@ -189,7 +191,7 @@ def _fast_csv(name: str, text: str, spec: DataSpec) -> Recording | None:
     names = [f"c{i}" for i in range(len(header))]
     try:
         table = pacsv.read_csv(
-            io.BytesIO(body.encode("ascii")),
+            pa.BufferReader(pa.py_buffer(raw)[nl + 1 :]),
             read_options=pacsv.ReadOptions(column_names=names),
             parse_options=pacsv.ParseOptions(delimiter=","),
             convert_options=pacsv.ConvertOptions(

@@ -93,19 +93,33 @@ class Recording:
         return float(self.t[-1] - self.t[0])
 
 
-def write_csv(path: str | Path, header: list[str], columns: np.ndarray, integers: dict[int, np.ndarray] | None = None) -> None:
-    """Write a 2-D array with a header row; every number in its shortest form that reads
-    back exactly (pyarrow's CSV writer: some three times numpy.savetxt's speed). ``integers``:
-    columns (by position) written as the given whole numbers instead (seeds: exact beyond 2^53)."""
+CSV_CHUNK = 1 << 16  # rows formatted at a time by write_csv: its memory does not grow with the record
+
+
+def write_csv(path: str | Path, header: list[str], columns, integers: dict[int, np.ndarray] | None = None) -> None:
+    """Write columns with a header row; every number in its shortest form that reads back
+    exactly (pyarrow's CSV writer: some three times numpy.savetxt's speed). ``columns``: a 2-D
+    array, or a list of 2-D blocks of the same rows side by side (never joined into one
+    array: a fit's trajectories would double the memory at the end of a long fit). Written
+    CSV_CHUNK rows at a time. ``integers``: columns (by position) written as the given whole
+    numbers instead (seeds: exact beyond 2^53)."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
-    cols = np.asarray(columns, dtype=float)
-    if cols.ndim != 2 or cols.shape[1] != len(header):
-        raise ValueError(f"write_csv: {len(header)} names for columns of shape {cols.shape}")
-    integers = integers or {}
+    blocks = [columns] if isinstance(columns, np.ndarray) else list(columns)
+    blocks = [np.asarray(b) for b in blocks]
+    blocks = [b[:, None] if b.ndim == 1 else b for b in blocks]
+    rows = {len(b) for b in blocks}
+    width = sum(b.shape[1] for b in blocks if b.ndim == 2)
+    if any(b.ndim != 2 for b in blocks) or len(rows) > 1 or width != len(header):
+        raise ValueError(f"write_csv: {len(header)} names for blocks of shapes {[b.shape for b in blocks]}")
+    where = [(b, j) for b in blocks for j in range(b.shape[1])]  # column i is where[i]
+    n = rows.pop() if rows else 0
+    integers = {i: np.asarray(v, dtype=np.int64) for i, v in (integers or {}).items()}
+    options = pacsv.WriteOptions(include_header=False)
     with open(path, "wb") as f:
         f.write((",".join(header) + "\n").encode("utf-8"))
-        if len(cols):
-            table = pa.table({f"c{i}": (np.asarray(integers[i], dtype=np.int64) if i in integers else cols[:, i]) for i in range(cols.shape[1])})
-            pacsv.write_csv(table, f, pacsv.WriteOptions(include_header=False))
+        for a in range(0, n, CSV_CHUNK):
+            z = slice(a, a + CSV_CHUNK)
+            table = pa.table({f"c{i}": (integers[i][z] if i in integers else np.ascontiguousarray(b[z, j], dtype=float)) for i, (b, j) in enumerate(where)})
+            pacsv.write_csv(table, f, options)

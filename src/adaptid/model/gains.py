@@ -78,8 +78,15 @@ def gram_matrix(t: np.ndarray, phi: np.ndarray) -> np.ndarray:
     w[:-1] += 0.5 * dt
     w[1:] += 0.5 * dt
     w /= w.sum()
+    G = np.zeros((phi.shape[1], phi.shape[1]))
     with np.errstate(all="ignore"):
-        return (phi * w[:, None]).T @ phi
+        for a in range(0, len(t), GRAM_CHUNK):  # no weighted copy of the whole regressor
+            z = slice(a, a + GRAM_CHUNK)
+            G += (phi[z] * w[z, None]).T @ phi[z]
+    return G
+
+
+GRAM_CHUNK = 1 << 16  # rows of phi weighted at a time by gram_matrix
 
 
 def _inv_sqrt_spd(M: np.ndarray) -> np.ndarray:

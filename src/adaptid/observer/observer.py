@@ -427,15 +427,20 @@ class Observer:
             k = e.index
             if e.arrays is not None and k >= 1:
                 xs, ths, errs, act, clip = e.arrays
+                ths = ths + self.spec.theta0
                 tr = None if truth is None else replace(truth, x=None if truth.x is None else truth.x[:k])
                 V = None if tr is None else lyapunov(self.spec, t[:k], xs, ths, errs, tr)
-                e.partial = ObserverResult(mdl, t[:k], xs, self.spec.theta0 + ths, errs, act, clip, V)
+                e.partial = ObserverResult(mdl, t[:k], xs, ths, errs, act, clip, V)
             raise
+        ths += self.spec.theta0  # the run's own array (theta - theta0): no second (N, q) copy
         V = None if truth is None else lyapunov(self.spec, t, xs, ths, errs, truth)
-        return ObserverResult(mdl, t, xs, self.spec.theta0 + ths, errs, act, clip, V)
+        return ObserverResult(mdl, t, xs, ths, errs, act, clip, V)
 
 
-def lyapunov(spec: EngineSpec, t, x_hat, theta_dev, error, truth: Truth) -> np.ndarray | None:
+LYAPUNOV_CHUNK = 1 << 16  # rows of V(t) evaluated at a time
+
+
+def lyapunov(spec: EngineSpec, t, x_hat, theta, error, truth: Truth) -> np.ndarray | None:
     """V(t) of Eq. (8) (p = n) or Eq. (23) (p < n), with the parameter term in
     the metric of K: V = e^T P e + theta~^T K^-1 theta~, theta~ = theta* - theta.
 
@@ -443,18 +448,20 @@ def lyapunov(spec: EngineSpec, t, x_hat, theta_dev, error, truth: Truth) -> np.n
     when truth.x is given.
     """
     mdl = spec.model
-    theta_star = mdl.theta_of(truth.A, truth.B) - spec.theta0
-    dth = theta_star[None, :] - theta_dev
-    Kinv_dth = spec.K.solve(dth)
-    par = np.einsum("ij,ij->i", dth, Kinv_dth)
-    if mdl.full_state:
-        st = np.einsum("ij,jk,ik->i", error, spec.P, error)
-    else:
-        if truth.x is None:
-            return None
-        e = np.asarray(truth.x, dtype=float) - x_hat
-        st = np.einsum("ij,jk,ik->i", e, spec.P_tilde, e)
-    return st + par
+    if not mdl.full_state and truth.x is None:
+        return None
+    theta_star = mdl.theta_of(truth.A, truth.B)
+    V = np.empty(len(t))
+    for a in range(0, len(t), LYAPUNOV_CHUNK):  # the temporaries of a chunk only, not (N, q) of them
+        z = slice(a, a + LYAPUNOV_CHUNK)
+        dth = theta_star[None, :] - theta[z]
+        V[z] = np.einsum("ij,ij->i", dth, spec.K.solve(dth))
+        if mdl.full_state:
+            V[z] += np.einsum("ij,jk,ik->i", error[z], spec.P, error[z])
+        else:
+            e = np.asarray(truth.x[z], dtype=float) - x_hat[z]
+            V[z] += np.einsum("ij,jk,ik->i", e, spec.P_tilde, e)
+    return V
 
 
 def _vector(name: str, v, size: int) -> np.ndarray:

@@ -483,8 +483,8 @@ def write_json(path: Path, data: dict) -> None:
         f.write("\n")
 
 
-def trajectory_table(fr: FitResult, x_true: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
-    """Header and columns of trajectories.csv."""
+def trajectory_table(fr: FitResult, x_true: np.ndarray | None = None) -> tuple[list[str], list[np.ndarray]]:
+    """Header and column blocks (2-D, side by side; not joined) of trajectories.csv."""
     mdl = fr.config.model
     r = fr.result
     cols = [r.t[:, None]]
@@ -505,11 +505,11 @@ def trajectory_table(fr: FitResult, x_true: np.ndarray | None = None) -> tuple[l
     header += [f"error{i + 1}" for i in range(mdl.p)]
     cols.append(r.error)
     header += ["projection_active", "projection_clipped"]
-    cols.append(np.column_stack([r.projection_active, r.projection_clipped]).astype(float))
+    cols += [r.projection_active[:, None], r.projection_clipped[:, None]]
     if r.V is not None:
         header.append("V")
         cols.append(r.V[:, None])
-    return header, np.hstack(cols)
+    return header, cols
 
 
 __all__ = ["OutputDir", "design_dict", "estimates_dict", "trajectory_table", "write_json", "to_jsonable"]
