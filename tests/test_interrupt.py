@@ -173,3 +173,27 @@ def test_a_late_ctrl_c_does_not_hide_the_written_result(tmp_path):
             assert p.returncode == 0, p.stderr
         else:
             assert p.returncode == 130 and "the complete result was written first" in p.stderr, p.stderr
+
+
+def test_a_ctrl_c_inside_an_import_lock_callback_comes_again():
+    """Raised inside importlib's weak-reference callback of a module lock, a KeyboardInterrupt
+    is printed as "Exception ignored" and dropped; the handler instead lets the signal come
+    again a moment later, where it interrupts."""
+    code = textwrap.dedent(
+        """
+        import signal, sys, time
+        from adaptid.apps.entry import Interrupt
+        handler = Interrupt()
+        signal.signal(signal.SIGINT, handler)
+        ns = {"handler": handler, "sys": sys}
+        exec(compile("def cb():\\n    handler(2, sys._getframe())\\n", "<frozen importlib._bootstrap>", "exec"), ns)
+        ns["cb"]()  # returns: nothing raised inside the callback
+        try:
+            time.sleep(5)
+            print("not interrupted")
+        except KeyboardInterrupt:
+            print("interrupted again", handler.interrupted)
+        """
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and p.stdout.strip() == "interrupted again True", (p.stdout, p.stderr)

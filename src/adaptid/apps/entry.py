@@ -30,7 +30,22 @@ class Interrupt:
 
     def __call__(self, signum, frame) -> None:
         self.interrupted = True
+        if frame is not None and frame.f_code.co_name == "cb" and frame.f_code.co_filename.startswith("<frozen importlib"):
+            # the weak-reference callback of an import lock: an exception raised there is
+            # printed as "Exception ignored" and dropped, so the signal comes again a moment later
+            import _thread
+
+            _thread.start_new_thread(_again, (signum,))
+            return
         raise KeyboardInterrupt
+
+
+def _again(signum: int) -> None:
+    import os
+    import time
+
+    time.sleep(0.002)
+    os.kill(os.getpid(), signum)
 
 
 def main(argv: list[str] | None = None, *, last: bool = False) -> int:
