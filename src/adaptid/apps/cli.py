@@ -117,7 +117,7 @@ def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), e
         header, cols = trajectory_table(fr)
         write_csv(tmp / "trajectories.csv", header, cols)
         if plots:
-            from ..outputs.plots import plot_diagnostics, plot_parameters, plot_states, plot_validation
+            from ..outputs.plots import plot_diagnostics, plot_kalman_states, plot_parameters, plot_states, plot_validation
             from ..outputs.report import render
 
             res = fr.result
@@ -127,6 +127,11 @@ def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), e
             plot_parameters(tmp / "parameters.png", res.t, res.theta, cfg.model.parameter_names(), truth=truth, average_from=fr.average_from)
             if res.samples >= 2:
                 plot_diagnostics(tmp / "diagnostics.png", res.t, res.error, res.V, fr.excitation())
+            st = fr.states
+            if st is not None:
+                labels = cfg.output_labels(fr.recording.names) + [f"x{i + 1} (not measured)" for i in range(cfg.model.p, cfg.model.n)]
+                plot_kalman_states(tmp / "kalman_states.png", st.t, st.x_smoothed, st.sd_smoothed, st.x_filtered, fr.recording.y[fr.prefiltered.keep][: len(st.t)],
+                                   labels, title="states from the returned model: Kalman filter and RTS smoother")
             v = fr.validation
             if v is not None and v.simulation.stable:
                 plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}", names=cfg.output_labels(fr.recording.names))
@@ -405,16 +410,68 @@ def cmd_validate(args: argparse.Namespace) -> int:
     _print_validation(v, cfg.output_labels(rec.names))
     if rec.dropped:
         print(f"adaptid: note: {args.data}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")", file=sys.stderr)
+    st = _validation_states(A, B, part, doc)
+    if st is not None:
+        print(f"  states: Kalman filter and RTS smoother of these estimates, the noise {'of the fit' if st.noise_source == 'given' else 'estimated on this record'};"
+              f" innovations white: {'yes' if st.white else 'no'}, mean NIS {st.nis_mean:.3g} (band {st.nis_band[0]:.3g}-{st.nis_band[1]:.3g})")
+        for c in st.checks():
+            print(f"adaptid: warning: {c}", file=sys.stderr)
     if args.out is not None:
+        from ..inputs.recording import write_csv
+
         figure = not args.no_plots and v.simulation.stable
+        written = ["validation.json"]
         with OutputDir(args.out) as tmp:
+            labels = cfg.output_labels(rec.names)
             if figure:
                 from ..outputs.plots import plot_validation
 
-                plot_validation(tmp / "validation.png", part.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {part.source}", names=cfg.output_labels(rec.names))
-            write_json(tmp / "validation.json", to_jsonable({"adaptid_version": __version__, "estimates": str(est), "which": which, **v.as_dict()}))
-        print(f"  written to {args.out}/ (validation.json{', validation.png' if figure else ''})")
+                plot_validation(tmp / "validation.png", part.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {part.source}", names=labels)
+                written.append("validation.png")
+            doc_out = {"adaptid_version": __version__, "estimates": str(est), "which": which, **v.as_dict()}
+            if st is not None:
+                n = mdl.n
+                header = ["t"] + [f"{k}{i + 1}" for k in ("x_filtered", "x_filtered_sd", "x_smoothed", "x_smoothed_sd") for i in range(n)] + [f"innovation{i + 1}" for i in range(mdl.p)]
+                write_csv(tmp / "states.csv", header, [st.t[:, None], st.x_filtered, st.sd_filtered, st.x_smoothed, st.sd_smoothed, st.innovations])
+                written.append("states.csv")
+                doc_out["states"] = st.as_dict()
+                if not args.no_plots:
+                    from ..outputs.plots import plot_kalman_states
+
+                    plot_kalman_states(tmp / "kalman_states.png", st.t, st.x_smoothed, st.sd_smoothed, st.x_filtered, part.y,
+                                       labels + [f"x{i + 1} (not measured)" for i in range(mdl.p, n)], title=f"states on {part.source}: Kalman filter and RTS smoother")
+                    written.append("kalman_states.png")
+            write_json(tmp / "validation.json", to_jsonable(doc_out))
+        print(f"  written to {args.out}/ ({', '.join(written)})")
     return 0
+
+
+def _validation_states(A, B, part, doc):
+    """The states of a validation record from the estimates: the fit's noise covariances when
+    its estimates.json has them (its "states"), else estimated here. None when the model gives none."""
+    from ..identify.states import MAX_STATES, estimate_states
+
+    n, p = A.shape[0], part.y.shape[1]
+    if n > MAX_STATES:
+        return None
+    noise = doc.get("states") if isinstance(doc, dict) else None
+    Q = R = None
+    if isinstance(noise, dict):
+        try:
+            q = np.array(noise.get("process_noise_diagonal"), dtype=float)
+            r = np.array(noise.get("measurement_noise_diagonal"), dtype=float)
+            if q.shape == (n,) and r.shape == (p,) and np.all(np.isfinite(q)) and np.all(np.isfinite(r)) and q.min() >= 0 and r.min() >= 0:
+                Q, R = q, r
+        except (TypeError, ValueError):
+            pass
+    if len(part.t) < 3:
+        return None
+    try:
+        with np.errstate(all="ignore"):
+            st = estimate_states(A, B, part.t, part.u, part.y, hold="auto", process_noise=Q, measurement_noise=R)
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    return st if np.all(np.isfinite(st.x_smoothed)) and np.all(np.isfinite(st.sd_smoothed)) else None
 
 
 class _Stop(Exception):

@@ -123,6 +123,41 @@ class FitResult:
         return whitening_condition(self.gram)
 
     @cached_property
+    def states(self):
+        """The Kalman-filtered and RTS-smoothed states of the returned model (A_est, B_est) over the
+        samples the observer used, the noise covariances estimated by maximum likelihood
+        (identify/states.py): a StateEstimate; None when the model gives none (not finite, or
+        fewer than 3 samples) and for models of more than states.MAX_STATES states."""
+        from .states import MAX_STATES
+
+        if self.result.samples < 3 or self.config.model.n > MAX_STATES or not (np.all(np.isfinite(self.A_est)) and np.all(np.isfinite(self.B_est))):
+            return None
+        try:
+            with np.errstate(all="ignore"):
+                st = self.estimate_states()
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            return None
+        finite = all(np.all(np.isfinite(a)) for a in (st.x_filtered, st.x_smoothed, st.sd_filtered, st.sd_smoothed))
+        return st if finite else None
+
+    def estimate_states(self, process_noise=None, measurement_noise=None):
+        """states, with the process noise Q_c (n, n) or its diagonal and the measurement noise R
+        (p, p) or its diagonal given where known (the other estimated)."""
+        from .states import estimate_states
+
+        rec, keep, k = self.recording, self.prefiltered.keep, self.result.samples
+        ref = self.refinement
+        hold = ref.hold if ref is not None and ref.hold in ("linear", "cubic", "zoh") else "auto"
+        p = rec.y.shape[1]
+        names = tuple(rec.names[-p:]) if rec.names is not None and len(rec.names) > p else ()  # the measured states' columns
+        mdl = self.config.model
+        params = None
+        if ref is not None and ref.accepted and ref.covariance is not None:
+            params = (mdl.theta_of(self.A_est, self.B_est), ref.covariance, mdl.matrices_of)
+        return estimate_states(self.A_est, self.B_est, rec.t[keep][:k], rec.u[keep][:k], rec.y[keep][:k], hold=hold,
+                               process_noise=process_noise, measurement_noise=measurement_noise, names=names, parameters=params)
+
+    @cached_property
     def verdict(self):
         """good, questionable or failed, with the reasons in words (verdict.judge: no truth needed;
         the validation, when the result has one, counts)."""

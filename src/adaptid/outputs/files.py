@@ -42,7 +42,7 @@ from ..identify.result import FitResult
 
 MARKS = ("estimates.json", "montecarlo.json", "validation.json")  # their presence marks a complete result
 MANIFEST = ".adaptid-manifest.json"  # the files of the result in a folder: what the next result may remove
-WRITES = (*MARKS, "trajectories.csv", "runs.csv", "report.html")  # what a result may write (and .png figures)
+WRITES = (*MARKS, "trajectories.csv", "runs.csv", "states.csv", "report.html")  # what a result may write (and .png figures)
 STALE_AGE = 600.0  # s: a temporary folder of an older version (no process id in its name) this old is left over
 
 
@@ -428,6 +428,7 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
         "passes": list(fr.passes),
         "regressor": {"gram_condition": fr.regressor_condition},
         "excitation": fr.excitation().as_dict() if fr.result.samples >= 2 else None,
+        "states": None if fr.states is None else fr.states.as_dict(),
     }
     if mdl.bias:
         out["bias_hat"] = fr.B_hat[:, -1]
@@ -509,6 +510,13 @@ def trajectory_table(fr: FitResult, x_true: np.ndarray | None = None) -> tuple[l
     if r.V is not None:
         header.append("V")
         cols.append(r.V[:, None])
+    st = fr.states
+    if st is not None and len(st.t) == k:  # the Kalman filter and RTS smoother of the returned model (identify/states.py)
+        for name, a in (("x_filtered", st.x_filtered), ("x_filtered_sd", st.sd_filtered), ("x_smoothed", st.x_smoothed), ("x_smoothed_sd", st.sd_smoothed)):
+            header += [f"{name}{i + 1}" for i in range(mdl.n)]
+            cols.append(a)
+        header += [f"innovation{i + 1}" for i in range(mdl.p)]
+        cols.append(st.innovations)
     return header, cols
 
 

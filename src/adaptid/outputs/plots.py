@@ -88,6 +88,42 @@ def plot_states(
     plt.close(fig)
 
 
+def plot_kalman_states(path: Path, t: np.ndarray, x_smoothed: np.ndarray, sd_smoothed: np.ndarray, x_filtered: np.ndarray,
+                       y: np.ndarray, names: list[str], *, title: str = "", zoom: float = 30.0) -> None:
+    """Each state: the measurement (the first p), the Kalman-filtered estimate and the RTS-smoothed
+    one with its 95 % band (1.96 standard deviations), over the first ``zoom`` seconds (as
+    plot_states). ``names``: one label per state (the recording's column for a measured one)."""
+    plt = _plt()
+    first = t <= t[0] + zoom
+    t, x_smoothed, sd_smoothed, x_filtered, y = t[first], x_smoothed[first], sd_smoothed[first], x_filtered[first], y[first]
+    n, p = x_smoothed.shape[1], y.shape[1]
+    fig, axes = plt.subplots(n, 1, figsize=(8, 2.2 * n), squeeze=False)
+    for i in range(n):
+        ax = axes[i, 0]
+        if i < p:
+            _line(ax, t, y[:, i], "-", color="0.7", lw=0.6, label="measured")
+        tt, lo = _thin(t, x_smoothed[:, i] - 1.96 * sd_smoothed[:, i])
+        _, hi = _thin(t, x_smoothed[:, i] + 1.96 * sd_smoothed[:, i])
+        if len(tt) == len(t):
+            ax.fill_between(t, x_smoothed[:, i] - 1.96 * sd_smoothed[:, i], x_smoothed[:, i] + 1.96 * sd_smoothed[:, i],
+                            color="C0", alpha=0.25, lw=0, label="95 % band (smoothed)")
+        else:  # a long record: the band's edges through their thinned envelopes
+            _line(ax, tt, lo, "-", color="C0", lw=0.4, alpha=0.6, label="95 % band (smoothed)")
+            _line(ax, tt, hi, "-", color="C0", lw=0.4, alpha=0.6)
+        _line(ax, t, x_filtered[:, i], "--", color="C1", lw=0.8, label="filtered")
+        _line(ax, t, x_smoothed[:, i], "-", color="C0", lw=1.0, label="smoothed")
+        ax.set_ylabel(names[i] if i < len(names) else f"$x_{i + 1}$")
+        ax.grid(alpha=0.3)
+        if i == 0:
+            ax.legend(loc="upper right", fontsize=8)
+    axes[-1, 0].set_xlabel(f"t [s] (first {zoom:g} s)")
+    if title:
+        axes[0, 0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_parameters(
     path: Path,
     t: np.ndarray,

@@ -156,6 +156,24 @@ def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) ->
         rows = [[_e(labels[i]), f"{v.fit_percent[i]:.2f}", _num(r.bias), _num(r.std), f"{100 * r.whiteness_outside:.0f} %", _num(r.ljung_box_p), "yes" if r.white else "no"] for i, r in enumerate(v.residuals)]
         parts.append(f"<h2>Validation on {_e(v.source)}</h2>" + _table(["output", "fit %", "residual bias", "residual std", "autocorr. outside 95 %", "Ljung-Box p", "white"], rows))
         parts.append(_image(figures / "validation.png", "validation"))
+    st = fr.states
+    if st is not None:
+        labels = fr.config.output_labels(fr.recording.names) + [f"x{i + 1} (not measured)" for i in range(fr.config.model.p, fr.config.model.n)]
+        half = st.t >= st.t[0] + 0.5 * (st.t[-1] - st.t[0])
+        rows = [[_e(labels[i]), _num(float(np.median(st.sd_filtered[half, i]))), _num(float(np.median(st.sd_smoothed[half, i]))),
+                 _num(float(np.sqrt(st.process_noise[i, i]))), _num(float(np.sqrt(st.measurement_noise[i, i]))) if i < st.measurement_noise.shape[0] else "—"]
+                for i in range(st.x_smoothed.shape[1])]
+        checks = st.checks()
+        parts.append(
+            "<h2>States (Kalman filter and RTS smoother)</h2>"
+            f"<p>the returned model with the noise {'given' if st.noise_source == 'given' else 'found by maximum likelihood'}; "
+            f"the bands {'include' if st.parameters_included else 'do not include'} the estimated entries' uncertainty. "
+            f"Innovations white: {'yes' if st.white else 'no'} (Ljung-Box p = {st.whiteness:.2g}); "
+            f"mean NIS {st.nis_mean:.3g} (band {st.nis_band[0]:.3g}–{st.nis_band[1]:.3g}).</p>"
+            + "".join(f'<p class="warn">{_e(c)}</p>' for c in checks)
+            + _table(["state", "std filtered", "std smoothed", "process noise sqrt(Q_c)", "measurement noise sqrt(R)"], rows)
+            + _image(figures / "kalman_states.png", "states from the Kalman filter and the RTS smoother")
+        )
     if fr.segments:
         segs = list(fr.segments) + [fr]
         rows = [[_e(s.recording.source), str(s.samples), f"{s.duration:.4g}"] for s in segs]

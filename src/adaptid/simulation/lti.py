@@ -210,6 +210,31 @@ def output_weights(y: np.ndarray) -> np.ndarray:
     return np.where(sd > 0, 1.0 / np.where(sd > 0, sd, 1.0), 1.0)
 
 
+def uniform_forcing(A, B, t, u, hold):
+    """(F, w) of x[k+1] = F x[k] + w[k] on a uniform grid: F = e^(A h), w (N-1, n) the input's
+    part of each interval for u between samples as ``hold`` says (an effective hold)."""
+    h = float(np.median(np.diff(t)))
+    if hold == "cubic":
+        F, *G = discretize(A, B, h, order=3)
+        # the forcing of each interval (N-1, n); einsum, not BLAS: these tall products woke BLAS threads
+        # that then competed with the rest of the simulation (2.5 times slower on 2 cores)
+        return F, sum(np.einsum("kj,ij->ki", c, Gj) for c, Gj in zip(_cubic_terms(u), G))
+    F, G0, G1 = discretize(A, B, h)
+    w = np.einsum("kj,ij->ki", u[:-1], G0)
+    if hold == "linear":
+        w += np.einsum("kj,ij->ki", np.diff(u, axis=0), G1)
+    return F, w
+
+
+def varying_forcing(A, B, t, u, hold):
+    """(Fs, which, w) on a non-uniform grid: one F per distinct interval (_steps), the index of
+    each interval's, and w (N-1, n); the cubic hold is taken as linear there (effective_hold)."""
+    Fs, G0, G1, which = _steps(t, A, B)
+    slope = 0.0 if hold == "zoh" else 1.0
+    w = np.einsum("kij,kj->ki", G0[which], u[:-1]) + slope * np.einsum("kij,kj->ki", G1[which], np.diff(u, axis=0))
+    return Fs, which, w
+
+
 def _simulate(A, B, t, u, y, x0, hold="linear", weights=None):
     """States (N, n) and x0; x0 fitted to y (N, p) in (weighted, output_weights) least squares when None. None when a mode grows
     beyond GROWTH_LIMIT over the record. ``hold``: u between samples, "linear" or "cubic" (a uniform
@@ -218,17 +243,7 @@ def _simulate(A, B, t, u, y, x0, hold="linear", weights=None):
     N = len(t)
     hold = effective_hold(t, u, hold)
     if uniform_grid(t):
-        h = float(np.median(np.diff(t)))
-        if hold == "cubic":
-            F, *G = discretize(A, B, h, order=3)
-            # the forcing of each interval (N-1, n); einsum, not BLAS: these tall products woke BLAS threads
-            # that then competed with the rest of the simulation (2.5 times slower on 2 cores)
-            w = sum(np.einsum("kj,ij->ki", c, Gj) for c, Gj in zip(_cubic_terms(u), G))
-        else:
-            F, G0, G1 = discretize(A, B, h)
-            w = np.einsum("kj,ij->ki", u[:-1], G0)
-            if hold == "linear":
-                w += np.einsum("kj,ij->ki", np.diff(u, axis=0), G1)
+        F, w = uniform_forcing(A, B, t, u, hold)
         if not np.isfinite(F).all() or not np.isfinite(w).all() or np.any(np.abs(np.linalg.eigvals(F)) ** (N - 1) > GROWTH_LIMIT):
             return None
         if x0 is None:
@@ -246,9 +261,7 @@ def _simulate(A, B, t, u, y, x0, hold="linear", weights=None):
         x0 = np.asarray(x0, dtype=float)
         return recursion(F, w, x0), x0
     # a non-uniform grid: one discretization per distinct interval, a loop over the intervals
-    Fs, G0, G1, which = _steps(t, A, B)
-    slope = 0.0 if hold == "zoh" else 1.0
-    w = np.einsum("kij,kj->ki", G0[which], u[:-1]) + slope * np.einsum("kij,kj->ki", G1[which], np.diff(u, axis=0))
+    Fs, which, w = varying_forcing(A, B, t, u, hold)
     forced = recursion_varying(Fs, which, w, np.zeros(n))
     if x0 is None:
         p = y.shape[1]

@@ -1,0 +1,258 @@
+"""State estimates from the identified model: Kalman filter and RTS smoother (kalman.py).
+
+The observer's x^ (Eq. 2 / Eq. 17) tracks the states while the parameters adapt; with
+measurement noise it carries the noise through its gain. Once the model is identified, the
+best linear estimate of the states given that model is the Kalman filter (causal, x_(k|k)) and
+the Rauch-Tung-Striebel smoother (offline, x_(k|N)). This module estimates them for a fit:
+
+- the model: the fit's returned estimates (FitResult.A_est, B_est);
+- the noise covariances, unless given: R (p, p) and Q_c (n, n), both diagonal, by maximum
+  likelihood of the innovations (the steady-state filter's -2 log L, kalman.steady_neg2_loglik,
+  minimized over log R_jj and log Q_c,ii by Nelder-Mead within NOISE_RANGE decades of a
+  reference: the measurement noise from the outputs' fourth differences, auto.noise_estimate,
+  and a process noise whose one-sample standard deviation is 1 % of each state's);
+- the prior of the first state: the model's least-squares initial state (simulation.lti),
+  with each state's variance over the record as its variance.
+
+The standard deviations include the uncertainty of the estimated entries of A and B when their
+covariance is known (the output-error refinement's, to first order: each state's sensitivity to
+each entry); not accounted for: the uncertainty of the noise covariances; noise on the measured input enters only
+as far as it looks like process noise (B du is white process noise for white du).
+
+Checks without a truth (StateEstimate.checks): the standardized innovations are white (the
+Ljung-Box test over lags 1..LAGS, p-value above WHITE_P) and their normalized squared
+errors are consistent (the mean NIS within the chi-square band of its mean).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .kalman import KalmanRun, kalman, steady_neg2_loglik
+from ..simulation.lti import effective_hold, simulate_model, uniform_grid
+
+NOISE_RANGE = (-12.0, 6.0)  # decades around the reference noise that the likelihood search covers
+LAGS = 20  # autocorrelation lags of the whiteness check
+WHITE_P = 1e-3  # the whiteness check fails below this p-value (Ljung-Box, Bonferroni over the outputs)
+ML_SAMPLES = 20_000  # the noise covariances are estimated over the last this many samples of a longer record
+ML_SAMPLES_VARYING = 600  # ... on a non-uniform grid, where each evaluation is a loop over the samples
+ML_SECONDS = 10.0  # the likelihood search stops after this long with the best noise found so far
+MAX_STATES = 16  # models with more states get no state estimate yet (the filter's covariances are n x n per sample)
+SENSITIVITY_BYTES = 512 * 2**20  # the parameters' term of the bands is left out when its arrays would take more
+NIS_Z = 3.0  # the consistency check's band of the mean NIS, in standard deviations of that mean
+
+
+@dataclass(frozen=True, eq=False)
+class StateEstimate:
+    """Filtered and smoothed states of a record with their standard deviations."""
+
+    t: np.ndarray
+    x_filtered: np.ndarray  # (N, n) x_(k|k): the samples up to t_k
+    sd_filtered: np.ndarray  # (N, n)
+    x_smoothed: np.ndarray  # (N, n) x_(k|N): the whole record
+    sd_smoothed: np.ndarray  # (N, n)
+    innovations: np.ndarray  # (N, p) y_k - x_(k|k-1) of the measured states
+    nis: np.ndarray  # (N,) normalized innovation squared
+    process_noise: np.ndarray  # (n, n) Q_c, intensity of w (units of x^2 per second)
+    measurement_noise: np.ndarray  # (p, p) R
+    noise_source: str  # "estimated" (maximum likelihood) or "given"
+    neg2_loglik: float  # -2 log L / N of the record with these covariances (time-varying filter)
+    whiteness: float  # p-value of the whiteness of the innovations: the smallest of the outputs' Ljung-Box tests over lags 1..LAGS, times p
+    nis_mean: float
+    nis_band: tuple[float, float]  # the band of the mean NIS (NIS_Z standard deviations of the mean)
+    settled_at: int  # the sample from which the filter's gain was steady (len(t): never)
+    names: tuple[str, ...] = ()
+    parameters_included: bool = False  # the standard deviations include the estimated entries' uncertainty
+
+    @property
+    def white(self) -> bool:
+        return bool(self.whiteness >= WHITE_P)
+
+    @property
+    def consistent(self) -> bool:
+        lo, hi = self.nis_band
+        return bool(lo <= self.nis_mean <= hi)
+
+    def as_dict(self) -> dict:
+        """The summary that estimates.json holds (the trajectories go to trajectories.csv)."""
+        return {
+            "method": "Kalman filter and Rauch-Tung-Striebel smoother of the returned model",
+            "noise_source": self.noise_source,
+            "process_noise_diagonal": np.diag(self.process_noise).tolist(),
+            "measurement_noise_diagonal": np.diag(self.measurement_noise).tolist(),
+            "minus_2_log_L_per_sample": self.neg2_loglik,
+            "innovations_white_p": self.whiteness,
+            "nis_mean": self.nis_mean,
+            "nis_band": list(self.nis_band),
+            "parameter_uncertainty_included": self.parameters_included,
+            "gain_steady_from_sample": self.settled_at + 1 if self.settled_at < len(self.t) else None,
+            "checks": self.checks(),
+        }
+
+    def checks(self) -> list[str]:
+        """What the innovations say against the model and its noise, one sentence each (empty: both checks hold)."""
+        out = []
+        if not self.white:
+            out.append(f"the Kalman filter's innovations are not white (Ljung-Box over lags 1-{LAGS}: p = {self.whiteness:.2g} < {WHITE_P:g}): "
+                       "the model or the noise model misses dynamics, and the state bands are too narrow")
+        if not self.consistent:
+            lo, hi = self.nis_band
+            out.append(f"the normalized innovations squared average {self.nis_mean:.3g}, outside [{lo:.3g}, {hi:.3g}]: the noise covariances do not fit the record")
+        return out
+
+
+def estimate_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measurement_noise=None, names=(),
+                    parameters=None) -> StateEstimate:
+    """The filtered and smoothed states of the model x' = A x + B u + w, y = [I_p 0] x + v over a
+    record (module docstring). ``process_noise`` (n, n) or (n,) and ``measurement_noise`` (p, p) or
+    (p,): the covariances Q_c and R when known; estimated by maximum likelihood when None.
+    ``parameters``: (theta, its covariance (q, q), theta -> (A, B)) of the estimated entries: their
+    uncertainty is then added to the states' variances to first order (each state's sensitivity
+    to each entry, by a difference of one standard deviation)."""
+    from .auto import noise_estimate
+
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    t = np.asarray(t, dtype=float)
+    u = np.asarray(u, dtype=float).reshape(len(t), -1)
+    y = np.asarray(y, dtype=float).reshape(len(t), -1)
+    n, p, N = A.shape[0], y.shape[1], len(t)
+    hold = effective_hold(t, u, hold)
+    sim = simulate_model(A, B, t, u, y, hold=hold)
+    x0 = sim.x0 if sim.stable else np.concatenate([y[0], np.zeros(n - p)])
+    xs = sim.x if sim.stable else np.column_stack([y, np.zeros((N, n - p))])
+    var_x = np.maximum(np.var(xs, axis=0), 1e-12 * max(float(np.var(y)), 1e-300))
+    P0 = np.diag(var_x + 1e-6 * var_x.max())
+    h = float(np.median(np.diff(t)))
+    sd_y = np.maximum(np.std(y, axis=0), 1e-300)
+    R_ref = np.maximum(noise_estimate(y) ** 2, (1e-6 * sd_y) ** 2)
+    Q_ref = (1e-2) ** 2 * var_x / h  # one sample's process noise: 1 % of each state's std
+    given_Q = process_noise is not None
+    given_R = measurement_noise is not None
+    Qc = _matrix(process_noise, n, "process_noise") if given_Q else np.diag(Q_ref)
+    R = _matrix(measurement_noise, p, "measurement_noise") if given_R else np.diag(R_ref)
+    if not (given_Q and given_R):  # over the last ML_SAMPLES samples at most (the noise is the same throughout)
+        a = max(0, N - (ML_SAMPLES if uniform_grid(t) else ML_SAMPLES_VARYING))
+        Qc, R = _maximum_likelihood(A, B, t[a:], u[a:], y[a:], xs[a] if a else x0, P0, hold, Qc, R,
+                                    None if given_Q else Q_ref, None if given_R else R_ref)
+    run = kalman(A, B, Qc, R, t, u, y, x0, P0, hold=hold)
+    est = _estimate(t, run, Qc, R, "given" if (given_Q and given_R) else "estimated", tuple(names))
+    if parameters is None:
+        return est
+    theta, cov, matrices_of = parameters
+    cov = np.asarray(cov, dtype=float)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    if not np.all(np.isfinite(cov)) or not np.any(sd > 0) or 2 * 8 * N * n * len(theta) > SENSITIVITY_BYTES:
+        return est
+    Sf = np.zeros((N, n, len(theta)))
+    Ss = np.zeros((N, n, len(theta)))
+    for j in np.flatnonzero(sd > 0):
+        th = np.array(theta, dtype=float)
+        th[j] += sd[j]
+        Aj, Bj = matrices_of(th)
+        rj = kalman(Aj, Bj, Qc, R, t, u, y, x0, P0, hold=hold)
+        Sf[:, :, j] = (rj.x_filtered - run.x_filtered) / sd[j]
+        Ss[:, :, j] = (rj.x_smoothed - run.x_smoothed) / sd[j]
+    add_f = np.einsum("kij,jl,kil->ki", Sf, cov, Sf)
+    add_s = np.einsum("kij,jl,kil->ki", Ss, cov, Ss)
+    return replace(est, sd_filtered=np.sqrt(est.sd_filtered**2 + np.maximum(add_f, 0)),
+                   sd_smoothed=np.sqrt(est.sd_smoothed**2 + np.maximum(add_s, 0)), parameters_included=True)
+
+
+def _matrix(v, k: int, name: str) -> np.ndarray:
+    M = np.asarray(v, dtype=float)
+    if M.ndim == 1:
+        M = np.diag(M)
+    if M.shape != (k, k) or not np.all(np.isfinite(M)) or not np.allclose(M, M.T) or np.linalg.eigvalsh(0.5 * (M + M.T)).min() < 0:
+        raise ValueError(f"{name}: a symmetric positive semi-definite ({k}, {k}) matrix (or its diagonal) is needed")
+    return 0.5 * (M + M.T)
+
+
+class _Budget(Exception):
+    """The likelihood search ran out of its time (ML_SECONDS)."""
+
+
+def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
+    """Q_c and R (the ones with a reference) minimizing -2 log L of the innovations: first the
+    process noise with R at its reference, then both together (Nelder-Mead over log10 factors
+    of the references, a simplex of one decade)."""
+    from scipy.optimize import OptimizeResult, minimize
+
+    from .kalman import _forcing
+
+    n, p = A.shape[0], y.shape[1]
+    forcing = _forcing(A, B, t, u, hold) if uniform_grid(t) else None
+
+    def cost_of(Q, Rm):
+        if forcing is not None:
+            return steady_neg2_loglik(A, B, Q, Rm, t, u, y, x0, hold, forcing=forcing)
+        return kalman(A, B, Q, Rm, t, u, y, x0, P0, hold=hold, smooth=False).neg2_loglik
+
+    began = time.perf_counter()
+
+    def search(f, z0):
+        """Nelder-Mead from z0; past ML_SECONDS since the first search began, the best point so far."""
+        z0 = np.asarray(z0, dtype=float)
+        simplex = np.vstack([z0, z0 + np.eye(len(z0))])
+        best = [np.inf, z0]
+
+        def g(z):
+            if time.perf_counter() - began > ML_SECONDS:
+                raise _Budget
+            v = f(np.clip(z, *NOISE_RANGE))
+            if v < best[0]:
+                best[:] = [v, np.array(z)]
+            return v
+
+        try:
+            return minimize(g, z0, method="Nelder-Mead", options={"initial_simplex": simplex, "xatol": 1e-2, "fatol": 1e-7, "maxfev": 300 * len(z0)})
+        except _Budget:
+            return OptimizeResult(x=best[1], fun=best[0])
+
+    zq = np.zeros(0)
+    if Q_ref is not None:  # the process noise alone, R at its reference (or given)
+        R_fix = R if R_ref is None else np.diag(R_ref)
+        best = min((search(lambda z: cost_of(np.diag(Q_ref * 10.0 ** z), R_fix), np.full(n, q)) for q in (0.0, -4.0)), key=lambda r: r.fun)
+        zq = np.clip(best.x, *NOISE_RANGE)
+        Qc = np.diag(Q_ref * 10.0 ** zq)
+    if R_ref is None:
+        return Qc, R
+
+    def both(z):
+        Q = np.diag(Q_ref * 10.0 ** z[:n]) if Q_ref is not None else Qc
+        return cost_of(Q, np.diag(R_ref * 10.0 ** z[len(zq) :]))
+
+    z = np.clip(search(both, np.concatenate([zq, np.zeros(p)])).x, *NOISE_RANGE)
+    Q = np.diag(Q_ref * 10.0 ** z[:n]) if Q_ref is not None else Qc
+    return Q, np.diag(R_ref * 10.0 ** z[len(zq) :])
+
+
+def _estimate(t, run: KalmanRun, Qc, R, source: str, names) -> StateEstimate:
+    from scipy.stats import chi2
+
+    N, p = run.innovations.shape
+    L = np.linalg.cholesky(run.S)  # standardized innovations: L^-1 nu
+    e = np.linalg.solve(L, run.innovations[:, :, None])[:, :, 0]
+    lags = min(LAGS, max(1, N // 10))
+    worst = 1.0  # the smallest p-value of the channels' Ljung-Box statistics
+    for j in range(p):
+        x = e[:, j] - e[:, j].mean()
+        d = float(x @ x)
+        if d > 0:
+            r = np.array([float(x[:-k] @ x[k:]) / d for k in range(1, lags + 1)])
+            q = N * (N + 2) * float(np.sum(r**2 / (N - np.arange(1, lags + 1))))
+            worst = min(worst, float(chi2.sf(q, lags)))
+    nis_mean = float(np.mean(run.nis))
+    half = NIS_Z * np.sqrt(2.0 * p / N)
+    return StateEstimate(
+        t=t, x_filtered=run.x_filtered, sd_filtered=np.sqrt(np.maximum(run.P_filtered, 0)),
+        x_smoothed=run.x_smoothed, sd_smoothed=np.sqrt(np.maximum(run.P_smoothed, 0)),
+        innovations=run.innovations, nis=run.nis, process_noise=Qc, measurement_noise=R, noise_source=source,
+        neg2_loglik=run.neg2_loglik, whiteness=min(1.0, worst * p), nis_mean=nis_mean, nis_band=(p - half, p + half),
+        settled_at=run.settled_at, names=names,
+    )
+
+
+__all__ = ["LAGS", "MAX_STATES", "ML_SAMPLES", "ML_SECONDS", "SENSITIVITY_BYTES", "NIS_Z", "NOISE_RANGE", "StateEstimate", "WHITE_P", "estimate_states"]

@@ -1,0 +1,166 @@
+"""State estimates from the identified model (identify/kalman.py, identify/states.py): the
+steady-gain shortcut against the sample-by-sample recursion, the noise covariances found by
+maximum likelihood, the bands' coverage, the checks that fire on a wrong model, and the
+outputs of a fit."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import A_PAPER, B_PAPER, full_state_config, paper_simulation
+from test_cli import run_main, write_config
+
+import adaptid
+from adaptid.identify import kalman as km
+from adaptid.identify.states import estimate_states
+from adaptid.simulation.lti import discretize
+
+H = 0.02
+
+
+def plant(N=10001, Qc=np.diag([0.05, 0.2]), sd_v=(0.03, 0.05), p=2, seed=0):
+    """The paper's plant with process noise of intensity Qc and measurement noise sd_v."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(N) * H
+    u = (np.sin(t) + np.sin(5 * t))[:, None]
+    F, G0, G1 = discretize(A_PAPER, B_PAPER, H)
+    L = np.linalg.cholesky(km.process_noise(A_PAPER, Qc, H) + 1e-300 * np.eye(2)) if np.any(Qc) else np.zeros((2, 2))
+    x = np.zeros((N, 2))
+    x[0] = [1.0, 5.0]
+    for k in range(N - 1):
+        x[k + 1] = F @ x[k] + G0 @ u[k] + G1 @ (u[k + 1] - u[k]) + L @ rng.standard_normal(2)
+    y = x[:, :p] + rng.standard_normal((N, p)) * np.asarray(sd_v)[:p]
+    return t, u, x, y
+
+
+def test_process_noise_matches_its_integral():
+    Qc = np.array([[0.3, 0.1], [0.1, 0.2]])
+    s = np.linspace(0, H, 2001)
+    from scipy.linalg import expm
+
+    vals = np.array([expm(A_PAPER * a) @ Qc @ expm(A_PAPER * a).T for a in s])
+    assert np.allclose(km.process_noise(A_PAPER, Qc, H), np.trapezoid(vals, s, axis=0), rtol=1e-6, atol=0)
+
+
+@pytest.mark.parametrize("p", [2, 1])
+def test_the_steady_gain_gives_the_sample_by_sample_filter_and_smoother(monkeypatch, p):
+    t, u, x, y = plant(N=3000, p=p)
+    R = np.diag([0.03, 0.05][:p]) ** 2
+    args = (A_PAPER, B_PAPER, np.diag([0.05, 0.2]), R, t, u, y, np.zeros(2), 30 * np.eye(2))
+    fast = km.kalman(*args)
+    assert fast.settled_at < 1000
+    monkeypatch.setattr(km, "SETTLED", -1.0)  # never steady: every sample by the loop
+    slow = km.kalman(*args)
+    assert slow.settled_at == len(t)
+    for a, b in ((fast.x_filtered, slow.x_filtered), (fast.x_smoothed, slow.x_smoothed), (fast.innovations, slow.innovations)):
+        assert np.abs(a - b).max() <= 1e-11 * np.abs(b).max()
+    assert np.allclose(fast.P_smoothed, slow.P_smoothed, rtol=1e-10, atol=0)
+
+
+def test_noise_found_by_maximum_likelihood_and_bands_that_hold():
+    t, u, x, y = plant()
+    st = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear")
+    assert st.noise_source == "estimated"
+    assert np.allclose(np.diag(st.process_noise), [0.05, 0.2], rtol=0.3)
+    assert np.allclose(np.sqrt(np.diag(st.measurement_noise)), [0.03, 0.05], rtol=0.1)
+    assert st.white and st.consistent and st.checks() == []
+    half = slice(len(t) // 2, None)
+    raw = np.sqrt(np.mean((y - x)[half] ** 2, axis=0))
+    filt = np.sqrt(np.mean((st.x_filtered - x)[half] ** 2, axis=0))
+    smooth = np.sqrt(np.mean((st.x_smoothed - x)[half] ** 2, axis=0))
+    assert np.all(smooth < filt) and np.all(filt < raw)
+    for xe, sd in ((st.x_filtered, st.sd_filtered), (st.x_smoothed, st.sd_smoothed)):
+        cover = np.mean(np.abs(xe - x) <= 1.96 * sd, axis=0)
+        assert np.all((cover > 0.92) & (cover < 0.98)), cover
+
+
+def test_an_unmeasured_state_is_estimated_with_its_band():
+    t, u, x, y = plant(p=1)
+    st = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear")
+    cover = np.mean(np.abs(st.x_smoothed[:, 1] - x[:, 1]) <= 1.96 * st.sd_smoothed[:, 1])
+    assert 0.92 < cover < 0.98
+    assert np.all(st.sd_smoothed[:, 1] > st.sd_smoothed[:, 0])  # the one not measured is known less well
+
+
+def test_given_noise_is_used_as_given():
+    t, u, x, y = plant(N=2000)
+    st = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear", process_noise=[0.05, 0.2], measurement_noise=[0.03**2, 0.05**2])
+    assert st.noise_source == "given" and np.array_equal(np.diag(st.process_noise), [0.05, 0.2])
+    with pytest.raises(ValueError, match="process_noise: a symmetric positive semi-definite"):
+        estimate_states(A_PAPER, B_PAPER, t, u, y, process_noise=[-1.0, 0.2])
+    with pytest.raises(ValueError, match="measurement_noise"):
+        estimate_states(A_PAPER, B_PAPER, t, u, y, measurement_noise=np.eye(3))
+
+
+def test_a_wrong_model_fails_the_checks():
+    """A model 30 % off in A: the innovations are coloured and the check says so."""
+    t, u, x, y = plant(Qc=np.zeros((2, 2)), sd_v=(0.01, 0.01))
+    st = estimate_states(A_PAPER * 1.3, B_PAPER, t, u, y, hold="linear")
+    assert not st.white and any("not white" in c for c in st.checks())
+
+
+def test_a_non_uniform_grid_runs_the_loop():
+    t, u, x, y = plant(N=2001)
+    keep = np.ones(len(t), bool)
+    keep[np.random.default_rng(3).choice(np.arange(1, len(t) - 1), 300, replace=False)] = False
+    st = estimate_states(A_PAPER, B_PAPER, t[keep], u[keep], y[keep], hold="linear")
+    assert st.settled_at == keep.sum()  # no steady gain on a non-uniform grid
+    cover = np.mean(np.abs(st.x_smoothed - x[keep]) <= 1.96 * st.sd_smoothed)
+    assert 0.9 < cover < 0.99 and st.consistent
+
+
+def test_a_fit_gives_its_states_beside_the_observers(tmp_path, capsys):
+    """The default pipeline's states: better than the observer's x^ and than the measurement
+    itself; the trajectories and estimates.json carry them."""
+    sim = paper_simulation(duration=100.0, noise=0.05)
+    cfg = full_state_config()
+    cfg.pop("observer"), cfg.pop("prefilter"), cfg.pop("passes")
+    fr = adaptid.fit(adaptid.parse_config(cfg), adaptid.Recording(sim.t, sim.u, sim.y))
+    st = fr.states
+    x = sim.x[fr.prefiltered.keep][: fr.result.samples]
+    half = fr.result.t >= fr.result.t[0] + 0.5 * (fr.result.t[-1] - fr.result.t[0])
+    err = lambda xe: np.sqrt(np.mean((xe[half] - x[half]) ** 2))  # noqa: E731
+    y = sim.y[fr.prefiltered.keep][: fr.result.samples]
+    assert err(st.x_smoothed) < 0.3 * err(fr.result.x_hat) and err(st.x_smoothed) < 0.3 * err(y)
+    assert st.parameters_included == (fr.refinement is not None and fr.refinement.accepted and fr.refinement.covariance is not None)
+    path = write_config(tmp_path / "c.toml", cfg)
+    data = tmp_path / "rec.csv"
+    from adaptid.inputs.recording import write_csv
+
+    write_csv(data, ["t", "u", "x1", "x2"], [sim.t[:, None], sim.u, sim.y])
+    code, out, err_ = run_main(["fit", str(path), "--data", str(data), "--out", str(tmp_path / "o"), "--no-plots"], capsys)
+    assert code == 0, err_
+    head = (tmp_path / "o" / "trajectories.csv").read_text().splitlines()[0].split(",")
+    for c in ("x_filtered1", "x_filtered_sd2", "x_smoothed2", "x_smoothed_sd1", "innovation2"):
+        assert c in head
+    doc = json.loads((tmp_path / "o" / "estimates.json").read_text())["states"]
+    assert doc["noise_source"] == "estimated" and len(doc["process_noise_diagonal"]) == 2 and doc["checks"] == []
+
+
+def test_validate_gives_the_states_of_another_record(tmp_path, capsys):
+    """`adaptid validate --out` writes the held-out record's filtered and smoothed states
+    (states.csv) with the fit's noise covariances."""
+    from adaptid.inputs.recording import write_csv
+
+    cfg = full_state_config()
+    cfg.pop("observer"), cfg.pop("prefilter"), cfg.pop("passes")
+    path = write_config(tmp_path / "c.toml", cfg)
+    for name, seed in (("fit.csv", 0), ("other.csv", 1)):
+        sim = paper_simulation(duration=60.0, noise=0.03, seed=seed)
+        write_csv(tmp_path / name, ["t", "u", "x1", "x2"], [sim.t[:, None], sim.u, sim.y])
+    code, out, err = run_main(["fit", str(path), "--data", str(tmp_path / "fit.csv"), "--out", str(tmp_path / "f"), "--no-plots"], capsys)
+    assert code == 0, err
+    code, out, err = run_main(["validate", str(path), "--estimates", str(tmp_path / "f"), "--data", str(tmp_path / "other.csv"),
+                               "--out", str(tmp_path / "v")], capsys)
+    assert code == 0, err
+    assert "states: Kalman filter and RTS smoother of these estimates, the noise of the fit" in out
+    rows = (tmp_path / "v" / "states.csv").read_text().splitlines()
+    assert rows[0].split(",")[:2] == ["t", "x_filtered1"] and len(rows) - 1 == len(sim.t)
+    doc = json.loads((tmp_path / "v" / "validation.json").read_text())["states"]
+    fitted = json.loads((tmp_path / "f" / "estimates.json").read_text())["states"]
+    assert doc["noise_source"] == "given" and doc["process_noise_diagonal"] == fitted["process_noise_diagonal"]
+    assert (tmp_path / "v" / "kalman_states.png").is_file()
+    x_s = np.loadtxt(tmp_path / "v" / "states.csv", delimiter=",", skiprows=1)[:, 5:7]
+    assert np.sqrt(np.mean((x_s - sim.x) ** 2)) < 0.3 * 0.03 * np.std(sim.y)  # well below the measurement noise
