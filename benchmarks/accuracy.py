@@ -33,6 +33,7 @@ import numpy as np
 METHODS = ("adaptive", "ls", "rls", "ukf")
 LABEL = {"adaptive": "adaptid (defaults)", "ls": "least squares", "rls": "RLS", "ukf": "UKF"}
 NOISE = (0.0, 0.01, 0.05, 0.10)
+STATES_MARK = "<!-- written by benchmarks/states.py -->"  # from here on, the file's section is states.py's
 
 
 @dataclass(frozen=True)
@@ -374,7 +375,10 @@ def main() -> int:
             f"![max relative parameter error against noise]({args.write.with_suffix('.png').name})",
             "",
         ]
-        args.write.write_text("\n".join(header + lines) + "\n")
+        kept = ""  # the section that benchmarks/states.py writes stays
+        if args.write.exists() and STATES_MARK in args.write.read_text():
+            kept = "\n" + args.write.read_text()[args.write.read_text().index(STATES_MARK) :]
+        args.write.write_text("\n".join(header + lines) + "\n" + kept)
         print(f"wrote {args.write}")
     return 0
 
