@@ -15,6 +15,9 @@ import textwrap
 CHILD = textwrap.dedent(
     """
     import os, signal, sys, threading, json
+    # Python's own Ctrl-C, also when the tests were started in the background (a shell's
+    # background job inherits SIGINT ignored, and so would this child)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     import numpy as np
     import adaptid, adaptid.inputs.readers
     from adaptid.apps.cli import main
