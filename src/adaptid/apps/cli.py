@@ -129,9 +129,8 @@ def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), e
                 plot_diagnostics(tmp / "diagnostics.png", res.t, res.error, res.V, fr.excitation())
             st = fr.states
             if st is not None:
-                labels = cfg.output_labels(fr.recording.names) + [f"x{i + 1} (not measured)" for i in range(cfg.model.p, cfg.model.n)]
                 plot_kalman_states(tmp / "kalman_states.png", st.t, st.x_smoothed, st.sd_smoothed, st.x_filtered, fr.recording.y[fr.prefiltered.keep][: len(st.t)],
-                                   labels, title="states from the returned model: Kalman filter and RTS smoother")
+                                   cfg.state_labels(fr.recording.names), title="states from the returned model: Kalman filter and RTS smoother")
             v = fr.validation
             if v is not None and v.simulation.stable:
                 plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}", names=cfg.output_labels(fr.recording.names))
@@ -439,7 +438,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
                     from ..outputs.plots import plot_kalman_states
 
                     plot_kalman_states(tmp / "kalman_states.png", st.t, st.x_smoothed, st.sd_smoothed, st.x_filtered, part.y,
-                                       labels + [f"x{i + 1} (not measured)" for i in range(mdl.p, n)], title=f"states on {part.source}: Kalman filter and RTS smoother")
+                                       cfg.state_labels(rec.names), title=f"states on {part.source}: Kalman filter and RTS smoother")
                     written.append("kalman_states.png")
             write_json(tmp / "validation.json", to_jsonable(doc_out))
         print(f"  written to {args.out}/ ({', '.join(written)})")

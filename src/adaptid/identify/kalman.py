@@ -72,8 +72,8 @@ def _forcing(A, B, t, u, hold):
     if uniform_grid(t):
         F, w = uniform_forcing(A, B, t, u, hold)
         return F, w, float(np.median(np.diff(t)))
-    Fs, which, w = varying_forcing(A, B, t, u, hold)
-    return (Fs, which, np.unique(np.diff(t))), w, None
+    Fs, which, w, lengths = varying_forcing(A, B, t, u, hold)
+    return (Fs, which, lengths), w, None
 
 
 def kalman(A, B, Qc, R, t, u, y, x0, P0, hold: str = "linear", smooth: bool = True) -> KalmanRun:

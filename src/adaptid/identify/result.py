@@ -148,14 +148,12 @@ class FitResult:
         rec, keep, k = self.recording, self.prefiltered.keep, self.result.samples
         ref = self.refinement
         hold = ref.hold if ref is not None and ref.hold in ("linear", "cubic", "zoh") else "auto"
-        p = rec.y.shape[1]
-        names = tuple(rec.names[-p:]) if rec.names is not None and len(rec.names) > p else ()  # the measured states' columns
         mdl = self.config.model
         params = None
         if ref is not None and ref.accepted and ref.covariance is not None:
             params = (mdl.theta_of(self.A_est, self.B_est), ref.covariance, mdl.matrices_of)
         return estimate_states(self.A_est, self.B_est, rec.t[keep][:k], rec.u[keep][:k], rec.y[keep][:k], hold=hold,
-                               process_noise=process_noise, measurement_noise=measurement_noise, names=names, parameters=params)
+                               process_noise=process_noise, measurement_noise=measurement_noise, parameters=params)
 
     @cached_property
     def verdict(self):

@@ -64,7 +64,6 @@ class StateEstimate:
     nis_mean: float
     nis_band: tuple[float, float]  # the band of the mean NIS (NIS_Z standard deviations of the mean)
     settled_at: int  # the sample from which the filter's gain was steady (len(t): never)
-    names: tuple[str, ...] = ()
     parameters_included: bool = False  # the standard deviations include the estimated entries' uncertainty
 
     @property
@@ -104,7 +103,7 @@ class StateEstimate:
         return out
 
 
-def estimate_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measurement_noise=None, names=(),
+def estimate_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measurement_noise=None,
                     parameters=None) -> StateEstimate:
     """The filtered and smoothed states of the model x' = A x + B u + w, y = [I_p 0] x + v over a
     record (module docstring). ``process_noise`` (n, n) or (n,) and ``measurement_noise`` (p, p) or
@@ -138,7 +137,7 @@ def estimate_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measu
         Qc, R = _maximum_likelihood(A, B, t[a:], u[a:], y[a:], xs[a] if a else x0, P0, hold, Qc, R,
                                     None if given_Q else Q_ref, None if given_R else R_ref)
     run = kalman(A, B, Qc, R, t, u, y, x0, P0, hold=hold)
-    est = _estimate(t, run, Qc, R, "given" if (given_Q and given_R) else "estimated", tuple(names))
+    est = _estimate(t, run, Qc, R, "given" if (given_Q and given_R) else "estimated")
     if parameters is None:
         return est
     theta, cov, matrices_of = parameters
@@ -229,7 +228,7 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
     return Q, np.diag(R_ref * 10.0 ** z[len(zq) :])
 
 
-def _estimate(t, run: KalmanRun, Qc, R, source: str, names) -> StateEstimate:
+def _estimate(t, run: KalmanRun, Qc, R, source: str) -> StateEstimate:
     from scipy.stats import chi2
 
     N, p = run.innovations.shape
@@ -251,7 +250,7 @@ def _estimate(t, run: KalmanRun, Qc, R, source: str, names) -> StateEstimate:
         x_smoothed=run.x_smoothed, sd_smoothed=np.sqrt(np.maximum(run.P_smoothed, 0)),
         innovations=run.innovations, nis=run.nis, process_noise=Qc, measurement_noise=R, noise_source=source,
         neg2_loglik=run.neg2_loglik, whiteness=min(1.0, worst * p), nis_mean=nis_mean, nis_band=(p - half, p + half),
-        settled_at=run.settled_at, names=names,
+        settled_at=run.settled_at,
     )
 
 

@@ -195,6 +195,10 @@ class Config:
     def has_truth(self) -> bool:
         return self.truth_A is not None
 
+    def state_labels(self, names: tuple[str, ...] | None = None) -> list[str]:
+        """One label per state: the measured ones as output_labels, then "x{i} (not measured)"."""
+        return self.output_labels(names) + [f"x{i + 1} (not measured)" for i in range(self.model.p, self.model.n)]
+
     def output_labels(self, names: tuple[str, ...] | None = None) -> list[str]:
         """The measured outputs as the file names them (``names``: the recording's time, input
         and output column names) or as [data] does ("y1".. without [data]); a column read

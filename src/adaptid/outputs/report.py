@@ -158,7 +158,7 @@ def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) ->
         parts.append(_image(figures / "validation.png", "validation"))
     st = fr.states
     if st is not None:
-        labels = fr.config.output_labels(fr.recording.names) + [f"x{i + 1} (not measured)" for i in range(fr.config.model.p, fr.config.model.n)]
+        labels = fr.config.state_labels(fr.recording.names)
         half = st.t >= st.t[0] + 0.5 * (st.t[-1] - st.t[0])
         rows = [[_e(labels[i]), _num(float(np.median(st.sd_filtered[half, i]))), _num(float(np.median(st.sd_smoothed[half, i]))),
                  _num(float(np.sqrt(st.process_noise[i, i]))), _num(float(np.sqrt(st.measurement_noise[i, i]))) if i < st.measurement_noise.shape[0] else "—"]

@@ -148,14 +148,6 @@ def effective_hold(t: np.ndarray, u: np.ndarray, hold: str) -> str:
     return hold
 
 
-def _steps(t, A, B):
-    """The discretization (F, G0, G1), each stacked over the distinct interval lengths of a
-    non-uniform grid, and the index of each interval's length."""
-    lengths, which = np.unique(np.diff(t), return_inverse=True)
-    F, G0, G1 = discretize(A, B, lengths)
-    return F, G0, G1, which
-
-
 def recursion(F: np.ndarray, w: np.ndarray, x0: np.ndarray) -> np.ndarray:
     """x (N, n) with x[0] = x0, x[k+1] = F x[k] + w[k] for w (N-1, n): in C (the binding's
     ``lti``) when the core is built, else a NumPy loop."""
@@ -227,12 +219,14 @@ def uniform_forcing(A, B, t, u, hold):
 
 
 def varying_forcing(A, B, t, u, hold):
-    """(Fs, which, w) on a non-uniform grid: one F per distinct interval (_steps), the index of
-    each interval's, and w (N-1, n); the cubic hold is taken as linear there (effective_hold)."""
-    Fs, G0, G1, which = _steps(t, A, B)
+    """(Fs, which, w, lengths) on a non-uniform grid: one F per distinct interval length
+    (lengths), the index of each interval's, and w (N-1, n); the cubic hold is taken as
+    linear there (effective_hold)."""
+    lengths, which = np.unique(np.diff(t), return_inverse=True)
+    Fs, G0, G1 = discretize(A, B, lengths)
     slope = 0.0 if hold == "zoh" else 1.0
     w = np.einsum("kij,kj->ki", G0[which], u[:-1]) + slope * np.einsum("kij,kj->ki", G1[which], np.diff(u, axis=0))
-    return Fs, which, w
+    return Fs, which, w, lengths
 
 
 def _simulate(A, B, t, u, y, x0, hold="linear", weights=None):
@@ -261,7 +255,7 @@ def _simulate(A, B, t, u, y, x0, hold="linear", weights=None):
         x0 = np.asarray(x0, dtype=float)
         return recursion(F, w, x0), x0
     # a non-uniform grid: one discretization per distinct interval, a loop over the intervals
-    Fs, which, w = varying_forcing(A, B, t, u, hold)
+    Fs, which, w, _ = varying_forcing(A, B, t, u, hold)
     forced = recursion_varying(Fs, which, w, np.zeros(n))
     if x0 is None:
         p = y.shape[1]
