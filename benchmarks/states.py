@@ -10,7 +10,7 @@ relative state RMSE over the second half of the record (the RMSE of each state d
 standard deviation, the largest over the states), separately for the measured and the
 unmeasured states; and the share of samples whose 95 % band (1.96 standard deviations) holds
 the true state. ``--process F``: process noise too, of intensity F^2 var(x_i) / (1 s) on each
-state (the bands are then tested where the model's noise matters). Medians over the seeds.
+state (the bands are then tested where the model's noise matters). Medians over the seeds; the bands' share is the mean over them.
 ``--write``: the table goes into that file's section for it (from STATES_MARK on; one section
 per --process value), the rest of the file kept.
 """
@@ -92,9 +92,12 @@ def main() -> int:
     with ProcessPoolExecutor() as ex:
         rows = list(ex.map(one_case, jobs))
     med = lambda cell, k: float(np.nanmedian([r[k] for r in cell]))  # noqa: E731
-    lines = [f"relative state RMSE over the second half of the record, median over {seeds} seeds; measured / unmeasured states"
+    mean = lambda cell, k: float(np.mean([r[k] for r in cell]))  # noqa: E731
+    lines = [f"relative state RMSE over the second half of the record, median over {seeds} seeds; measured / unmeasured states; "
+             "the bands' coverage is the mean over the seeds and samples (without process noise a record's state error is set by its "
+             "parameters' error, so one record's bands hold nearly always or seldom, and only the mean over records is 95 %)"
              + (f"; process noise {args.process:g}" if args.process else "; no process noise") + ".", "",
-             "| system | noise | observer x^ | Kalman filter | RTS smoother | UKF | filtered / UKF | smoothed / UKF | 95 % band holds (filtered, smoothed) | checks failed |",
+             "| system | noise | observer x^ | Kalman filter | RTS smoother | UKF | filtered / UKF | smoothed / UKF | 95 % band holds, mean (filtered, smoothed) | checks failed |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for si, s in enumerate(SYSTEMS):
         for nz in noises:
@@ -103,7 +106,7 @@ def main() -> int:
             ratio = lambda k: max(med(cell, k + "_m") / med(cell, "ukf_m"),  # noqa: E731
                                   med(cell, k + "_u") / med(cell, "ukf_u") if s.p < np.array(s.A).shape[0] else 0.0)
             lines.append(f"| {s.name} | {nz:.0%} | {pair('observer')} | {pair('filtered')} | {pair('smoothed')} | {pair('ukf')} | "
-                         f"{ratio('filtered'):.2f} | {ratio('smoothed'):.2f} | {med(cell, 'cover_filtered'):.1%}, {med(cell, 'cover_smoothed'):.1%} | "
+                         f"{ratio('filtered'):.2f} | {ratio('smoothed'):.2f} | {mean(cell, 'cover_filtered'):.1%}, {mean(cell, 'cover_smoothed'):.1%} | "
                          f"{sum(r['checks'] > 0 for r in cell)}/{len(cell)} |")
     print("\n".join(lines))
     if args.write:

@@ -26,7 +26,6 @@ errors are consistent (the mean NIS within the chi-square band of its mean).
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -39,7 +38,8 @@ LAGS = 20  # autocorrelation lags of the whiteness check
 WHITE_P = 1e-3  # the whiteness check fails below this p-value (Ljung-Box, Bonferroni over the outputs)
 ML_SAMPLES = 20_000  # the noise covariances are estimated over the last this many samples of a longer record
 ML_SAMPLES_VARYING = 600  # ... on a non-uniform grid, where each evaluation is a loop over the samples
-ML_SECONDS = 10.0  # the likelihood search stops after this long with the best noise found so far
+ML_EVALUATIONS = 1500  # the likelihood searches together evaluate -2 log L at most this many times (then the best noise so far)
+PROCESS_P = 1e-3  # the process noise found is kept when the likelihood-ratio test against none rejects at this level
 MAX_STATES = 16  # models with more states get no state estimate yet (the filter's covariances are n x n per sample)
 SENSITIVITY_BYTES = 512 * 2**20  # the parameters' term of the bands is left out when its arrays would take more
 NIS_Z = 3.0  # the consistency check's band of the mean NIS, in standard deviations of that mean
@@ -170,7 +170,7 @@ def _matrix(v, k: int, name: str) -> np.ndarray:
 
 
 class _Budget(Exception):
-    """The likelihood search ran out of its time (ML_SECONDS)."""
+    """The likelihood searches used their ML_EVALUATIONS."""
 
 
 def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
@@ -178,6 +178,7 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
     process noise with R at its reference, then both together (Nelder-Mead over log10 factors
     of the references, a simplex of one decade)."""
     from scipy.optimize import OptimizeResult, minimize
+    from scipy.stats import chi2
 
     from .kalman import _forcing
 
@@ -189,17 +190,19 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
             return steady_neg2_loglik(A, B, Q, Rm, t, u, y, x0, hold, forcing=forcing)
         return kalman(A, B, Q, Rm, t, u, y, x0, P0, hold=hold, smooth=False).neg2_loglik
 
-    began = time.perf_counter()
+    used = [0]  # evaluations so far, of ML_EVALUATIONS
 
-    def search(f, z0):
-        """Nelder-Mead from z0; past ML_SECONDS since the first search began, the best point so far."""
+    def search(f, z0, capped=True):
+        """Nelder-Mead from z0; once the capped searches have used ML_EVALUATIONS, the best point so far."""
         z0 = np.asarray(z0, dtype=float)
         simplex = np.vstack([z0, z0 + np.eye(len(z0))])
         best = [np.inf, z0]
 
         def g(z):
-            if time.perf_counter() - began > ML_SECONDS:
-                raise _Budget
+            if capped:
+                if used[0] >= ML_EVALUATIONS:
+                    raise _Budget
+                used[0] += 1
             v = f(np.clip(z, *NOISE_RANGE))
             if v < best[0]:
                 best[:] = [v, np.array(z)]
@@ -216,16 +219,29 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
         best = min((search(lambda z: cost_of(np.diag(Q_ref * 10.0 ** z), R_fix), np.full(n, q)) for q in (0.0, -4.0)), key=lambda r: r.fun)
         zq = np.clip(best.x, *NOISE_RANGE)
         Qc = np.diag(Q_ref * 10.0 ** zq)
-    if R_ref is None:
+    if R_ref is not None:
+        def both(z):
+            Q = np.diag(Q_ref * 10.0 ** z[:n]) if Q_ref is not None else Qc
+            return cost_of(Q, np.diag(R_ref * 10.0 ** z[len(zq) :]))
+
+        z = np.clip(search(both, np.concatenate([zq, np.zeros(p)])).x, *NOISE_RANGE)
+        Qc = np.diag(Q_ref * 10.0 ** z[:n]) if Q_ref is not None else Qc
+        R = np.diag(R_ref * 10.0 ** z[len(zq) :])
+    if Q_ref is None:
         return Qc, R
-
-    def both(z):
-        Q = np.diag(Q_ref * 10.0 ** z[:n]) if Q_ref is not None else Qc
-        return cost_of(Q, np.diag(R_ref * 10.0 ** z[len(zq) :]))
-
-    z = np.clip(search(both, np.concatenate([zq, np.zeros(p)])).x, *NOISE_RANGE)
-    Q = np.diag(Q_ref * 10.0 ** z[:n]) if Q_ref is not None else Qc
-    return Q, np.diag(R_ref * 10.0 ** z[len(zq) :])
+    # The likelihood-ratio test of the process noise found (PROCESS_P): none (Q_c at the floor of
+    # NOISE_RANGE, an estimated R searched again) unless -2 log L of the record falls by more than
+    # the chi-square quantile of n degrees of freedom. Without it the likelihood, flat near
+    # Q_c = 0, picks a small process noise that makes the estimates follow the measurement noise.
+    Q0 = np.diag(Q_ref * 10.0 ** NOISE_RANGE[0])
+    R0, c0 = R, cost_of(Q0, R)
+    if R_ref is not None:
+        r0 = search(lambda z: cost_of(Q0, np.diag(R_ref * 10.0 ** z)), np.log10(np.diag(R) / R_ref), capped=False)
+        if r0.fun < c0:
+            R0, c0 = np.diag(R_ref * 10.0 ** np.clip(r0.x, *NOISE_RANGE)), float(r0.fun)
+    if len(t) * (c0 - cost_of(Qc, R)) > chi2.isf(PROCESS_P, n):
+        return Qc, R
+    return Q0, R0
 
 
 def _estimate(t, run: KalmanRun, Qc, R, source: str) -> StateEstimate:
@@ -254,4 +270,4 @@ def _estimate(t, run: KalmanRun, Qc, R, source: str) -> StateEstimate:
     )
 
 
-__all__ = ["LAGS", "MAX_STATES", "ML_SAMPLES", "ML_SECONDS", "SENSITIVITY_BYTES", "NIS_Z", "NOISE_RANGE", "StateEstimate", "WHITE_P", "estimate_states"]
+__all__ = ["LAGS", "MAX_STATES", "ML_EVALUATIONS", "ML_SAMPLES", "PROCESS_P", "SENSITIVITY_BYTES", "NIS_Z", "NOISE_RANGE", "StateEstimate", "WHITE_P", "estimate_states"]
