@@ -255,3 +255,19 @@ def test_estimates_that_still_swing_over_the_averaging_window_are_questionable()
     d = full_state_config()
     d["refine"] = {"output_error": False}
     assert "unsettled" not in rules(fit(parse_config(d), Recording(clean.t, clean.u, clean.y)))
+
+
+def test_state_estimates_whose_innovations_are_coloured_are_questionable():
+    """Sensors with a lag of their own (0.2 s) that the model does not have: the Kalman filter's
+    innovations are coloured, and the verdict says the state bands do not hold. The same plant
+    with white noise (test_a_good_fit_is_good) has no such reason."""
+    from scipy.signal import lfilter
+
+    sim = paper_simulation(duration=100.0, noise=0.0)
+    a = np.exp(-0.02 / 0.2)
+    lagged = lfilter([1 - a], [1, -a], sim.y - sim.y[0], axis=0) + sim.y[0]
+    y = lagged + 0.01 * sim.y.std(axis=0) * np.random.default_rng(4).standard_normal(sim.y.shape)
+    fr = fit(parse_config(DEFAULTS), Recording(sim.t, sim.u, y))
+    assert fr.states is not None and fr.states.checks()
+    assert "states" in rules(fr) and fr.verdict.level != GOOD
+    assert any("state estimates' checks fail" in r.message for r in fr.verdict.reasons)

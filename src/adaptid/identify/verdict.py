@@ -30,6 +30,10 @@ error bars do not hold, and says which.
 - the input looks noisy (noise/signal above NOISY_INPUT): questionable, the
   standard errors assume an exact input;
 - the output-error refinement ran and was not kept: questionable;
+- the Kalman filter of the returned model (FitResult.states) has innovations
+  that are not white or a mean NIS outside its band (StateEstimate.checks):
+  questionable, the model or its noise misses something and the state bands
+  do not hold;
 - (the observer's estimate returned) an entry's spread over the averaging
   window is more than UNSETTLED of its size: questionable;
 - the record is shorter than SHORT_RECORD times the slowest time constant of
@@ -231,6 +235,9 @@ def judge(fr, validation: Validation | None = None) -> Verdict:
             if mdl.m - (1 if mdl.bias else 0) > 0 else 0.0
         if nu > NOISY_INPUT:
             reasons.append(Reason("noisy-input", QUESTIONABLE, f"the input looks noisy (noise/signal {nu:.2g}): the standard errors assume an exact input and are too small"))
+    st = fr.states
+    if st is not None and st.checks():
+        reasons.append(Reason("states", QUESTIONABLE, "the state estimates' checks fail: " + "; ".join(st.checks())))
     ref = fr.refinement
     if ref is not None and not ref.accepted:
         reasons.append(Reason("refinement", QUESTIONABLE, f"the output-error refinement was not kept ({ref.message}); the estimate is the observer's " + ("segments' combined estimate" if fr.estimate_kind == "segments" else "average")))
