@@ -121,6 +121,12 @@ BAD_SIZES = {
     "lti: n = 0": ("core.lti(0, 3, d(0), d(0), d(0), d(0))", ValueError, "n must"),
     "lti: N = 0": ("core.lti(1, 0, d(1), d(0), d(1), d(0))", ValueError, "N must"),
     "lti: w too short": ("core.lti(2, 3, d(4), d(3), d(2), d(6))", ValueError, "w"),
+    # csv_rows
+    "csv_rows: a 1-d buffer": ("core.csv_rows(d(3), 12)", ValueError, "2-d float64"),
+    "csv_rows: ints": ("core.csv_rows(memoryview(i32(1, 2)).cast('B').cast('i', [1, 2]), 12)", ValueError, "float64"),
+    "csv_rows: digits 0": ("core.csv_rows(memoryview(d(2)).cast('B').cast('d', [1, 2]), 0)", ValueError, "digits"),
+    "csv_rows: digits 18": ("core.csv_rows(memoryview(d(2)).cast('B').cast('d', [1, 2]), 18)", ValueError, "digits"),
+    "csv_rows: not contiguous": ("import numpy\ncore.csv_rows(numpy.zeros((3, 4))[:, ::2], 12)", ValueError, "contiguous"),
 }
 
 
@@ -173,7 +179,7 @@ def lti_args():
 
 good = core.Core(*args())
 for i in range(CALLS):
-    which = rng.randrange(5)
+    which = rng.randrange(6)
     try:
         if which == 0:
             core.Core(*core_args())
@@ -183,8 +189,13 @@ for i in range(CALLS):
             good.step(rng.random(), *[buf(rng.choice([1, 2, 6])) for _ in range(5)])
         elif which == 3:
             good.get_state(buf(15)) if rng.random() < 0.5 else good.set_state(buf(15))
-        else:
+        elif which == 4:
             core.lti(*lti_args())
+        else:  # csv_rows: any shape, any digits, the values of every kind
+            r, c = rng.randint(0, 30), rng.randint(0, 30)
+            vals = array("d", [rng.choice([0.0, -0.0, 1e308, -5e-324, float("nan"), float("inf"), rng.random() * 10 ** rng.randint(-300, 300)]) for _ in range(r * c)])
+            out = core.csv_rows(memoryview(vals).cast("B").cast("d", [r, c]), rng.choice([1, 12, 17, 0, 18, -1, 2**31]))
+            assert out.count(b"\\n") == r or c == 0
     except errors:
         pass
 print("done")

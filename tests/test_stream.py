@@ -281,3 +281,17 @@ def test_a_reader_that_goes_away_leaves_the_state_at_the_output_it_got(tmp_path)
     with pytest.raises(BrokenPipeError):
         run_stream(cfg, Blocks(), Head(), io.StringIO(), save=str(state))
     assert json.loads(state.read_text())["t"] == pytest.approx(float(sim.t[99]))
+
+
+def test_the_writer_formats_as_python_does():
+    from adaptid.apps.stream import DIGITS, csv_rows
+
+    rng = np.random.default_rng(0)
+    vals = rng.standard_normal(6000) * 10.0 ** rng.integers(-300, 300, 6000)
+    vals[:14] = [0.0, -0.0, np.nan, -np.nan, np.inf, -np.inf, 5e-324, 1.7976931348623157e308, 1e16,
+                 123456789012.5, 0.1, 1 / 3, 1e-5, 99999999999.95]
+    block = vals.reshape(-1, 3)
+    fmt = ",".join([f"%.{DIGITS}g"] * 3)
+    assert csv_rows(block).decode() == "".join(fmt % tuple(r) + "\n" for r in block.tolist())
+    assert csv_rows(block[:0]) == b""
+    assert csv_rows(block[:, 1:][::2]).decode() == "".join(f"%.{DIGITS}g,%.{DIGITS}g\n" % tuple(r) for r in block[::2, 1:].tolist())

@@ -541,7 +541,7 @@ def cmd_stream(args: argparse.Namespace) -> int:
     try:
         stats = run_stream(
             cfg, sys.stdin.buffer, sys.stdout, sys.stderr, every=args.every, resume=args.resume, save=args.save,
-            control=control,
+            control=control, filtered=args.filtered,
         )
     except DivergenceError as e:
         print(f"adaptid: error: {e}" + (f"; state saved to {args.save}" if args.save else ""), file=sys.stderr)
@@ -651,6 +651,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--every", type=int, default=1, help="write the estimates every k accepted samples (default 1)")
     p.add_argument("--resume", default=None, help="start from an observer state file (see --save)")
     p.add_argument("--save", default=None, help="write the observer state to this file at the end of the stream")
+    p.add_argument("--filtered", action="store_true",
+                   help="also write x_filtered1..: the Kalman filter's states of the current estimated model")
     p.set_defaults(func=cmd_stream)
 
     p = sub.add_parser("reproduce", help="reproduce the paper's Section IV examples")

@@ -28,7 +28,8 @@ sample before, reports the line and stops (DivergenceError).
 
 Output: a header ``t,x_hat1..,<unknowns>`` then one line every ``every``
 accepted samples with the current t, x^ and the unknown entries (12
-significant digits). A :class:`StreamControl` lets a signal handler stop the
+significant digits); with ``--filtered`` also ``x_filtered1..``, the Kalman
+filter's x_(k|k) of the observer's current model (identify/online.py). A :class:`StreamControl` lets a signal handler stop the
 stream after a block whose estimates have all been written, so that a saved
 state and the written output always agree.
 """
@@ -54,6 +55,8 @@ LOOK_AHEAD = 8  # lines after a time stamp that tell a corrupted one from a jump
 JUMP = 20.0  # a time step this many times the typical sample interval is looked at before it runs
 MAX_LINE = 1 << 20  # bytes of one line at most: a longer one (no newline in sight) is skipped, its bytes not kept
 MAX_EVERY = 2**31 - 1  # --every at most (one estimate in 2^31 samples is none)
+DIGITS = 12  # significant digits of the written estimates
+DIGITS = 12  # significant digits of the written estimates
 MAX_SKIPPED = 0.05  # a stream that skipped more than this share of its lines ends with status 2
 
 
@@ -80,7 +83,7 @@ class StreamStats:
 class Stream:
     """Feeds CSV lines to a streaming observer, block by block."""
 
-    def __init__(self, config: Config, out: TextIO, err: TextIO, every: int = 1) -> None:
+    def __init__(self, config: Config, out: TextIO, err: TextIO, every: int = 1, filtered: bool = False) -> None:
         if config.data is None:
             raise DataError("the configuration has no [data] table (time, inputs, outputs column names)")
         if not 1 <= every <= MAX_EVERY:
@@ -102,6 +105,12 @@ class Stream:
         self._pending_sel = np.empty((0, 1 + mdl.inputs + mdl.p))  # checked lines held for the look-ahead of _decide
         self._pending_lineno = np.empty(0, dtype=int)
         self._h = 0.0  # the typical sample interval: the median of the last block's steps run
+        self.kf = None  # the Kalman filter of the current model (--filtered, identify/online.py)
+        if filtered:
+            from ..identify.online import OnlineStates
+
+            hold = "zoh" if config.observer.input_hold == "zoh" else "linear"
+            self.kf = OnlineStates(mdl, hold=hold)
 
     # -- header ---------------------------------------------------------------
     def header(self, line: bytes, lineno: int) -> None:
@@ -113,7 +122,8 @@ class Stream:
         self.nfields = len(names)
         mdl = self.config.model
         params = [n.replace("[", "").replace("]", "").replace(",", "_") for n in mdl.parameter_names()]
-        self.out.write(",".join(["t"] + [f"x_hat{i + 1}" for i in range(mdl.n)] + params) + "\n")
+        filtered = [f"x_filtered{i + 1}" for i in range(mdl.n)] if self.kf is not None else []
+        self.out.write(",".join(["t"] + [f"x_hat{i + 1}" for i in range(mdl.n)] + params + filtered) + "\n")
 
     def _skip(self, lineno: int, why: str) -> None:
         self.stats.skipped += 1
@@ -280,11 +290,17 @@ class Stream:
             k = start + max(e.index, 0)  # the failing sample of this block
             if e.partial is not None:
                 xs[start:k], ths[start:k] = e.partial
-            self._write(t[:k], xs[:k], ths[:k])
+            self._write(t[:k], xs[:k], ths[:k], self._filtered(t[:k], y[:k], u[:k], ths[:k], xs[:k]))
             raise DivergenceError(f"<stdin> line {int(lineno[k])}: {e}", e.index, e.t, what=e.what) from None
-        self._write(t, xs, ths)
+        self._write(t, xs, ths, self._filtered(t, y, u, ths, xs))
 
-    def _write(self, t: np.ndarray, xs: np.ndarray, ths: np.ndarray) -> None:
+    def _filtered(self, t, y, u, ths, xs) -> np.ndarray | None:
+        """x_(k|k) of the block (--filtered), the observer's estimates in its model."""
+        if self.kf is None or not len(t):
+            return None
+        return self.kf.feed(t, y, u, ths, xs)[0]
+
+    def _write(self, t: np.ndarray, xs: np.ndarray, ths: np.ndarray, xf: np.ndarray | None = None) -> None:
         if len(t) == 0:
             return
         steps = np.diff(np.concatenate([[self.last_t], t]))
@@ -297,15 +313,37 @@ class Stream:
         self.since = (self.since + len(t)) % self.every
         try:
             if pick.any():
-                block = np.column_stack([t[pick], xs[pick], ths[pick]])
-                fmt = ",".join(["%.12g"] * block.shape[1])
-                self.out.write("\n".join([fmt % tuple(r) for r in block.tolist()]) + "\n")
+                block = np.column_stack([t[pick], xs[pick], ths[pick]] + ([xf[pick]] if xf is not None else []))
+                _write_rows(self.out, block)
                 self.stats.written += int(pick.sum())
             self.out.flush()
         except BrokenPipeError:
             state, self.since, self.last_t, self._h = self._before
             self.obs.set_state(state)  # what --save writes: the state the delivered output ends at, or before
             raise
+
+
+def csv_rows(block: np.ndarray) -> bytes:
+    """The rows of a float array as CSV lines, each value as Python's "%.12g" (DIGITS) gives
+    it: the binding's csv_rows, which calls Python's own formatter from C (tests/test_stream.py)."""
+    from ..observer.compiled import native
+
+    if native is not None:
+        return native.csv_rows(np.ascontiguousarray(block, dtype=np.float64), DIGITS)
+    fmt = ",".join([f"%.{DIGITS}g"] * block.shape[1])  # pragma: no cover - only when the extension was not built
+    return "".join(fmt % tuple(r) + "\n" for r in block.tolist()).encode("ascii")  # pragma: no cover
+
+
+def _write_rows(out: TextIO, block: np.ndarray) -> None:
+    """The block's lines to ``out``: as bytes to its binary buffer when it has one (standard
+    output; the text written before is flushed first), else as text."""
+    data = csv_rows(block)
+    raw = getattr(out, "buffer", None)
+    if raw is not None:
+        out.flush()
+        raw.write(data)
+    else:
+        out.write(data.decode("ascii"))
 
 
 def _number(b: bytes) -> float:
@@ -351,6 +389,7 @@ def run_stream(
     resume: str | None = None,
     save: str | None = None,
     control: StreamControl | None = None,
+    filtered: bool = False,
 ) -> StreamStats:
     """Read ``inp`` to the end (or until ``control.stop``, checked between blocks);
     returns the counts of lines, accepted, skipped and written.
@@ -358,9 +397,11 @@ def run_stream(
     ``resume``: start from an observer state file (lines up to its time are
     passed over quietly, so the whole log can be fed again); ``save``: write
     the state to this file when the stream ends, is interrupted or stops on a
-    divergence. The phase of ``every`` travels with the state.
+    divergence. The phase of ``every`` travels with the state. ``filtered``: the Kalman
+    filter's x_(k|k) of the observer's current model too (identify/online.py); it is not part of
+    the saved state, and a resumed stream's filter starts afresh from the observer's x^.
     """
-    s = Stream(config, out, err, every=every)
+    s = Stream(config, out, err, every=every, filtered=filtered)
     if save is not None:
         _check_writable(save)
     if resume is not None:

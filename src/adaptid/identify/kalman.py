@@ -205,6 +205,43 @@ def _rts(F_of, xf, xp, cov: _Covariances, settled, uniform):
     return xs, Ps
 
 
+def steady_prediction_covariance(F, Qd, R, most: int = 64):
+    """The stabilizing solution P of the filter's discrete Riccati equation
+    P = F P F^T - F P C^T (C P C^T + R)^-1 C P F^T + Q_d, C = [I_p 0] (the steady x_(k|k-1)
+    covariance), by the structure-preserving doubling algorithm (quadratic convergence: twice
+    as fast as scipy's QZ method for the small models of a stream); scipy's
+    solve_discrete_are when it does not converge in ``most`` doublings. None when neither
+    gives a finite solution (the model is not detectable)."""
+    from scipy.linalg import solve_discrete_are
+
+    n, p = F.shape[0], R.shape[0]
+    I = np.eye(n)
+    with np.errstate(all="ignore"):
+        try:
+            A = F.T.copy()
+            G = np.zeros((n, n))
+            G[:p, :p] = np.linalg.inv(R)  # C^T R^-1 C
+            H = np.array(Qd, dtype=float)
+            for _ in range(most):
+                W = I + G @ H
+                WA, WG = np.linalg.solve(W, A), np.linalg.solve(W, G)
+                H_next = H + A.T @ H @ WA
+                G = G + A @ WG @ A.T
+                A = A @ WA
+                if not np.all(np.isfinite(H_next)):
+                    break
+                if np.max(np.abs(H_next - H)) <= 1e-13 * np.max(np.abs(H_next)):
+                    return 0.5 * (H_next + H_next.T)
+                H = H_next
+        except np.linalg.LinAlgError:
+            pass
+        try:
+            P = solve_discrete_are(F.T, I[:p].T, Qd, R)
+        except (np.linalg.LinAlgError, ValueError):
+            return None
+    return 0.5 * (P + P.T) if np.all(np.isfinite(P)) else None
+
+
 def steady_neg2_loglik(A, B, Qc, R, t, u, y, x0, hold: str = "linear", forcing=None) -> float:
     """-2 log L / N of the record under the steady-state filter from the first sample (the gain of
     the discrete Riccati equation), x0 the first predicted state: a quick criterion for the noise
@@ -240,4 +277,4 @@ def steady_neg2_loglik(A, B, Qc, R, t, u, y, x0, hold: str = "linear", forcing=N
     return val if sign > 0 and np.isfinite(val) else float("inf")
 
 
-__all__ = ["COVARIANCE_BYTES", "KalmanRun", "SETTLED", "kalman", "process_noise", "steady_neg2_loglik"]
+__all__ = ["COVARIANCE_BYTES", "KalmanRun", "SETTLED", "kalman", "process_noise", "steady_neg2_loglik", "steady_prediction_covariance"]

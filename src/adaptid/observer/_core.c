@@ -422,8 +422,69 @@ static PyObject *lti(PyObject *module, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* csv_rows(values, digits) -> bytes: the rows of an N x c float64 array (C contiguous) as CSV
+ * lines, each value by Python's own formatter (PyOS_double_to_string, the "%.<digits>g" of
+ * Python, nan and inf spelled as Python spells them), the values of a row joined by "," and
+ * each row ended by "\n". The writer of `adaptid stream`, where formatting in Python was most
+ * of the time per sample. */
+static PyObject *csv_rows(PyObject *module, PyObject *args) {
+    PyObject *o, *out = NULL;
+    Py_buffer v;
+    int digits;
+    Py_ssize_t N, c, i, j, cap, used = 0;
+    char *b;
+    (void)module;
+    if (!PyArg_ParseTuple(args, "Oi", &o, &digits)) return NULL;
+    if (digits < 1 || digits > 17) {
+        PyErr_Format(PyExc_ValueError, "csv_rows: digits must be 1..17, got %d", digits);
+        return NULL;
+    }
+    if (PyObject_GetBuffer(o, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0) return NULL;
+    if (v.ndim != 2 || v.format == NULL || strcmp(v.format, "d") != 0 || v.itemsize != (Py_ssize_t)sizeof(double)) {
+        PyBuffer_Release(&v);
+        PyErr_SetString(PyExc_ValueError, "csv_rows: a C-contiguous 2-d float64 array is needed");
+        return NULL;
+    }
+    N = v.shape[0];
+    c = v.shape[1];
+    if (product(N, c, 32, "csv_rows: N x c", &cap)) { /* "%.17g" is at most 24 characters, 25 with the separator */
+        PyBuffer_Release(&v);
+        return NULL;
+    }
+    cap *= 32;
+    out = PyBytes_FromStringAndSize(NULL, cap);
+    if (!out) {
+        PyBuffer_Release(&v);
+        return NULL;
+    }
+    b = PyBytes_AS_STRING(out);
+    {
+        const double *x = (const double *)v.buf;
+        for (i = 0; i < N; ++i)
+            for (j = 0; j < c; ++j) {
+                char *cell = PyOS_double_to_string(x[i * c + j], 'g', digits, 0, NULL);
+                size_t w;
+                if (!cell) {
+                    Py_DECREF(out);
+                    PyBuffer_Release(&v);
+                    return NULL;
+                }
+                w = strlen(cell);
+                if (w > 30) w = 30; /* cannot happen for digits <= 17; keeps the buffer safe */
+                memcpy(b + used, cell, w);
+                PyMem_Free(cell);
+                used += (Py_ssize_t)w;
+                b[used++] = j + 1 < c ? ',' : '\n';
+            }
+    }
+    PyBuffer_Release(&v);
+    if (_PyBytes_Resize(&out, used) != 0) return NULL;
+    return out;
+}
+
 static PyMethodDef module_methods[] = {
     {"lti", lti, METH_VARARGS, "lti(n, N, F, w, x0, x_out): x[k+1] = F x[k] + w[k]"},
+    {"csv_rows", csv_rows, METH_VARARGS, "csv_rows(values, digits) -> bytes: CSV lines of an N x c float64 array"},
     {NULL, NULL, 0, NULL},
 };
 
