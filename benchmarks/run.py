@@ -143,23 +143,25 @@ def monte_carlo(runs: int, N: int) -> tuple[float, int]:
     return sec, os.cpu_count() or 1
 
 
-def stream_throughput(N: int, every: int, causal: bool = False, filtered: bool = False) -> float:
+def stream_throughput(N: int, every: int, causal: bool = False, filtered: bool = False, chosen: bool = False) -> float:
     """Samples per second of `adaptid stream` with CSV lines through a pipe (cat | adaptid stream);
     ``causal``: with the causal Butterworth prefilter (2 Hz, order 4) on y and u; ``filtered``:
-    with --filtered (the Kalman filter of the current model, on a record with 1 % noise)."""
-    sim = paper_data(N, 2, noise=0.01 if filtered else 0.0)
+    with --filtered (the Kalman filter of the current model); ``chosen``: a configuration with
+    only [model] and [data], the observer chosen from the first 2000 samples. A record with 1 %
+    noise for the last two."""
+    sim = paper_data(N, 2, noise=0.01 if filtered or chosen else 0.0)
     with tempfile.TemporaryDirectory() as tmp:
         data = Path(tmp) / "rec.csv"
         with open(data, "w") as f:
             f.write("t,u,x1,x2\n")
             np.savetxt(f, np.column_stack([sim.t, sim.u, sim.y]), delimiter=",", fmt="%.10g")
         cfg = Path(tmp) / "stream.toml"
-        cfg.write_text(
-            "[model]\nn = 2\nm = 1\nA = [[0.0, 0.0], [0.0, 0.0]]\nB = [[0.0], [0.0]]\nsigma_A = 4.5\n"
-            "[observer]\nA_H = -10.0\nQ = 20.0\ngamma_A = 40.0\ngamma_B = 1.0\n"
-            '[data]\ntime = "t"\ninputs = ["u"]\noutputs = ["x1", "x2"]\n'
+        data_table = '[data]\ntime = "t"\ninputs = ["u"]\noutputs = ["x1", "x2"]\n'
+        model = "[model]\nn = 2\nm = 1\nA = [[0.0, 0.0], [0.0, 0.0]]\nB = [[0.0], [0.0]]\n"
+        cfg.write_text(model + data_table if chosen else (
+            model + "sigma_A = 4.5\n[observer]\nA_H = -10.0\nQ = 20.0\ngamma_A = 40.0\ngamma_B = 1.0\n" + data_table
             + ('[prefilter]\nmethod = "causal-butterworth"\ncutoff_hz = 2.0\n' if causal else '[prefilter]\nmethod = "none"\n')
-        )
+        ))
         cmd = f"cat {data} | {sys.executable} -m adaptid stream {cfg} --every {every}{' --filtered' if filtered else ''} > /dev/null 2> {tmp}/err"
         t0 = time.perf_counter()
         subprocess.run(cmd, shell=True, check=True)
@@ -271,8 +273,10 @@ def main() -> int:
         out(f"| none | every {every} sample{'s' if every > 1 else ''} | {stream[every] / 1e3:.0f} k |")
     filtered = stream_throughput(Ns, 1, filtered=True)
     out(f"| none, with `--filtered` (the Kalman filter's states too) | every sample | {filtered / 1e3:.0f} k |")
-    causal = stream_throughput(Ns // 10, 1, causal=True)
-    out(f"| causal Butterworth (order 4, on y and u; filtered sample by sample in NumPy) | every sample | {causal / 1e3:.0f} k |")
+    chosen = stream_throughput(Ns, 1, chosen=True)
+    out(f"| chosen from the first 2,000 samples (only [model] and [data]; causal Butterworth, run block by block) | every sample | {chosen / 1e3:.0f} k |")
+    causal = stream_throughput(Ns, 1, causal=True)
+    out(f"| causal Butterworth (order 4, on y and u; filtered block by block in the C recursion) | every sample | {causal / 1e3:.0f} k |")
     out()
     out(f"Machine: {machine()}.")
     out()
@@ -284,6 +288,7 @@ def main() -> int:
         ("1,000 x 10,000 Monte Carlo in <= 2 s on 2 cores", f"{sec:.2f} s on {cores} cores", sec <= 2.0),
         (">= 200,000 samples/s through a pipe, every estimate written", f"{stream[1] / 1e3:.0f} k/s", stream[1] >= 200e3),
         (">= 200,000 samples/s through a pipe with --filtered, every estimate written", f"{filtered / 1e3:.0f} k/s", filtered >= 200e3),
+        (">= 200,000 samples/s through a pipe, the observer chosen from the stream", f"{chosen / 1e3:.0f} k/s", chosen >= 200e3),
     ]
     out("## Targets")
     out()

@@ -367,8 +367,19 @@ def test_missing_design_keys_are_chosen_at_fit_time(make, key):
     """Left out, A_H / L1 / Q are picked from the data by a fit; the design without data says so."""
     cfg = parse_config(without(make(), f"observer.{key}"))
     assert getattr(cfg.observer, key) is None
-    with pytest.raises(ConfigError, match=esc(f"observer.{key} is chosen from the data when a fit runs")):
+    with pytest.raises(ConfigError, match=esc(f"observer.{key} is chosen from the data (a fit's record, a stream's first samples)")):
         make_design(cfg)
+
+
+def test_every_key_left_to_the_data_is_named_at_once():
+    from adaptid.identify.configure import make_observer
+
+    d = full_state_config()
+    for key in ("A_H", "Q", "gamma_A", "gamma_B"):
+        d = without(d, f"observer.{key}")
+    with pytest.raises(ConfigError, match=esc("observer.A_H, observer.Q, observer.gamma_A, observer.gamma_B are chosen from the data")) as e:
+        make_observer(parse_config(d))
+    assert "choose_observer" in str(e.value) and "\n" not in str(e.value)
 
 
 def test_A_H_and_L1_in_the_wrong_section():

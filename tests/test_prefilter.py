@@ -86,3 +86,18 @@ def test_prefilter_errors():
         PrefilterSpec("savgol", window=20, order=3)
     with pytest.raises(ConfigError, match="must be one of"):
         PrefilterSpec("kalman")
+
+
+def test_the_causal_filter_gives_the_same_numbers_however_the_samples_are_grouped():
+    """step per sample, one block, and blocks cut at random (decimal time stamps with their
+    jitter, a gap, a new rate): the same numbers to the last bit."""
+    t = np.concatenate([np.round(np.arange(0, 20, 0.02), 10), 25.0 + np.round(np.arange(0, 10, 0.01), 10)])
+    v = np.column_stack([np.sin(3 * t), np.cos(t) + 0.1 * np.random.default_rng(2).standard_normal(len(t))])
+    one = CausalButterworth(4, 2.0, 2)
+    by_step = np.array([one.step(a, b) for a, b in zip(t, v)])
+    whole = CausalButterworth(4, 2.0, 2).block(t, v)
+    f = CausalButterworth(4, 2.0, 2)
+    cuts = np.sort(np.random.default_rng(1).choice(np.arange(1, len(t)), 40, replace=False))
+    parts = np.vstack([f.block(t[a:b], v[a:b]) for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(t)])])
+    np.testing.assert_array_equal(whole, by_step)
+    np.testing.assert_array_equal(parts, by_step)

@@ -160,25 +160,6 @@ def _write_fit_held(out: str, fr, data: str, plots: bool, warnings: list[str] = 
     return True
 
 
-def _picked_text(picked: dict) -> str:
-    parts = []
-    pre = picked.get("prefilter")
-    if pre:
-        parts.append(
-            "prefilter " + (f"butterworth {pre['cutoff_hz']:.3g} Hz" if pre["method"] == "butterworth" else "none")
-            + f" (noise/signal {pre['noise_to_signal']:.2g})"
-        )
-    for key in ("A_H", "L1", "Q", "regressor_gain", "gamma_A", "gamma_B"):
-        if key in picked:
-            v = picked[key]
-            if isinstance(v, (list, tuple, np.ndarray)):
-                v = np.array2string(np.asarray(v, dtype=float), precision=4, separator=", ").replace("\n", "")
-            parts.append(f"{key} = {v:.4g}" if isinstance(v, float) else f"{key} = {v}")
-    if "projection" in picked:
-        parts.append(f"theta_max = {picked['projection']['theta_max']:.3g}")
-    return "; ".join(parts)
-
-
 class _Progress:
     """A progress bar on a terminal's standard error, rewritten in place: the share of the
     passes (and segments) done, what runs, the time so far; a fit not on a terminal writes none."""
@@ -208,6 +189,7 @@ VERDICT_EXIT = 4  # fit --strict: the verdict is not good
 def cmd_fit(args: argparse.Namespace) -> int:
     from ..inputs.config import load
     from ..errors import ConfigError, DivergenceError, RunStopped
+    from ..identify.auto import describe
     from ..identify.pipeline import fit_segments
     from ..identify.plan import with_bias_input
     from ..inputs.readers import detrend, read_recording, split
@@ -289,7 +271,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     print(f"fit {data_name} ({fr.method}, {what}): {fr.samples} samples over {fr.duration:g} s; estimates in {args.out}/estimates.json"
           + ("" if args.no_plots else f", report in {args.out}/report.html"))
     if fr.picked and fr.method == "adaptive":
-        print("  picked from the data: " + _picked_text(fr.picked))
+        print("  picked from the data: " + describe(fr.picked))
     if len(fr.passes) > 1:
         def one(p):
             parts = [] if p["change"] is None else [f"change {p['change']:.2g}"]
@@ -647,7 +629,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_montecarlo)
 
     p = sub.add_parser("stream", help="estimate from CSV samples on standard input, line by line")
-    p.add_argument("config", help="configuration file (TOML) with [data]; prefilter none or causal-butterworth")
+    p.add_argument("config", help="configuration file (TOML) with [data]; prefilter none, causal-butterworth or auto; "
+                   "choices left to the data are made from the first 2000 samples")
     p.add_argument("--every", type=int, default=1, help="write the estimates every k accepted samples (default 1)")
     p.add_argument("--resume", default=None, help="start from an observer state file (see --save)")
     p.add_argument("--save", default=None, help="write the observer state to this file at the end of the stream")

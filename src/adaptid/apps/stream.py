@@ -16,6 +16,10 @@ with its line number and skipped, and the stream goes on:
 
 A stream that skipped more than MAX_SKIPPED of its lines ends with status 2.
 
+A configuration that leaves choices to the data (only [model] and [data], say) gets its
+observer from the first STARTUP_SAMPLES accepted samples (identify/startup.py): they are held,
+the choices are made and printed on standard error, and then they run with the rest.
+
 Lines are read and checked in blocks as they arrive (whatever one read of the
 pipe returns, so a slow logger's samples come out at once) and each block runs
 through the compiled core in one call.
@@ -46,8 +50,11 @@ import numpy as np
 
 from ..inputs.config import Config
 from ..inputs.recording import MAX_VALUE
-from ..errors import DataError, DivergenceError
+from ..errors import ConfigError, DataError, DivergenceError
+from ..identify.auto import describe
 from ..identify.configure import longest_stable_step, make_observer
+from ..identify.startup import STARTUP_SAMPLES, Startup, as_saved, choose, from_saved, needs_startup, stream_problems
+from ..observer.observer import Observer
 from ..inputs.readers import column_indices, scale_factors
 
 BOM = b"\xef\xbb\xbf"
@@ -88,9 +95,17 @@ class Stream:
             raise DataError("the configuration has no [data] table (time, inputs, outputs column names)")
         if not 1 <= every <= MAX_EVERY:
             raise DataError(f"--every must be between 1 and {MAX_EVERY}, got {str(every)[:24]}")
+        problems = stream_problems(config)
+        if problems:
+            raise ConfigError(f"{config.source}: a stream cannot run this configuration: " + "; ".join(problems))
         self.config = config
-        self.obs = make_observer(config)
-        self.h_max = longest_stable_step(self.obs.spec)
+        # a configuration that leaves choices to the data: the observer is chosen from the
+        # first STARTUP_SAMPLES samples (identify/startup.py), held until then
+        self.startup: Startup | None = None
+        self.obs: Observer | None = None
+        self.h_max = np.inf
+        if not needs_startup(config):
+            self._set_observer(make_observer(config))
         self.out, self.err = out, err
         self.every = every
         self.stats = StreamStats()
@@ -104,6 +119,8 @@ class Stream:
         self._m, self._p = mdl.m, mdl.p
         self._pending_sel = np.empty((0, 1 + mdl.inputs + mdl.p))  # checked lines held for the look-ahead of _decide
         self._pending_lineno = np.empty(0, dtype=int)
+        self._window_sel = np.empty((0, 1 + mdl.inputs + mdl.p))  # the start-up window, until the observer is chosen
+        self._window_lineno = np.empty(0, dtype=int)
         self._h = 0.0  # the typical sample interval: the median of the last block's steps run
         self.kf = None  # the Kalman filter of the current model (--filtered, identify/online.py)
         if filtered:
@@ -204,11 +221,67 @@ class Stream:
         self._flush(final=False)
 
     def finish(self) -> None:
-        """The end of the input: the lines held for look-ahead are decided with what there is."""
+        """The end of the input: the lines held for look-ahead are decided with what there is,
+        and a start-up window not yet full chooses the observer from what it holds."""
         try:
             self._flush(final=True)
+            if self.obs is None and len(self._window_sel):
+                self._start()
         finally:
             self._report()
+
+    def _set_observer(self, obs: Observer) -> None:
+        self.obs = obs
+        self.h_max = longest_stable_step(obs.spec)
+
+    def _take(self, sel: np.ndarray, lineno: np.ndarray) -> None:
+        """Accepted lines: run, or held in the start-up window while the observer is not chosen."""
+        if self.obs is not None:
+            self._run(sel, lineno)
+            return
+        self._window_sel = np.vstack([self._window_sel, sel])
+        self._window_lineno = np.concatenate([self._window_lineno, lineno])
+        self.last_t = float(sel[-1, 0])  # later lines must come after these (_decide)
+        if len(self._window_sel) >= STARTUP_SAMPLES:
+            self._start()
+
+    def _start(self) -> None:
+        """Choose the observer from the start-up window (identify/startup.py), say what was
+        chosen, then run the window."""
+        mdl = self.config.model
+        sel, lineno = self._window_sel, self._window_lineno
+        w = sel[:STARTUP_SAMPLES]  # exactly these, however the stream came in blocks
+        t, u, y = w[:, 0], w[:, 1 : 1 + mdl.inputs], w[:, 1 + mdl.inputs :]
+        self.startup = choose(self.config, t, y, u)
+        self._set_observer(self.startup.observer)
+        self.err.write(f"adaptid: stream: chosen from the first {len(t)} samples (t = {t[0]:g} to {t[-1]:g}): "
+                       + describe(self.startup.picked) + "\n")
+        self.err.flush()
+        self._window_sel, self._window_lineno = self._window_sel[:0], self._window_lineno[:0]
+        self.last_t = self.resume_t
+        self._run(sel, lineno)
+
+    def resume_from(self, path: str) -> dict:
+        """Start from a saved state (the observer chosen at the start of that stream, when it
+        was); returns the extra values saved with it."""
+        if needs_startup(self.config):
+            saved = Observer.saved_extra(path).get("startup")
+            if saved is None:
+                raise DataError(f"{path}: the state has no start-up choice, and this configuration leaves the observer to the data;"
+                                " resume with the configuration the state was saved under")
+            self.startup = from_saved(self.config, saved)
+            self._set_observer(self.startup.observer)
+        return self.obs.load_state(path)
+
+    def save_to(self, path: str, extra: dict) -> None:
+        """Write the observer's state (with the start-up choice, when there was one); a stream
+        that ended before its observer was chosen has no state, and says so."""
+        if self.obs is None:
+            self.err.write(f"adaptid: stream: no samples came, so no observer was chosen; {path} not written\n")
+            return
+        if self.startup is not None:
+            extra = dict(extra, startup=as_saved(self.startup))
+        self.obs.save_state(path, extra=extra)
 
     def _flush(self, final: bool) -> None:
         """Decide the held lines' times (_decide), run the accepted ones and keep the undecided."""
@@ -218,7 +291,7 @@ class Stream:
         accept, done = self._decide(sel[:, 0], lineno, final)
         self._pending_sel, self._pending_lineno = sel[done:], lineno[done:]
         if accept[:done].any():
-            self._run(sel[:done][accept[:done]], lineno[:done][accept[:done]])
+            self._take(sel[:done][accept[:done]], lineno[:done][accept[:done]])
 
     def _decide(self, t: np.ndarray, lineno: np.ndarray, final: bool) -> tuple[np.ndarray, int]:
         """Which of the held lines (times t, in order) to run, and how many are decided.
@@ -405,7 +478,7 @@ def run_stream(
     if save is not None:
         _check_writable(save)
     if resume is not None:
-        extra = s.obs.load_state(resume)
+        extra = s.resume_from(resume)
         t0 = s.obs.get_state().t
         s.last_t = s.resume_t = -np.inf if t0 is None else t0
         phase = extra.get("every_phase", 0)
@@ -415,7 +488,7 @@ def run_stream(
         _read(s, inp, control or StreamControl())
     finally:
         if save is not None:
-            s.obs.save_state(save, extra={"every": every, "every_phase": s.since})
+            s.save_to(save, {"every": every, "every_phase": s.since})
     return s.stats
 
 

@@ -175,6 +175,26 @@ def resolve(config: Config, rec: Recording) -> tuple[Config, dict]:
     return config, picked
 
 
+def describe(picked: dict) -> str:
+    """What resolve picked, in one line (``adaptid fit`` and ``adaptid stream`` print it)."""
+    parts = []
+    pre = picked.get("prefilter")
+    if pre:
+        parts.append(
+            "prefilter " + (f"{pre['method']} {pre['cutoff_hz']:.3g} Hz" if pre["method"] != "none" else "none")
+            + f" (noise/signal {pre['noise_to_signal']:.2g})"
+        )
+    for key in ("A_H", "L1", "Q", "regressor_gain", "gamma_A", "gamma_B"):
+        if key in picked:
+            v = picked[key]
+            if isinstance(v, (list, tuple, np.ndarray)):
+                v = np.array2string(np.asarray(v, dtype=float), precision=4, separator=", ").replace("\n", "")
+            parts.append(f"{key} = {v:.4g}" if isinstance(v, float) else f"{key} = {v}")
+    if "projection" in picked:
+        parts.append(f"theta_max = {picked['projection']['theta_max']:.3g}")
+    return "; ".join(parts)
+
+
 def without_whitening(config: Config, picked: dict, gram: np.ndarray) -> tuple[Config, dict]:
     """The automatic choice when whitening was picked and a row's regressor turned out not to be
     exciting (its Gram matrix singular, a nearly constant input): no regressor gain and the

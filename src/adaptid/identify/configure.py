@@ -22,10 +22,7 @@ def make_design(config: Config) -> Design:
     ob = config.observer
     missing = [k for k in (("A_H" if config.model.full_state else "L1"), "Q") if getattr(ob, k) is None]
     if missing:
-        raise ConfigError(
-            f"{config.source}: observer.{missing[0]} is chosen from the data when a fit runs; give it in the "
-            "configuration to run without a record (design, stream)"
-        )
+        raise ConfigError(f"{config.source}: {_left_to_data(missing)}")
     try:
         return _design(config, ob)
     except DesignError as e:
@@ -42,6 +39,20 @@ def _design(config: Config, ob) -> Design:
         coupling=ob.coupling,
         A_true=config.truth_A,
     )
+
+
+def left_to_data(config: Config) -> list[str]:
+    """The observer's keys that the configuration leaves to the data (auto.py chooses them
+    from a record, or a stream from its first samples)."""
+    ob = config.observer
+    keys = [k for k in (("A_H" if config.model.full_state else "L1"), "Q") if getattr(ob, k) is None]
+    keys += [k for k in ("gamma_A", "gamma_B", "projection") if isinstance(getattr(ob, k), str)]
+    return keys
+
+
+def _left_to_data(keys: list[str]) -> str:
+    return (f"observer.{', observer.'.join(keys)} {'is' if len(keys) == 1 else 'are'} chosen from the data (a fit's record, "
+            "a stream's first samples); give them in the configuration to design without data")
 
 
 def adaptation_signal(config: Config) -> str:
@@ -97,11 +108,9 @@ def make_spec(config: Config, d: Design, gram: np.ndarray | None = None, scale: 
     1e12 times it and the model's entries counts as divergence.
     """
     ob = config.observer
-    if isinstance(ob.gamma_A, str) or isinstance(ob.gamma_B, str) or isinstance(ob.projection, str):
-        raise ConfigError(
-            f"{config.source}: the adaptation gains (or the projection set) are chosen from the data when a fit "
-            "runs; give observer.gamma_A, gamma_B (and [observer.projection]) to run without a record"
-        )
+    keys = left_to_data(config)
+    if keys:
+        raise ConfigError(f"{config.source}: {_left_to_data(keys)}")
     rg = "none" if ob.regressor_gain is None else ob.regressor_gain
     K = gain_matrix(config.model, ob.gamma_A, ob.gamma_B, rg, gram)
     return EngineSpec.from_design(
@@ -118,7 +127,13 @@ def make_spec(config: Config, d: Design, gram: np.ndarray | None = None, scale: 
 
 
 def make_observer(config: Config, gram: np.ndarray | None = None, backend: str = "c") -> Observer:
-    """A streaming observer; the prefilter must be causal ("none" or "causal-butterworth")."""
+    """A streaming observer; the prefilter must be causal ("none" or "causal-butterworth").
+    A configuration that leaves choices to the data needs them (every key named in one error):
+    adaptid.choose_observer(config, t, y, u) makes them from a stream's first samples."""
+    keys = left_to_data(config)
+    if keys:
+        raise ConfigError(f"{config.source}: {_left_to_data(keys)}, or let adaptid.choose_observer(config, t, y, u) choose them"
+                          " from the first samples")
     spec = make_spec(config, make_design(config), gram)
     pre = config.prefilter
     if pre.method == "auto":

@@ -216,10 +216,8 @@ class Observer:
                 os.unlink(tmp)
             raise DataError(f"{path}: cannot write the observer state ({e.strerror})") from None
 
-    @_changes
-    def load_state(self, path) -> dict:
-        """Resume from a file written by :meth:`save_state` for the same configuration;
-        returns the ``extra`` values saved with it."""
+    @staticmethod
+    def _read_state_file(path) -> dict:
         import json
 
         from ..limits import read_limited
@@ -234,6 +232,20 @@ class Observer:
             raise DataError(f"{path}: not an observer state file ({type(e).__name__})") from None
         if not isinstance(data, dict) or data.get("adaptid_observer_state") != 1:
             raise DataError(f"{path}: not an observer state file")
+        return data
+
+    @staticmethod
+    def saved_extra(path) -> dict:
+        """The ``extra`` values of a state file (save_state), read before any observer exists
+        (a stream whose observer was chosen from its first samples keeps that choice there)."""
+        extra = Observer._read_state_file(path).get("extra", {})
+        return extra if isinstance(extra, dict) else {}
+
+    @_changes
+    def load_state(self, path) -> dict:
+        """Resume from a file written by :meth:`save_state` for the same configuration;
+        returns the ``extra`` values saved with it."""
+        data = self._read_state_file(path)
         if data.get("prefilter_spec", self._prefilter_text()) != self._prefilter_text():
             raise DataError(f"{path}: the state was saved under the prefilter {_cut(data.get('prefilter_spec'))};"
                             f" this configuration has {self._prefilter_text()}")
@@ -378,14 +390,10 @@ class Observer:
         return xs, self.spec.theta0 + ths, errs, act, clip
 
     def _prefilter_record(self, t, y, u):
-        """(y_f, u) of a block through the causal prefilter, sample by sample; (y, u) without one."""
+        """(y_f, u) of a block through the causal prefilter (the same as sample by sample); (y, u) without one."""
         if self._prefilter is None:
             return y, u
-        y_f = np.empty_like(y)
-        u = u.copy()
-        for k in range(len(t)):
-            y_f[k], u[k] = self._prefilter.step(float(t[k]), y[k], u[k])
-        return y_f, u
+        return self._prefilter.block(t, y, u)
 
     # -- whole record ----------------------------------------------------------
     @_changes

@@ -221,6 +221,24 @@ def check_cutoff(spec: PrefilterSpec, t: np.ndarray) -> None:
         raise ConfigError(f"prefilter.cutoff_hz = {fc:g} Hz must be below the Nyquist frequency {nyq:.6g} Hz of the data")
 
 
+def _recursion(F: np.ndarray, w: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """x (L + 1, n), x[0] = x0, x[k + 1] = F x[k] + w[k]: the binding's lti when it is built."""
+    from .compiled import native
+
+    F = np.ascontiguousarray(F, dtype=np.float64)
+    w = np.ascontiguousarray(w, dtype=np.float64)
+    x0 = np.ascontiguousarray(x0, dtype=np.float64)
+    n, L = F.shape[0], len(w)
+    x = np.empty((L + 1, n))
+    if native is not None:
+        native.lti(n, L + 1, F, w, x0, x)
+        return x
+    x[0] = x0  # pragma: no cover - only when the extension was not built
+    for k in range(L):  # pragma: no cover
+        x[k + 1] = w[k] + F @ x[k]
+    return x  # pragma: no cover
+
+
 class CausalButterworth:
     """Continuous-time Butterworth low-pass, exact per interval with first-order hold.
 
@@ -264,16 +282,50 @@ class CausalButterworth:
         return hit
 
     def step(self, t: float, v: np.ndarray) -> np.ndarray:
-        v = np.asarray(v, dtype=float)
-        if self.t is None:
-            # steady state for a constant input: z = -F^-1 G v
-            self.z = -np.linalg.solve(self.F, np.outer(self.G, v))
-        else:
-            Phi, G1, G2 = self._discrete(t - self.t)
-            self.z = Phi @ self.z + np.outer(G1, self.v) + np.outer(G2, v - self.v)
-        self.t = t
-        self.v = v.copy()
-        return self.H @ self.z + self.D * v
+        return self.block(np.array([float(t)]), np.asarray(v, dtype=float)[None, :])[0]
+
+    def block(self, t: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """:meth:`step` over the rows of (t (N,), v (N, channels)), with the same arithmetic
+        however the samples are grouped: each run of equal intervals is one linear recursion per
+        channel (the C core's, compiled.native.lti), the output sum_i H_i z_i + D v in a fixed order."""
+        t = np.asarray(t, dtype=float)
+        v = np.asarray(v, dtype=float).reshape(len(t), self.channels)
+        out = np.empty_like(v)
+        k = 0
+        if self.t is None and len(t):  # steady state for a constant input: z = -F^-1 G v
+            self.z = -np.linalg.solve(self.F, np.outer(self.G, v[0]))
+            self.t, self.v = float(t[0]), v[0].copy()
+            out[0] = self._output(self.z[None], v[:1])[0]
+            k = 1
+        if k == len(t):
+            return out
+        # each interval rounded to 30 bits of mantissa (1e-9 relative): the jitter of decimal time
+        # stamps (1e-15) would give every interval its own discretization; 1e-9 of an interval
+        # changes nothing here
+        mant, ex = np.frexp(np.diff(np.concatenate([[self.t], t[k:]])))
+        steps = np.ldexp(np.round(mant * 2.0**30) / 2.0**30, ex)
+        starts = np.flatnonzero(np.concatenate([[True], steps[1:] != steps[:-1]]))
+        N = self.F.shape[0]
+        for a, b in zip(starts, np.append(starts[1:], len(steps))):
+            Phi, G1, G2 = self._discrete(steps[a])
+            vv = v[k + a : k + b]
+            prev = np.vstack([self.v[None, :], vv[:-1]])
+            w = G1[None, :, None] * prev[:, None, :] + G2[None, :, None] * (vv - prev)[:, None, :]  # (L, N, channels)
+            zs = np.empty((b - a, N, self.channels))
+            for c in range(self.channels):
+                zs[:, :, c] = _recursion(Phi, w[:, :, c], self.z[:, c])[1:]
+            out[k + a : k + b] = self._output(zs, vv)
+            self.z = zs[-1].copy()
+            self.v = vv[-1].copy()
+        self.t = float(t[-1])
+        return out
+
+    def _output(self, zs: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """H z + D v of each sample (zs (L, N, channels)), summed in a fixed order."""
+        y = self.D * v
+        for i in range(self.F.shape[0]):
+            y = y + self.H[i] * zs[:, i, :]
+        return y
 
     def get_state(self) -> dict:
         return {"t": self.t, "v": None if self.v is None else self.v.copy(), "z": self.z.copy()}
@@ -304,6 +356,13 @@ class StreamPrefilter:
             out = self.filter.step(t, np.concatenate((y, u)))
             return out[: self.p], out[self.p :]
         return self.filter.step(t, y), u
+
+    def block(self, t: np.ndarray, y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Samples in (t (N,), y (N, p), u (N, m)), (y^_f, u_f) out: the same as :meth:`step` on each."""
+        if self.inputs:
+            out = self.filter.block(t, np.hstack([y, u]))
+            return out[:, : self.p], out[:, self.p :]
+        return self.filter.block(t, y), np.array(u, dtype=float)
 
     def get_state(self) -> dict:
         return self.filter.get_state()

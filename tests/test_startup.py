@@ -1,0 +1,133 @@
+"""A stream whose configuration has only [model] and [data] (identify/startup.py): the observer
+chosen from its first samples, the same however the stream is cut, resumed exactly from a
+saved state, and every problem of a configuration named at once."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pytest
+from conftest import A_PAPER, B_PAPER, paper_simulation
+from test_stream import csv_lines, run_cli, stream
+
+import adaptid
+from adaptid import ConfigError, parse_config
+from adaptid.apps.stream import run_stream
+from adaptid.identify import startup
+
+DEFAULTS = {
+    "model": {"n": 2, "m": 1, "A": [[0, 0], [0, 0]], "B": [[0], [0]]},
+    "data": {"time": "t", "inputs": ["u"], "outputs": ["x1", "x2"]},
+}
+
+
+class Blocks(io.RawIOBase):
+    """A pipe that returns the text in reads of random sizes."""
+
+    def __init__(self, data: bytes, seed: int) -> None:
+        self.data, self.pos, self.rng = data, 0, np.random.default_rng(seed)
+
+    def readable(self) -> bool:
+        return True
+
+    def read(self, size: int = -1) -> bytes:
+        k = int(self.rng.integers(1, 4000))
+        piece = self.data[self.pos : self.pos + min(k, size if size > 0 else k)]
+        self.pos += len(piece)
+        return piece
+
+
+def text_of(sim) -> str:
+    return "\n".join(["t,u,x1,x2"] + csv_lines(sim)) + "\n"
+
+
+def rows(out: str) -> np.ndarray:
+    return np.loadtxt(io.StringIO(out), delimiter=",", skiprows=1, ndmin=2)
+
+
+def test_a_stream_with_only_model_and_data_chooses_and_converges():
+    sim = paper_simulation(duration=300.0, noise=0.02)
+    stats, out, err = stream(parse_config(DEFAULTS), text_of(sim))
+    assert stats.accepted == len(sim.t) and stats.written == len(sim.t)
+    said = [line for line in err.splitlines() if "chosen from the first" in line]
+    assert len(said) == 1 and f"first {startup.STARTUP_SAMPLES} samples" in said[0]
+    assert "A_H = -" in said[0] and "gamma_A" in said[0] and "causal-butterworth" in said[0]
+    theta = rows(out)[-1, 3:]
+    cfg = parse_config(DEFAULTS)
+    truth = cfg.model.theta_of(A_PAPER, B_PAPER)
+    assert np.max(np.abs(theta - truth) / np.abs(truth)) < 0.05
+
+
+def test_the_choice_does_not_depend_on_how_the_stream_is_cut():
+    sim = paper_simulation(duration=80.0, noise=0.02)
+    data = text_of(sim).encode()
+    cfg = parse_config(DEFAULTS)
+    outs = []
+    for seed in (1, 2):
+        out, err = io.StringIO(), io.StringIO()
+        run_stream(cfg, Blocks(data, seed), out, err)
+        outs.append(out.getvalue())
+    assert outs[0] == outs[1] == stream(cfg, data.decode())[1]
+
+
+def test_a_saved_state_keeps_the_choice_and_resumes_exactly(tmp_path):
+    sim = paper_simulation(duration=80.0, noise=0.02)
+    cfg = parse_config(DEFAULTS)
+    lines = csv_lines(sim)
+    whole = rows(stream(cfg, text_of(sim))[1])
+    state = tmp_path / "s.json"
+    stream(cfg, "\n".join(["t,u,x1,x2"] + lines[:3000]) + "\n", save=str(state))
+    saved = json.loads(state.read_text())["extra"]["startup"]
+    assert saved["samples"] == startup.STARTUP_SAMPLES and saved["gram"] is not None
+    stats, out, err = stream(cfg, text_of(sim), resume=str(state))  # the whole log again: the first 3000 passed over
+    assert stats.already == 3000 and "chosen from" not in err
+    np.testing.assert_array_equal(rows(out), whole[3000:])
+    # a state saved by a stream with given gains has no choice to resume with
+    given = {**DEFAULTS, "observer": {"A_H": -5.0, "Q": 10.0, "gamma_A": 5.0, "gamma_B": 5.0}, "prefilter": {"method": "none"}}
+    other = tmp_path / "o.json"
+    stream(parse_config(given), "\n".join(["t,u,x1,x2"] + lines[:100]) + "\n", save=str(other))
+    with pytest.raises(adaptid.DataError, match="no start-up choice"):
+        stream(cfg, text_of(sim), resume=str(other))
+
+
+def test_a_short_stream_chooses_from_what_it_has_or_says_why_it_cannot(tmp_path):
+    sim = paper_simulation(duration=10.0, noise=0.02)  # 501 samples: fewer than the window
+    stats, out, err = stream(parse_config(DEFAULTS), text_of(sim))
+    assert stats.written == len(sim.t) and f"chosen from the first {len(sim.t)} samples" in err
+    path = tmp_path / "d.toml"
+    from test_cli import to_toml
+
+    path.write_text(to_toml(DEFAULTS), encoding="utf-8")
+    r = run_cli(["stream", str(path)], "\n".join(["t,u,x1,x2"] + csv_lines(sim)[:20]) + "\n")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "needs 50 at least" in r.stderr
+    r = run_cli(["stream", str(path), "--save", str(tmp_path / "s.json")], "t,u,x1,x2\n")
+    assert r.returncode == 0 and "no observer was chosen" in r.stderr and not (tmp_path / "s.json").exists()
+
+
+def test_every_problem_of_a_configuration_is_named_at_once(tmp_path):
+    from test_cli import to_toml
+
+    bad = {**DEFAULTS, "observer": {"A_H": [[-1.0, 0.0, 0.0]], "Q": 1.0, "gamma_A": 1.0, "gamma_B": 1.0},
+           "prefilter": {"method": "butterworth", "cutoff_hz": 2.0}}
+    path = tmp_path / "bad.toml"
+    path.write_text(to_toml(bad), encoding="utf-8")
+    r = run_cli(["stream", str(path)], "t,u,x1,x2\n")
+    msg = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(msg) == 1
+    assert "needs the whole record" in msg[0] and "A_H" in msg[0]
+
+
+def test_the_python_api_chooses_from_the_first_samples():
+    sim = paper_simulation(duration=100.0, noise=0.02)
+    cfg = parse_config(DEFAULTS)
+    with pytest.raises(ConfigError, match="choose_observer"):
+        adaptid.make_observer(cfg)
+    k = startup.STARTUP_SAMPLES
+    s = adaptid.choose_observer(cfg, sim.t[:k], sim.y[:k], sim.u[:k])
+    assert s.samples == k and s.config.prefilter.method == "causal-butterworth" and "A_H" in s.picked
+    xs, ths, *_ = s.observer.feed(sim.t, sim.y, sim.u)
+    got = rows(stream(cfg, text_of(sim))[1])
+    np.testing.assert_allclose(got[:, 1:3], xs, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(got[:, 3:], ths, rtol=1e-11, atol=1e-12)
