@@ -131,3 +131,34 @@ def test_the_python_api_chooses_from_the_first_samples():
     got = rows(stream(cfg, text_of(sim))[1])
     np.testing.assert_allclose(got[:, 1:3], xs, rtol=1e-11, atol=1e-12)
     np.testing.assert_allclose(got[:, 3:], ths, rtol=1e-11, atol=1e-12)
+
+
+def test_a_stream_starts_from_a_fit(tmp_path, capsys):
+    """--from-fit: the fit's observer and gains (its prefilter made causal), started at its
+    returned estimates, and its measurement noise for --filtered."""
+    from test_cli import run_main, to_toml
+
+    sim = paper_simulation(duration=100.0, noise=0.05)
+    cfg_path, data = tmp_path / "d.toml", tmp_path / "rec.csv"
+    cfg_path.write_text(to_toml(DEFAULTS), encoding="utf-8")
+    data.write_text(text_of(sim), encoding="utf-8")
+    assert run_main(["fit", str(cfg_path), "--data", str(data), "--out", str(tmp_path / "fit"), "--no-plots"], capsys)[0] == 0
+    doc = json.loads((tmp_path / "fit" / "estimates.json").read_text())
+    assert doc["stream"]["observer"]["Q"] is not None and doc["stream"]["gram"] is not None
+    r = run_cli(["stream", str(cfg_path), "--from-fit", str(tmp_path / "fit"), "--filtered"], text_of(sim))
+    assert r.returncode == 0, r.stderr
+    assert "started at its estimates" in r.stderr and "causal-butterworth" in r.stderr and "chosen from" not in r.stderr
+    first = np.array(r.stdout.splitlines()[1].split(","), dtype=float)
+    cfg = parse_config(DEFAULTS)
+    want = cfg.model.theta_of(np.array(doc["A_hat_est"]), np.array(doc["B_hat_est"]))
+    np.testing.assert_allclose(first[3:9], want, rtol=1e-11)  # 12 significant digits written
+    # one or the other; another model; a fit with no observer
+    r = run_cli(["stream", str(cfg_path), "--from-fit", str(tmp_path / "fit"), "--resume", str(tmp_path / "s.json")], "")
+    assert r.returncode == 2 and "--from-fit and --resume" in r.stderr
+    other = tmp_path / "o.toml"
+    other.write_text(to_toml({**DEFAULTS, "model": {**DEFAULTS["model"], "unknown_A": [[1, 1], [0, 1]]}}), encoding="utf-8")
+    r = run_cli(["stream", str(other), "--from-fit", str(tmp_path / "fit")], text_of(sim))
+    assert r.returncode == 2 and "is not this configuration's" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert run_main(["fit", str(cfg_path), "--data", str(data), "--out", str(tmp_path / "ls"), "--method", "ls", "--no-plots"], capsys)[0] == 0
+    r = run_cli(["stream", str(cfg_path), "--from-fit", str(tmp_path / "ls")], text_of(sim))
+    assert r.returncode == 2 and "no observer to stream with" in r.stderr

@@ -326,15 +326,15 @@ def _print_validation(v, names: list[str]) -> None:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    import json
     from pathlib import Path
 
     from ..inputs.config import load
-    from ..errors import ConfigError, DataError
+    from ..errors import ConfigError
     from ..identify.plan import with_bias_input
     from ..outputs.files import OutputDir, check_inputs_kept, to_jsonable, write_json
     from ..inputs.readers import detrend, read_recording, split
     from ..identify.validation import validate
+    from ..inputs.estimates import estimate_matrices, read_estimates
 
     if args.out is not None:
         check_inputs_kept(args.out, [args.config, args.data])
@@ -346,40 +346,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
         est = est / "estimates.json"
     if args.out is not None and (Path(args.out) / "estimates.json").exists():
         raise ConfigError(f"--out {args.out}: holds a fit (estimates.json), which a validation result would replace; give another folder")
-    from ..limits import read_limited
-
-    try:
-        doc = json.loads(read_limited(est, "estimates", DataError).decode("utf-8"))
-    except FileNotFoundError:
-        raise DataError(f"{est}: no such file (give the estimates.json of a fit, or its folder)") from None
-    except RecursionError:
-        raise DataError(f"{est}: not a readable estimates.json (nested too deeply)") from None
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise DataError(f"{est}: not a readable estimates.json ({str(e)[:120]})") from None
+    doc, est = read_estimates(est)
     which = "final" if args.final else "average" if args.average else "estimate"
-    key = {"final": "", "average": "_avg", "estimate": "_est"}[which]
-    if which == "estimate" and isinstance(doc, dict) and "A_hat_est" not in doc:
-        which, key = "average", "_avg"  # an estimates.json written before the refinement existed
     mdl = cfg.model
-    mats = {}
-    for name, shape in ((f"A_hat{key}", (mdl.n, mdl.n)), (f"B_hat{key}", (mdl.n, mdl.m))):
-        raw = doc.get(name) if isinstance(doc, dict) else None
-        if raw is None:
-            raise DataError(f"{est}: no {name} matrix (is it the estimates.json of a fit?)")
-        try:
-            if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in np.array(raw, dtype=object).ravel()):
-                raise ValueError
-            M = np.array(raw, dtype=float)
-        except (TypeError, ValueError):
-            raise DataError(f"{est}: {name} must be a {shape[0]}x{shape[1]} matrix of numbers") from None
-        if M.shape != shape:
-            got = "x".join(map(str, M.shape)) or "a single number"
-            raise DataError(f"{est}: {name} is {got}; the configuration needs {shape[0]}x{shape[1]}")
-        if not np.all(np.isfinite(M)):
-            i = np.argwhere(~np.isfinite(M))[0]
-            raise DataError(f"{est}: {name}[{i[0] + 1},{i[1] + 1}] is not finite ({M[tuple(i)]})")
-        mats[name] = M
-    A, B = mats[f"A_hat{key}"], mats[f"B_hat{key}"]
+    A, B, which = estimate_matrices(doc, mdl, which, est)
     rec = read_recording(args.data, cfg.data)
     segments, val = split(rec, cfg.data, str(args.data))
     # the validation range; else the record (one segment: as fitted, detrended like it)
@@ -523,7 +493,7 @@ def cmd_stream(args: argparse.Namespace) -> int:
     try:
         stats = run_stream(
             cfg, sys.stdin.buffer, sys.stdout, sys.stderr, every=args.every, resume=args.resume, save=args.save,
-            control=control, filtered=args.filtered,
+            control=control, filtered=args.filtered, from_fit=args.from_fit,
         )
     except DivergenceError as e:
         print(f"adaptid: error: {e}" + (f"; state saved to {args.save}" if args.save else ""), file=sys.stderr)
@@ -634,6 +604,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--every", type=int, default=1, help="write the estimates every k accepted samples (default 1)")
     p.add_argument("--resume", default=None, help="start from an observer state file (see --save)")
     p.add_argument("--save", default=None, help="write the observer state to this file at the end of the stream")
+    p.add_argument("--from-fit", default=None, metavar="DIR",
+                   help="start from a fit (its folder or estimates.json): its observer and gains, at its estimates")
     p.add_argument("--filtered", action="store_true",
                    help="also write x_filtered1..: the Kalman filter's states of the current estimated model")
     p.set_defaults(func=cmd_stream)

@@ -54,6 +54,7 @@ from ..errors import ConfigError, DataError, DivergenceError
 from ..identify.auto import describe
 from ..identify.configure import longest_stable_step, make_observer
 from ..identify.startup import STARTUP_SAMPLES, Startup, as_saved, choose, from_saved, needs_startup, stream_problems
+from ..identify.startup import from_fit as from_fit_choice
 from ..observer.observer import Observer
 from ..inputs.readers import column_indices, scale_factors
 
@@ -90,12 +91,13 @@ class StreamStats:
 class Stream:
     """Feeds CSV lines to a streaming observer, block by block."""
 
-    def __init__(self, config: Config, out: TextIO, err: TextIO, every: int = 1, filtered: bool = False) -> None:
+    def __init__(self, config: Config, out: TextIO, err: TextIO, every: int = 1, filtered: bool = False,
+                 from_fit: str | None = None) -> None:
         if config.data is None:
             raise DataError("the configuration has no [data] table (time, inputs, outputs column names)")
         if not 1 <= every <= MAX_EVERY:
             raise DataError(f"--every must be between 1 and {MAX_EVERY}, got {str(every)[:24]}")
-        problems = stream_problems(config)
+        problems = stream_problems(config) if from_fit is None else []
         if problems:
             raise ConfigError(f"{config.source}: a stream cannot run this configuration: " + "; ".join(problems))
         self.config = config
@@ -104,7 +106,13 @@ class Stream:
         self.startup: Startup | None = None
         self.obs: Observer | None = None
         self.h_max = np.inf
-        if not needs_startup(config):
+        measurement_noise = None
+        if from_fit is not None:  # the fit's observer, started at its estimates
+            self.startup, measurement_noise = from_fit_choice(config, from_fit)
+            self._set_observer(self.startup.observer)
+            err.write(f"adaptid: stream: the observer of {self.startup.picked['from_fit']}, started at its estimates: "
+                      + describe(self.startup.picked) + "\n")
+        elif not needs_startup(config):
             self._set_observer(make_observer(config))
         self.out, self.err = out, err
         self.every = every
@@ -127,7 +135,7 @@ class Stream:
             from ..identify.online import OnlineStates
 
             hold = "zoh" if config.observer.input_hold == "zoh" else "linear"
-            self.kf = OnlineStates(mdl, hold=hold)
+            self.kf = OnlineStates(mdl, hold=hold, measurement_noise=measurement_noise)
 
     # -- header ---------------------------------------------------------------
     def header(self, line: bytes, lineno: int) -> None:
@@ -264,7 +272,7 @@ class Stream:
     def resume_from(self, path: str) -> dict:
         """Start from a saved state (the observer chosen at the start of that stream, when it
         was); returns the extra values saved with it."""
-        if needs_startup(self.config):
+        if self.startup is not None or needs_startup(self.config):
             saved = Observer.saved_extra(path).get("startup")
             if saved is None:
                 raise DataError(f"{path}: the state has no start-up choice, and this configuration leaves the observer to the data;"
@@ -463,6 +471,7 @@ def run_stream(
     save: str | None = None,
     control: StreamControl | None = None,
     filtered: bool = False,
+    from_fit: str | None = None,
 ) -> StreamStats:
     """Read ``inp`` to the end (or until ``control.stop``, checked between blocks);
     returns the counts of lines, accepted, skipped and written.
@@ -473,8 +482,12 @@ def run_stream(
     divergence. The phase of ``every`` travels with the state. ``filtered``: the Kalman
     filter's x_(k|k) of the observer's current model too (identify/online.py); it is not part of
     the saved state, and a resumed stream's filter starts afresh from the observer's x^.
+    ``from_fit``: a fit's folder (or estimates.json): its observer, prefilter (made causal)
+    and gains, started at its estimates, and its measurement noise for the filter.
     """
-    s = Stream(config, out, err, every=every, filtered=filtered)
+    if from_fit is not None and resume is not None:
+        raise DataError("--from-fit and --resume: give one (a saved state holds the observer it was saved by)")
+    s = Stream(config, out, err, every=every, filtered=filtered, from_fit=from_fit)
     if save is not None:
         _check_writable(save)
     if resume is not None:

@@ -115,7 +115,14 @@ def _build(config: Config, picked: dict, rec: Recording | None, backend: str, gr
 
 def as_saved(s: Startup) -> dict:
     """What was chosen, as JSON values for a saved state (floats round-trip exactly)."""
-    ob, pre = s.config.observer, s.config.prefilter
+    return choice_dict(s.config, s.gram, s.picked, s.samples)
+
+
+def choice_dict(config: Config, gram, picked: dict, samples: int) -> dict:
+    """A resolved configuration's observer keys, prefilter and the regressor's Gram matrix as
+    JSON values: what a saved state (as_saved) and a fit's estimates.json ("stream") keep, so
+    that a stream can run that observer again (from_saved, from_fit)."""
+    ob, pre = config.observer, config.prefilter
 
     def plain(v):
         if isinstance(v, np.ndarray):
@@ -126,17 +133,19 @@ def as_saved(s: Startup) -> dict:
 
     return {"observer": {k: plain(getattr(ob, k)) for k in KEYS},
             "prefilter": {"method": pre.method, "cutoff_hz": pre.cutoff_hz, "order": pre.order, "inputs": pre.inputs},
-            "gram": None if s.gram is None else np.asarray(s.gram).tolist(), "picked": s.picked, "samples": s.samples}
+            "gram": None if gram is None else np.asarray(gram).tolist(), "picked": picked, "samples": samples}
 
 
-def from_saved(config: Config, saved: dict, backend: str = "c") -> Startup:
-    """The observer that a saved start-up choice gives (as_saved), for a resumed stream."""
+def from_saved(config: Config, saved: dict, backend: str = "c", causal: bool = False) -> Startup:
+    """The observer that a saved choice gives (choice_dict), for a resumed stream; ``causal``:
+    a zero-phase Butterworth (a fit's) becomes the causal one of the same cutoff and order."""
     try:
         ob = dict(saved["observer"])
         if isinstance(ob.get("projection"), list):
             ob["projection"] = tuple(ob["projection"])
         p = saved["prefilter"]
-        pre = pf.PrefilterSpec(p["method"], cutoff_hz=p["cutoff_hz"], order=p["order"], inputs=p["inputs"])
+        method = "causal-butterworth" if causal and p["method"] == "butterworth" else p["method"]
+        pre = pf.PrefilterSpec(method, cutoff_hz=p["cutoff_hz"], order=p["order"], inputs=p["inputs"])
         gram = None if saved["gram"] is None else np.asarray(saved["gram"], dtype=float)
         cfg = replace(config, observer=replace(config.observer, **{k: ob[k] for k in KEYS}), prefilter=pre)
         return _build(cfg, saved.get("picked", {}), None, backend, gram=gram)
@@ -144,4 +153,38 @@ def from_saved(config: Config, saved: dict, backend: str = "c") -> Startup:
         raise ConfigError(f"the state's start-up choice cannot be read ({type(e).__name__}: {e})") from None
 
 
-__all__ = ["MIN_STARTUP", "STARTUP_SAMPLES", "Startup", "as_saved", "choose", "from_saved", "needs_startup", "stream_problems"]
+def from_fit(config: Config, path, backend: str = "c") -> tuple[Startup, np.ndarray | None]:
+    """The observer of a fit (its folder or estimates.json: the observer keys, prefilter and Gram
+    matrix it ran with, "stream"), started at the fit's returned estimates; and the fit's
+    measurement noise R (diagonal, from its state estimates) for the stream's Kalman filter, or
+    None. The zero-phase prefilter of the fit becomes the causal one of the same cutoff."""
+    from ..inputs.estimates import estimate_matrices, read_estimates
+
+    doc, est = read_estimates(path)
+    saved = doc.get("stream")
+    if not isinstance(saved, dict):
+        raise ConfigError(f"{est}: no observer to stream with (\"stream\"): the fit ran another method, or an older adaptid wrote it")
+    fitted = doc.get("model", {})
+    mdl = config.model
+    if not isinstance(fitted, dict) or [fitted.get(k) for k in ("n", "m", "p", "unknowns")] != [mdl.n, mdl.m, mdl.p, mdl.parameter_names()]:
+        raise ConfigError(f"{est}: the fit's model (n, m, p and unknowns) is not this configuration's")
+    A, B, _ = estimate_matrices(doc, mdl, "estimate", est)
+    s = from_saved(config, saved, backend, causal=True)
+    obs = s.observer
+    st = obs.get_state()
+    obs.set_state(replace(st, theta=mdl.theta_of(A, B) - obs.spec.theta0))
+    R = None
+    states = doc.get("states")
+    if isinstance(states, dict):
+        try:
+            r = np.asarray(states.get("measurement_noise_diagonal"), dtype=float)
+            R = r if r.shape == (mdl.p,) and np.all(np.isfinite(r)) and np.all(r > 0) else None
+        except (TypeError, ValueError):
+            R = None
+    picked = dict(s.picked, from_fit=str(est))
+    if isinstance(picked.get("prefilter"), dict):
+        picked["prefilter"] = dict(picked["prefilter"], method=s.config.prefilter.method)
+    return replace(s, samples=0, picked=picked), R
+
+
+__all__ = ["MIN_STARTUP", "STARTUP_SAMPLES", "Startup", "as_saved", "choose", "choice_dict", "from_fit", "from_saved", "needs_startup", "stream_problems"]

@@ -453,8 +453,12 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
         out["segments_combined"] = {"which": c.which, "A": c.A, "B": c.B,
                                     "likelihoods": [{"candidate": k, "minus_2_log_L_per_sample": v} for k, v in c.likelihoods]}
     if fr.spec is not None:
+        from ..identify.startup import choice_dict
+
         out["design"] = design_dict(fr.design)
         out["regressor"]["signal"] = fr.spec.adaptation
+        if fr.method == "adaptive" and fr.design is not None:  # what `adaptid stream --from-fit` runs again
+            out["stream"] = choice_dict(fr.config, fr.gram, fr.picked, fr.samples)
         out["observer"] = {
             "integrator": fr.spec.integrator,
             "u2": fr.spec.u2,
