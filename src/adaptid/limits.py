@@ -59,3 +59,22 @@ def read_limited(path: str | Path, kind: str, error: type[Exception]) -> bytes:
 
 
 __all__ = ["ENV", "LIMITS_MB", "limit_bytes", "read_limited"]
+
+
+def read_json(path: str | Path, kind: str, error: type[Exception], what: str, missing: str = "no such file"):
+    """The JSON value of a file read with read_limited; every failure one line with ``error``:
+    "<path>: <missing>", "is a directory, not <what>", "not <what> (the reason)"."""
+    import json
+
+    try:
+        return json.loads(read_limited(path, kind, error).decode("utf-8"))
+    except error:
+        raise  # beyond the limit: read_limited's own line
+    except FileNotFoundError:
+        raise error(f"{path}: {missing}") from None
+    except IsADirectoryError:
+        raise error(f"{path}: is a directory, not {what}") from None
+    except RecursionError:
+        raise error(f"{path}: not {what} (nested too deeply)") from None
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise error(f"{path}: not {what} ({type(e).__name__})") from None

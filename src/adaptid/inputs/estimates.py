@@ -3,13 +3,12 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import DataError
-from ..limits import read_limited
+from ..limits import read_json
 
 
 def read_estimates(path) -> tuple[dict, Path]:
@@ -17,14 +16,7 @@ def read_estimates(path) -> tuple[dict, Path]:
     est = Path(path)
     if est.is_dir():
         est = est / "estimates.json"
-    try:
-        doc = json.loads(read_limited(est, "estimates", DataError).decode("utf-8"))
-    except FileNotFoundError:
-        raise DataError(f"{est}: no such file (give the estimates.json of a fit, or its folder)") from None
-    except RecursionError:
-        raise DataError(f"{est}: not a readable estimates.json (nested too deeply)") from None
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise DataError(f"{est}: not a readable estimates.json ({str(e)[:120]})") from None
+    doc = read_json(est, "estimates", DataError, "a readable estimates.json", missing="no such file (give the estimates.json of a fit, or its folder)")
     if not isinstance(doc, dict):
         raise DataError(f"{est}: not the estimates.json of a fit")
     return doc, est

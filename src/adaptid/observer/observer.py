@@ -218,18 +218,9 @@ class Observer:
 
     @staticmethod
     def _read_state_file(path) -> dict:
-        import json
+        from ..limits import read_json
 
-        from ..limits import read_limited
-
-        try:
-            data = json.loads(read_limited(path, "state", DataError).decode("utf-8"))
-        except FileNotFoundError:
-            raise DataError(f"{path}: no such state file") from None
-        except IsADirectoryError:
-            raise DataError(f"{path}: is a directory, not a state file") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
-            raise DataError(f"{path}: not an observer state file ({type(e).__name__})") from None
+        data = read_json(path, "state", DataError, "an observer state file", missing="no such state file")
         if not isinstance(data, dict) or data.get("adaptid_observer_state") != 1:
             raise DataError(f"{path}: not an observer state file")
         return data
