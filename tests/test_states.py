@@ -76,6 +76,27 @@ def test_noise_found_by_maximum_likelihood_and_bands_that_hold():
         assert np.all((cover > 0.92) & (cover < 0.98)), cover
 
 
+def test_no_process_noise_is_kept_without_evidence_and_the_bands_still_hold_it(monkeypatch):
+    """Without process noise the likelihood's small optimum is not kept (the estimate is the
+    model's); where the test leaves a real process noise out (here forced, PROCESS_P = 0), the
+    estimate is the filter without it and the bands are the filter's with it."""
+    import adaptid.identify.states as S
+
+    t, u, x, y = plant(N=4000, Qc=np.zeros((2, 2)), sd_v=(0.05, 0.05))
+    st = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear")
+    assert np.all(np.diag(st.process_noise) < 1e-10) and st.checks() == []
+    t, u, x, y = plant(N=4000)
+    kept = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear")
+    assert kept.process_noise_bands is None and np.all(np.diag(kept.process_noise) > 1e-3)
+    monkeypatch.setattr(S, "PROCESS_P", 0.0)  # the test keeps no process noise
+    left = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear")
+    assert np.all(np.diag(left.process_noise) < 1e-10)
+    np.testing.assert_allclose(left.process_noise_bands, kept.process_noise, rtol=1e-6)
+    np.testing.assert_allclose(left.sd_smoothed, kept.sd_smoothed, rtol=1e-6)
+    assert not np.allclose(left.x_smoothed, kept.x_smoothed)
+    assert left.as_dict()["process_noise_of_the_bands_diagonal"] is not None
+
+
 def test_an_unmeasured_state_is_estimated_with_its_band():
     t, u, x, y = plant(p=1)
     st = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear")

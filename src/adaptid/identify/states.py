@@ -65,6 +65,7 @@ class StateEstimate:
     nis_band: tuple[float, float]  # the band of the mean NIS (NIS_Z standard deviations of the mean)
     settled_at: int  # the sample from which the filter's gain was steady (len(t): never)
     parameters_included: bool = False  # the standard deviations include the estimated entries' uncertainty
+    process_noise_bands: np.ndarray | None = None  # (n, n) the process noise of the bands when the test left it out of the estimate
 
     @property
     def white(self) -> bool:
@@ -81,6 +82,7 @@ class StateEstimate:
             "method": "Kalman filter and Rauch-Tung-Striebel smoother of the returned model",
             "noise_source": self.noise_source,
             "process_noise_diagonal": np.diag(self.process_noise).tolist(),
+            "process_noise_of_the_bands_diagonal": None if self.process_noise_bands is None else np.diag(self.process_noise_bands).tolist(),
             "measurement_noise_diagonal": np.diag(self.measurement_noise).tolist(),
             "minus_2_log_L_per_sample": self.neg2_loglik,
             "innovations_white_p": self.whiteness,
@@ -132,12 +134,17 @@ def estimate_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measu
     given_R = measurement_noise is not None
     Qc = _matrix(process_noise, n, "process_noise") if given_Q else np.diag(Q_ref)
     R = _matrix(measurement_noise, p, "measurement_noise") if given_R else np.diag(R_ref)
+    bands = None
     if not (given_Q and given_R):  # over the last ML_SAMPLES samples at most (the noise is the same throughout)
         a = max(0, N - (ML_SAMPLES if uniform_grid(t) else ML_SAMPLES_VARYING))
-        Qc, R = _maximum_likelihood(A, B, t[a:], u[a:], y[a:], xs[a] if a else x0, P0, hold, Qc, R,
-                                    None if given_Q else Q_ref, None if given_R else R_ref)
+        Qc, R, bands = _maximum_likelihood(A, B, t[a:], u[a:], y[a:], xs[a] if a else x0, P0, hold, Qc, R,
+                                             None if given_Q else Q_ref, None if given_R else R_ref)
     run = kalman(A, B, Qc, R, t, u, y, x0, P0, hold=hold)
     est = _estimate(t, run, Qc, R, "given" if (given_Q and given_R) else "estimated")
+    if bands is not None:  # the process noise the test did not keep (with its R), which the record does not rule out: the bands' filter
+        rb = kalman(A, B, bands[0], bands[1], t, u, y, x0, P0, hold=hold)
+        est = replace(est, sd_filtered=np.sqrt(np.maximum(rb.P_filtered, 0)), sd_smoothed=np.sqrt(np.maximum(rb.P_smoothed, 0)),
+                      process_noise_bands=bands[0])
     if parameters is None:
         return est
     theta, cov, matrices_of = parameters
@@ -176,7 +183,8 @@ class _Budget(Exception):
 def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
     """Q_c and R (the ones with a reference) minimizing -2 log L of the innovations: first the
     process noise with R at its reference, then both together (Nelder-Mead over log10 factors
-    of the references, a simplex of one decade)."""
+    of the references, a simplex of one decade); and, when the likelihood-ratio test leaves the
+    process noise found out of the estimate, that process noise and its R for the bands (else None)."""
     from scipy.optimize import OptimizeResult, minimize
     from scipy.stats import chi2
 
@@ -228,7 +236,7 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
         Qc = np.diag(Q_ref * 10.0 ** z[:n]) if Q_ref is not None else Qc
         R = np.diag(R_ref * 10.0 ** z[len(zq) :])
     if Q_ref is None:
-        return Qc, R
+        return Qc, R, None
     # The likelihood-ratio test of the process noise found (PROCESS_P): none (Q_c at the floor of
     # NOISE_RANGE, an estimated R searched again) unless -2 log L of the record falls by more than
     # the chi-square quantile of n degrees of freedom. Without it the likelihood, flat near
@@ -240,8 +248,8 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
         if r0.fun < c0:
             R0, c0 = np.diag(R_ref * 10.0 ** np.clip(r0.x, *NOISE_RANGE)), float(r0.fun)
     if len(t) * (c0 - cost_of(Qc, R)) > chi2.isf(PROCESS_P, n):
-        return Qc, R
-    return Q0, R0
+        return Qc, R, None
+    return Q0, R0, (Qc, R)
 
 
 def _estimate(t, run: KalmanRun, Qc, R, source: str) -> StateEstimate:
