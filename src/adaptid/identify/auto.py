@@ -41,8 +41,8 @@ def noise_estimate(y: np.ndarray) -> np.ndarray:
     """Std of white measurement noise per column, from the fourth differences (median-based)."""
     if len(y) < 6:
         return np.zeros(y.shape[1])
-    d4 = np.diff(y, n=4, axis=0)
-    mad = np.median(np.abs(d4 - np.median(d4, axis=0)), axis=0)
+    d4 = np.diff(np.ascontiguousarray(np.asarray(y, dtype=float).T), n=4, axis=1)  # each column contiguous: several times faster
+    mad = np.median(np.abs(d4 - np.median(d4, axis=1)[:, None]), axis=1)
     return 1.4826 * mad / np.sqrt(70.0)
 
 

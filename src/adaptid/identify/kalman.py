@@ -223,8 +223,8 @@ def steady_prediction_covariance(F, Qd, R, most: int = 64):
             G[:p, :p] = np.linalg.inv(R)  # C^T R^-1 C
             H = np.array(Qd, dtype=float)
             for _ in range(most):
-                W = I + G @ H
-                WA, WG = np.linalg.solve(W, A), np.linalg.solve(W, G)
+                WAG = np.linalg.solve(I + G @ H, np.hstack([A, G]))  # W^-1 A and W^-1 G in one solve
+                WA, WG = WAG[:, :n], WAG[:, n:]
                 H_next = H + A.T @ H @ WA
                 G = G + A @ WG @ A.T
                 A = A @ WA

@@ -44,11 +44,11 @@ import numpy as np
 from ..simulation.lti import discretize, recursion
 from .states import _matrix
 
-GAIN_EVERY = 2048  # samples between the refreshes of the model and the gain
+GAIN_EVERY = 4096  # samples between the refreshes of the model and the gain
 MOVED = 1e-6  # the model is refreshed when an entry of theta moved by more than this, relative to the largest
 NOISE_MOVED = 0.1  # ... or the noise estimate by more than this share
 NOISE_WINDOW = 4096  # samples of the noise estimate and the states' variances
-NOISE_EVERY = 4096  # ... estimated again at the refreshes this many samples apart (and at every one before)
+NOISE_EVERY = 8192  # ... estimated again at the refreshes this many samples apart (and at every one before)
 PROCESS_SHARE = 1e-2  # the default one-sample process noise, a share of each state's standard deviation
 KNOWN_ROW = 1e-6  # the default process noise of a row of A and B with no unknown entry, a share of the reference
 NIS_SAMPLES = 32  # innovations since the last refresh that adjust the process noise
@@ -174,9 +174,11 @@ class OnlineStates:
         uniform = bool(np.all(np.abs(steps - G.h) <= 1e-9 * G.h))
         if uniform:
             F, G0, G1 = G.F, G.G0, G.G1
-            w = up[:-1] @ G0.T
+            # einsum, not BLAS, for these tall products: BLAS woke its threads for them, which then
+            # competed with the stream's own work (user time twice the wall time on 2 cores)
+            w = np.einsum("kj,ij->ki", up[:-1], G0)
             if self.hold == "linear":
-                w += np.diff(up, axis=0) @ G1.T
+                w += np.einsum("kj,ij->ki", np.diff(up, axis=0), G1)
         else:  # jitter: each interval its own discretization, the steady gain
             Fs, G0s, G1s = discretize(G.A, self._B, steps)
             w = np.einsum("kij,kj->ki", G0s, up[:-1])
@@ -185,10 +187,10 @@ class OnlineStates:
         IKC = np.eye(len(self.x))
         IKC[:, :p] -= G.K
         if uniform and self.backend == "c":
-            drive = w @ IKC.T + y @ G.K.T
+            drive = np.einsum("kj,ij->ki", w, IKC) + np.einsum("kj,ij->ki", y, G.K)
             out[:] = recursion(G.M, drive, self.x)[1:]
             before = np.vstack([self.x[None, :], out[:-1]])
-            nu = y - before @ F[:p].T - w[:, :p]  # the innovations y_k - C x_(k|k-1)
+            nu = y - np.einsum("kj,ij->ki", before, F[:p]) - w[:, :p]  # the innovations y_k - C x_(k|k-1)
         else:
             x = self.x
             nu = np.empty_like(y)
@@ -234,7 +236,7 @@ class OnlineStates:
         if old is not None and abs(h - old.h) <= 1e-9 * old.h:
             h = old.h
         if self._stats is None or self.samples % NOISE_EVERY == 0 or self.samples < NOISE_EVERY:
-            var = np.var(self._window, axis=0) if len(self._window) > 1 else np.ones(n)
+            var = np.var(np.ascontiguousarray(self._window.T), axis=1) if len(self._window) > 1 else np.ones(n)
             floor = (1e-6 * np.maximum(np.sqrt(var[:p]), 1e-150)) ** 2
             self._stats = (np.maximum(noise_estimate(self._window[:, :p]) ** 2, floor), np.maximum(var, 1e-300))
         R = self._R if self._R is not None else np.diag(self._stats[0])
