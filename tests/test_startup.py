@@ -162,3 +162,12 @@ def test_a_stream_starts_from_a_fit(tmp_path, capsys):
     assert run_main(["fit", str(cfg_path), "--data", str(data), "--out", str(tmp_path / "ls"), "--method", "ls", "--no-plots"], capsys)[0] == 0
     r = run_cli(["stream", str(cfg_path), "--from-fit", str(tmp_path / "ls")], text_of(sim))
     assert r.returncode == 2 and "no observer to stream with" in r.stderr
+
+
+def test_with_every_gain_given_the_stream_starts_at_once():
+    """Gains given and no [prefilter] (auto): no start-up window, the prefilter none, as before."""
+    cfg = parse_config({**DEFAULTS, "observer": {"A_H": -5.0, "Q": 10.0, "gamma_A": 5.0, "gamma_B": 5.0}})
+    assert not startup.needs_startup(cfg)
+    sim = paper_simulation(duration=0.5, noise=0.02)  # 26 samples: fewer than a start-up needs
+    stats, out, err = stream(cfg, text_of(sim))
+    assert stats.written == len(sim.t) and "chosen from" not in err

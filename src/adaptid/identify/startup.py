@@ -44,13 +44,14 @@ class Startup:
 
 
 def needs_startup(config: Config) -> bool:
-    """True when the configuration leaves a choice to the data (or whitens the regressor, whose
-    Gram matrix only data give)."""
+    """True when the configuration leaves an observer key to the data (or whitens the regressor,
+    whose Gram matrix only data give). The prefilter is then chosen too when it is "auto"; with
+    every gain given, an "auto" prefilter is none on a stream (as before there was a start-up)."""
     ob = config.observer
     gain_missing = (ob.A_H is None) if config.model.full_state else (ob.L1 is None)
     auto_keys = isinstance(ob.gamma_A, str) or isinstance(ob.gamma_B, str) or isinstance(ob.projection, str)
     whiten = isinstance(ob.regressor_gain, str) and ob.regressor_gain == "whiten"
-    return gain_missing or ob.Q is None or auto_keys or whiten or config.prefilter.method == "auto"
+    return gain_missing or ob.Q is None or auto_keys or whiten
 
 
 def stream_problems(config: Config) -> list[str]:
