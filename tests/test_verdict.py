@@ -271,3 +271,12 @@ def test_state_estimates_whose_innovations_are_coloured_are_questionable():
     assert fr.states is not None and fr.states.checks()
     assert "states" in rules(fr) and fr.verdict.level != GOOD
     assert any("state estimates' checks fail" in r.message for r in fr.verdict.reasons)
+
+
+def test_a_noise_free_record_does_not_question_the_states():
+    """Without noise the innovations are rounding and their colour says nothing (the same
+    exception as the residuals'): no 'states' reason."""
+    sim = paper_simulation(duration=60.0, noise=0.0)
+    fr = fit(parse_config(DEFAULTS), Recording(sim.t, sim.u, sim.y))
+    assert fr.states is not None and fr.states.checks()  # coloured rounding
+    assert "states" not in rules(fr)

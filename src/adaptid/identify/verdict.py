@@ -33,7 +33,8 @@ error bars do not hold, and says which.
 - the Kalman filter of the returned model (FitResult.states) has innovations
   that are not white or a mean NIS outside its band (StateEstimate.checks):
   questionable, the model or its noise misses something and the state bands
-  do not hold;
+  do not hold (not when every output fits above PERFECT_FIT, a noise-free
+  record, whose innovations are rounding);
 - (the observer's estimate returned) an entry's spread over the averaging
   window is more than UNSETTLED of its size: questionable;
 - the record is shorter than SHORT_RECORD times the slowest time constant of
@@ -236,7 +237,7 @@ def judge(fr, validation: Validation | None = None) -> Verdict:
         if nu > NOISY_INPUT:
             reasons.append(Reason("noisy-input", QUESTIONABLE, f"the input looks noisy (noise/signal {nu:.2g}): the standard errors assume an exact input and are too small"))
     st = fr.states
-    if st is not None and st.checks():
+    if st is not None and st.checks() and not np.all(worst_ls > PERFECT_FIT):  # (noise-free: the innovations are rounding)
         reasons.append(Reason("states", QUESTIONABLE, "the state estimates' checks fail: " + "; ".join(st.checks())))
     ref = fr.refinement
     if ref is not None and not ref.accepted:
