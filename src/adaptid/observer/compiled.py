@@ -29,6 +29,23 @@ GAIN_DIAGONAL, GAIN_ROW_BLOCKS, GAIN_DENSE = 0, 1, 2
 FLAG_PROJECTION, FLAG_CLIPPED = 1, 2
 
 
+def linear_recursion(F: np.ndarray, w: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """x (N, n) with x[0] = x0, x[k+1] = F x[k] + w[k] for w (N-1, n): the binding's lti when
+    the core is built, else a NumPy loop (simulation.lti.recursion, the causal prefilter)."""
+    F = np.ascontiguousarray(F, dtype=np.float64)
+    w = np.ascontiguousarray(w, dtype=np.float64).reshape(-1, F.shape[0])
+    x0 = np.ascontiguousarray(x0, dtype=np.float64)
+    n, N = F.shape[0], len(w) + 1
+    x = np.empty((N, n))
+    if native is not None:
+        native.lti(n, N, F, w, x0, x)
+        return x
+    x[0] = x0  # pragma: no cover - only when the extension was not built
+    for k in range(N - 1):  # pragma: no cover
+        x[k + 1] = F @ x[k] + w[k]
+    return x  # pragma: no cover
+
+
 def available() -> bool:
     """True when the compiled core can be imported."""
     return native is not None

@@ -221,24 +221,6 @@ def check_cutoff(spec: PrefilterSpec, t: np.ndarray) -> None:
         raise ConfigError(f"prefilter.cutoff_hz = {fc:g} Hz must be below the Nyquist frequency {nyq:.6g} Hz of the data")
 
 
-def _recursion(F: np.ndarray, w: np.ndarray, x0: np.ndarray) -> np.ndarray:
-    """x (L + 1, n), x[0] = x0, x[k + 1] = F x[k] + w[k]: the binding's lti when it is built."""
-    from .compiled import native
-
-    F = np.ascontiguousarray(F, dtype=np.float64)
-    w = np.ascontiguousarray(w, dtype=np.float64)
-    x0 = np.ascontiguousarray(x0, dtype=np.float64)
-    n, L = F.shape[0], len(w)
-    x = np.empty((L + 1, n))
-    if native is not None:
-        native.lti(n, L + 1, F, w, x0, x)
-        return x
-    x[0] = x0  # pragma: no cover - only when the extension was not built
-    for k in range(L):  # pragma: no cover
-        x[k + 1] = w[k] + F @ x[k]
-    return x  # pragma: no cover
-
-
 class CausalButterworth:
     """Continuous-time Butterworth low-pass, exact per interval with first-order hold.
 
@@ -287,7 +269,9 @@ class CausalButterworth:
     def block(self, t: np.ndarray, v: np.ndarray) -> np.ndarray:
         """:meth:`step` over the rows of (t (N,), v (N, channels)), with the same arithmetic
         however the samples are grouped: each run of equal intervals is one linear recursion per
-        channel (the C core's, compiled.native.lti), the output sum_i H_i z_i + D v in a fixed order."""
+        channel (the C core's, compiled.linear_recursion), the output sum_i H_i z_i + D v in a fixed order."""
+        from .compiled import linear_recursion
+
         t = np.asarray(t, dtype=float)
         v = np.asarray(v, dtype=float).reshape(len(t), self.channels)
         out = np.empty_like(v)
@@ -313,7 +297,7 @@ class CausalButterworth:
             w = G1[None, :, None] * prev[:, None, :] + G2[None, :, None] * (vv - prev)[:, None, :]  # (L, N, channels)
             zs = np.empty((b - a, N, self.channels))
             for c in range(self.channels):
-                zs[:, :, c] = _recursion(Phi, w[:, :, c], self.z[:, c])[1:]
+                zs[:, :, c] = linear_recursion(Phi, w[:, :, c], self.z[:, c])[1:]
             out[k + a : k + b] = self._output(zs, vv)
             self.z = zs[-1].copy()
             self.v = vv[-1].copy()

@@ -30,7 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..observer.compiled import native
+from ..observer.compiled import linear_recursion
 
 
 GROWTH_LIMIT = 1e6  # a mode that grows by more than this over the record (or a piece) counts as unstable
@@ -149,20 +149,9 @@ def effective_hold(t: np.ndarray, u: np.ndarray, hold: str) -> str:
 
 
 def recursion(F: np.ndarray, w: np.ndarray, x0: np.ndarray) -> np.ndarray:
-    """x (N, n) with x[0] = x0, x[k+1] = F x[k] + w[k] for w (N-1, n): in C (the binding's
-    ``lti``) when the core is built, else a NumPy loop."""
-    F = np.ascontiguousarray(F, dtype=np.float64)
-    w = np.ascontiguousarray(w, dtype=np.float64).reshape(-1, F.shape[0])
-    x0 = np.ascontiguousarray(x0, dtype=np.float64)
-    n, N = F.shape[0], len(w) + 1
-    x = np.empty((N, n))
-    if native is not None:
-        native.lti(n, N, F, w, x0, x)
-        return x
-    x[0] = x0  # pragma: no cover - only when the extension was not built
-    for k in range(N - 1):  # pragma: no cover
-        x[k + 1] = F @ x[k] + w[k]
-    return x  # pragma: no cover
+    """x (N, n) with x[0] = x0, x[k+1] = F x[k] + w[k] for w (N-1, n), in C when the core is
+    built (observer.compiled.linear_recursion)."""
+    return linear_recursion(F, w, x0)
 
 
 def recursion_varying(Fs: np.ndarray, which: np.ndarray, w: np.ndarray, x0: np.ndarray) -> np.ndarray:
