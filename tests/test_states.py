@@ -92,9 +92,32 @@ def test_no_process_noise_is_kept_without_evidence_and_the_bands_still_hold_it(m
     left = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear")
     assert np.all(np.diag(left.process_noise) < 1e-10)
     np.testing.assert_allclose(left.process_noise_bands, kept.process_noise, rtol=1e-6)
-    np.testing.assert_allclose(left.sd_smoothed, kept.sd_smoothed, rtol=1e-6)
+    # the bands: the larger of the two filters' variances (without a parameters' term)
+    assert np.all(left.sd_smoothed >= kept.sd_smoothed * (1 - 1e-9))
+    assert np.median(left.sd_smoothed / kept.sd_smoothed) < 1 + 1e-6
     assert not np.allclose(left.x_smoothed, kept.x_smoothed)
     assert left.as_dict()["process_noise_of_the_bands_diagonal"] is not None
+
+
+def test_the_parameters_term_and_the_bands_process_noise_count_once(monkeypatch):
+    """Both explain the same error of the model: the bands take the larger addition, not the sum."""
+    import adaptid.identify.states as S
+    from adaptid.model.structure import ModelStructure
+
+    t, u, x, y = plant(N=3000)
+    mdl = ModelStructure(n=2, m=1, p=2, A=np.zeros((2, 2)), B=np.zeros((2, 1)), unknown_A=np.ones((2, 2), bool), unknown_B=np.ones((2, 1), bool))
+    theta = mdl.theta_of(A_PAPER, B_PAPER)
+    params = (theta, np.diag((0.02 * np.abs(theta)) ** 2), mdl.matrices_of)
+    monkeypatch.setattr(S, "PROCESS_P", 0.0)  # the process noise found goes to the bands
+    both = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear", parameters=params)
+    bands = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear")
+    Q, R = both.process_noise, both.measurement_noise
+    par = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear", process_noise=Q, measurement_noise=R, parameters=params)
+    own = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear", process_noise=Q, measurement_noise=R)
+    assert both.parameters_included and both.process_noise_bands is not None
+    expect = own.sd_smoothed**2 + np.maximum(bands.sd_smoothed**2 - own.sd_smoothed**2, par.sd_smoothed**2 - own.sd_smoothed**2)
+    np.testing.assert_allclose(both.sd_smoothed**2, expect, rtol=1e-9)
+    assert np.any(both.sd_smoothed**2 < bands.sd_smoothed**2 + par.sd_smoothed**2 - own.sd_smoothed**2 - 1e-12)
 
 
 def test_an_unmeasured_state_is_estimated_with_its_band():

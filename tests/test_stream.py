@@ -295,3 +295,24 @@ def test_the_writer_formats_as_python_does():
     assert csv_rows(block).decode() == "".join(fmt % tuple(r) + "\n" for r in block.tolist())
     assert csv_rows(block[:0]) == b""
     assert csv_rows(block[:, 1:][::2]).decode() == "".join(f"%.{DIGITS}g,%.{DIGITS}g\n" % tuple(r) for r in block[::2, 1:].tolist())
+
+
+def test_the_writers_short_path_spells_every_value_as_python_does():
+    """The C writer's short path (scaled by a power of ten, rounded away from the halves) against
+    Python's "%g" at every precision, over the magnitudes a stream writes, the values just off
+    the powers of ten, rounded decimals and exact halves of the last digit."""
+    from adaptid.observer.compiled import native
+
+    if native is None:
+        pytest.skip("the compiled extension is not built")
+    rng = np.random.default_rng(1)
+    p10 = 10.0 ** np.arange(-20, 25)
+    vals = np.concatenate([
+        rng.standard_normal(20000) * 10.0 ** rng.integers(-25, 25, 20000),
+        np.round(rng.standard_normal(5000) * 1e6) / 10.0 ** rng.integers(0, 8, 5000),
+        (rng.integers(0, 10**13, 5000) + 0.5) / 10.0 ** rng.integers(0, 14, 5000),
+        p10, p10 * (1 - 2**-52), -p10 * (1 + 2**-52), [9.99999999999995, 999999999999.5, 0.00012345, 1e-4, 1e23],
+    ])
+    for digits in range(1, 18):
+        got = native.csv_rows(vals.reshape(-1, 1), digits).decode().splitlines()
+        assert got == [f"%.{digits}g" % v for v in vals.tolist()], digits

@@ -16,7 +16,8 @@ the Rauch-Tung-Striebel smoother (offline, x_(k|N)). This module estimates them 
 
 The standard deviations include the uncertainty of the estimated entries of A and B when their
 covariance is known (the output-error refinement's, to first order: each state's sensitivity to
-each entry); not accounted for: the uncertainty of the noise covariances; noise on the measured input enters only
+each entry), or the process noise that the likelihood-ratio test left out of the estimate,
+whichever adds more (both explain the same error of the model); not accounted for: the uncertainty of the noise covariances; noise on the measured input enters only
 as far as it looks like process noise (B du is white process noise for white du).
 
 Checks without a truth (StateEstimate.checks): the standardized innovations are white (the
@@ -141,17 +142,40 @@ def estimate_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measu
                                              None if given_Q else Q_ref, None if given_R else R_ref)
     run = kalman(A, B, Qc, R, t, u, y, x0, P0, hold=hold)
     est = _estimate(t, run, Qc, R, "given" if (given_Q and given_R) else "estimated")
-    if bands is not None:  # the process noise the test did not keep (with its R), which the record does not rule out: the bands' filter
+    # The variances beyond the filter's own (run.P_*): the process noise the test did not keep
+    # (with its R), which the record does not rule out (its filter's excess over this one), and the
+    # estimated entries' uncertainty. Both explain the same error of the model, the first as a
+    # noise, the second as a parameter error, so the larger counts, not their sum (too wide
+    # bands on records without process noise: docs/theory.md §17).
+    extra_f = np.zeros_like(run.P_filtered)
+    extra_s = np.zeros_like(run.P_smoothed)
+    if bands is not None:
         rb = kalman(A, B, bands[0], bands[1], t, u, y, x0, P0, hold=hold)
-        est = replace(est, sd_filtered=np.sqrt(np.maximum(rb.P_filtered, 0)), sd_smoothed=np.sqrt(np.maximum(rb.P_smoothed, 0)),
-                      process_noise_bands=bands[0])
-    if parameters is None:
+        extra_f, extra_s = np.maximum(rb.P_filtered - run.P_filtered, 0), np.maximum(rb.P_smoothed - run.P_smoothed, 0)
+        est = replace(est, process_noise_bands=bands[0])
+    added = _parameters_term(A, B, t, u, y, x0, P0, hold, Qc, R, run, parameters)
+    if added is not None:
+        extra_f, extra_s = np.maximum(extra_f, added[0]), np.maximum(extra_s, added[1])
+        est = replace(est, parameters_included=True)
+    if bands is None and added is None:
         return est
+    return replace(est, sd_filtered=np.sqrt(np.maximum(run.P_filtered, 0) + extra_f),
+                   sd_smoothed=np.sqrt(np.maximum(run.P_smoothed, 0) + extra_s))
+
+
+def _parameters_term(A, B, t, u, y, x0, P0, hold, Qc, R, run: KalmanRun, parameters):
+    """The states' variances (filtered, smoothed; (N, n) each) from the estimated entries'
+    covariance to first order (each state's sensitivity to each entry, by a difference of one
+    standard deviation); None without a usable covariance or when its arrays would take more
+    than SENSITIVITY_BYTES."""
+    if parameters is None:
+        return None
     theta, cov, matrices_of = parameters
     cov = np.asarray(cov, dtype=float)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    N, n = run.x_filtered.shape
     if not np.all(np.isfinite(cov)) or not np.any(sd > 0) or 2 * 8 * N * n * len(theta) > SENSITIVITY_BYTES:
-        return est
+        return None
     Sf = np.zeros((N, n, len(theta)))
     Ss = np.zeros((N, n, len(theta)))
     for j in np.flatnonzero(sd > 0):
@@ -161,10 +185,7 @@ def estimate_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measu
         rj = kalman(Aj, Bj, Qc, R, t, u, y, x0, P0, hold=hold)
         Sf[:, :, j] = (rj.x_filtered - run.x_filtered) / sd[j]
         Ss[:, :, j] = (rj.x_smoothed - run.x_smoothed) / sd[j]
-    add_f = np.einsum("kij,jl,kil->ki", Sf, cov, Sf)
-    add_s = np.einsum("kij,jl,kil->ki", Ss, cov, Ss)
-    return replace(est, sd_filtered=np.sqrt(est.sd_filtered**2 + np.maximum(add_f, 0)),
-                   sd_smoothed=np.sqrt(est.sd_smoothed**2 + np.maximum(add_s, 0)), parameters_included=True)
+    return (np.maximum(np.einsum("kij,jl,kil->ki", Sf, cov, Sf), 0), np.maximum(np.einsum("kij,jl,kil->ki", Ss, cov, Ss), 0))
 
 
 def _matrix(v, k: int, name: str) -> np.ndarray:

@@ -15,6 +15,8 @@
 #include <Python.h>
 
 #include <limits.h>
+#include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 #include "adaptid/adaptid.h"
@@ -426,7 +428,83 @@ static PyObject *lti(PyObject *module, PyObject *args) {
  * lines, each value by Python's own formatter (PyOS_double_to_string, the "%.<digits>g" of
  * Python, nan and inf spelled as Python spells them), the values of a row joined by "," and
  * each row ended by "\n". The writer of `adaptid stream`, where formatting in Python was most
- * of the time per sample. */
+ * of the time per sample.
+ *
+ * Most values take a short path (format_g) that gives the same characters: the value scaled
+ * by one exact power of ten (a single rounding, at most half an ulp of the scaled value),
+ * rounded to `digits` significant digits when it is not within a few ulps of a half (where
+ * the exact decimal value would decide), and spelled as "%g" spells it. Everything else
+ * (nan, inf, subnormal and extreme exponents, digits > 14, the near-halves) goes to Python's
+ * formatter. */
+static const double POW10[23] = {1e0,  1e1,  1e2,  1e3,  1e4,  1e5,  1e6,  1e7,  1e8,  1e9,  1e10, 1e11,
+                                 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
+
+/* x as "%.<digits>g" into b (at most 24 characters); the count written, or -1 when the short
+ * path cannot be sure (the caller then asks Python). */
+static int format_g(double x, int digits, char *b) {
+    double a = fabs(x), scaled, r, f;
+    int e, k, w = 0, i, nd, ex;
+    uint64_t m, top;
+    char d[20];
+    if (x == 0.0) {
+        if (signbit(x)) b[w++] = '-';
+        b[w++] = '0';
+        return w;
+    }
+    if (!isfinite(x) || digits > 14 || a < 1e-280 || a > 1e280) return -1;
+    e = (int)floor(log10(a));
+    for (i = 0; i < 2; ++i) { /* log10 can be one off near a power of ten */
+        k = digits - 1 - e;
+        if (k > 22 || k < -22) return -1;
+        scaled = k >= 0 ? a * POW10[k] : a / POW10[-k];
+        if (scaled < POW10[digits - 1]) --e;
+        else if (scaled >= POW10[digits]) ++e;
+        else break;
+    }
+    if (i == 2) return -1;
+    r = floor(scaled);
+    f = scaled - r;
+    if (fabs(f - 0.5) <= scaled * 0x1p-49) return -1; /* too near a half to round from the scaled value */
+    if (f > 0.5) r += 1.0;
+    m = (uint64_t)r;
+    top = (uint64_t)POW10[digits];
+    if (m >= top) { /* rounded up to the next power of ten */
+        m /= 10;
+        ++e;
+    }
+    for (nd = digits; nd > 0; --nd) { /* the digits, most significant first */
+        d[nd - 1] = (char)('0' + (int)(m % 10));
+        m /= 10;
+    }
+    nd = digits;
+    while (nd > 1 && d[nd - 1] == '0') --nd; /* "%g" drops trailing zeros */
+    if (x < 0) b[w++] = '-';
+    if (e < -4 || e >= digits) { /* d.ddde+XX */
+        b[w++] = d[0];
+        if (nd > 1) {
+            b[w++] = '.';
+            for (i = 1; i < nd; ++i) b[w++] = d[i];
+        }
+        b[w++] = 'e';
+        b[w++] = e < 0 ? '-' : '+';
+        ex = e < 0 ? -e : e; /* two digits: |k| <= 22 keeps e within -22..35 */
+        b[w++] = (char)('0' + (ex / 10) % 10);
+        b[w++] = (char)('0' + ex % 10);
+    } else if (e >= 0) { /* ddd.ddd */
+        for (i = 0; i <= e; ++i) b[w++] = d[i];
+        if (nd > e + 1) {
+            b[w++] = '.';
+            for (i = e + 1; i < nd; ++i) b[w++] = d[i];
+        }
+    } else { /* 0.000ddd */
+        b[w++] = '0';
+        b[w++] = '.';
+        for (i = 0; i < -e - 1; ++i) b[w++] = '0';
+        for (i = 0; i < nd; ++i) b[w++] = d[i];
+    }
+    return w;
+}
+
 static PyObject *csv_rows(PyObject *module, PyObject *args) {
     PyObject *o, *out = NULL;
     Py_buffer v;
@@ -462,8 +540,15 @@ static PyObject *csv_rows(PyObject *module, PyObject *args) {
         const double *x = (const double *)v.buf;
         for (i = 0; i < N; ++i)
             for (j = 0; j < c; ++j) {
-                char *cell = PyOS_double_to_string(x[i * c + j], 'g', digits, 0, NULL);
+                char *cell;
                 size_t w;
+                int fast = format_g(x[i * c + j], digits, b + used);
+                if (fast >= 0) {
+                    used += fast;
+                    b[used++] = j + 1 < c ? ',' : '\n';
+                    continue;
+                }
+                cell = PyOS_double_to_string(x[i * c + j], 'g', digits, 0, NULL);
                 if (!cell) {
                     Py_DECREF(out);
                     PyBuffer_Release(&v);
