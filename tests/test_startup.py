@@ -171,3 +171,46 @@ def test_with_every_gain_given_the_stream_starts_at_once():
     sim = paper_simulation(duration=0.5, noise=0.02)  # 26 samples: fewer than a start-up needs
     stats, out, err = stream(cfg, text_of(sim))
     assert stats.written == len(sim.t) and "chosen from" not in err
+
+
+def _decay_time(sim, memory_s):
+    """The observer chosen with observer.memory_s, over a noise-free record from theta = 0: the
+    time constant of the parameter error where it is small (from 1 % to 0.1 %), and the choice."""
+    cfg = parse_config({**DEFAULTS, "observer": {"memory_s": memory_s}})
+    s = startup.choose(cfg, sim.t[:2000], sim.y[:2000], sim.u[:2000])
+    _, theta, *_ = s.observer.feed(sim.t, sim.y, sim.u)
+    truth = cfg.model.theta_of(A_PAPER, B_PAPER)
+    err = np.linalg.norm(theta - truth, axis=1) / np.linalg.norm(truth)
+
+    def last_above(c):
+        return sim.t[np.flatnonzero(err > c)[-1]]
+
+    return (last_above(1e-3) - last_above(1e-2)) / np.log(10.0), s
+
+
+def test_memory_s_is_the_time_constant_of_the_estimates():
+    """observer.memory_s sets the gammas so that the averaged parameter error decays with that
+    time constant (auto.memory_rates); measured where the error is small, 0.7-1.5 of it."""
+    from adaptid.identify.auto import describe
+
+    sim = paper_simulation(duration=200.0)
+    for tau in (2.0, 8.0):
+        tc, s = _decay_time(sim, tau)
+        assert 0.7 * tau < tc < 1.5 * tau, (tau, tc)
+        assert s.picked["memory_s"] == pytest.approx(tau) and f"memory_s = {tau:.4g}" in describe(s.picked)
+    from adaptid.identify.auto import MIN_MEMORY
+
+    _, quick = _decay_time(sim, 1e-3)  # faster than the observer's error: the fastest direction at the rate a / MIN_MEMORY
+    _, quicker = _decay_time(sim, 1e-6)
+    assert quick.picked["memory_s"] >= MIN_MEMORY / quick.picked["a"] * (1 - 1e-12)
+    assert quick.picked["gamma_A"] == pytest.approx(quicker.picked["gamma_A"], rel=1e-12)
+
+
+def test_memory_s_is_checked():
+    for bad, why in ((0.0, "positive number of seconds"), (-1.0, "positive number of seconds"), ("long", "must be a number")):
+        with pytest.raises(ConfigError, match=why):
+            parse_config({**DEFAULTS, "observer": {"memory_s": bad}})
+    with pytest.raises(ConfigError, match="give memory_s or the gammas"):
+        parse_config({**DEFAULTS, "observer": {"memory_s": 2.0, "gamma_A": 1.0, "gamma_B": 1.0}})
+    cfg = parse_config({**DEFAULTS, "observer": {"memory_s": 2.0, "gamma_B": 1.0}})  # the gamma left to the data follows it
+    assert cfg.observer.memory_s == 2.0

@@ -406,7 +406,7 @@ class Stream:
 
 def csv_rows(block: np.ndarray) -> bytes:
     """The rows of a float array as CSV lines, each value as Python's "%.12g" (DIGITS) gives
-    it: the binding's csv_rows, which calls Python's own formatter from C (tests/test_stream.py)."""
+    it: the binding's csv_rows, in C with the same characters (a short path, Python's own formatter for the rest; tests/test_stream.py)."""
     from ..observer.compiled import native
 
     if native is not None:

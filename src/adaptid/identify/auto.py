@@ -16,7 +16,9 @@ estimates.json "picked", printed by ``adaptid fit``):
   Q = 2 a I, so that P = I (Eq. 3) and P~_1 = I (Eq. 18);
 * Gamma_x = "whiten" and Gamma_A = Gamma_B = a^2 / 4, the rule of NOTES §5
   (every direction of the regressor converges at about the rate a / 4); with
-  regressor_gain = "none" given, Gamma = a^2 / (8 lambda_max(R));
+  regressor_gain = "none" given, Gamma = a^2 / (8 lambda_max(R)); with
+  observer.memory_s = tau given, the Gamma that gives the averaged parameter
+  error the time constant tau, measured on the regressor (gamma_of, memory_rates);
 * for p < n, the projection set: theta_max = 10 (1 + |theta_LS|), epsilon = 1,
   a bound that only keeps the estimates from wandering off.
 """
@@ -35,6 +37,7 @@ from ..observer.prefilter import PrefilterSpec
 NOISE_FLOOR = 1e-4  # relative noise below which the measurements count as clean
 CUTOFF_FACTOR = 1.5  # prefilter cutoff = this x the input's band (the states have no power above it)
 EDGE_SHARE = 0.25  # the automatic prefilter's trimmed edges take at most this share of the record
+MIN_MEMORY = 2.0  # observer.memory_s gives the parameter error's fastest direction at most the rate a / MIN_MEMORY (gamma_of)
 
 
 def noise_estimate(y: np.ndarray) -> np.ndarray:
@@ -153,13 +156,14 @@ def resolve(config: Config, rec: Recording) -> tuple[Config, dict]:
             rg = "whiten"
             changes["regressor_gain"] = "whiten"
             picked["regressor_gain"] = "whiten"
-        if isinstance(rg, str) and rg == "whiten":
-            g = a * a / 4.0
-        else:
+        whitened = isinstance(rg, str) and rg == "whiten"
+        lam = None
+        if not whitened:
             from ..model.gains import gram_matrix
 
             lam = float(np.linalg.eigvalsh(gram_matrix(t, np.hstack([y, u]))).max())
-            g = a * a / (8.0 * max(lam, 1e-300))
+        g, tau = gamma_of(a, ob.memory_s, memory_rates(config, rec, pre, a, whitened), lam)
+        picked["memory_s"] = tau
         for key in ("gamma_A", "gamma_B"):
             if isinstance(getattr(ob, key), str):
                 changes[key] = g
@@ -184,7 +188,7 @@ def describe(picked: dict) -> str:
             "prefilter " + (f"{pre['method']} {pre['cutoff_hz']:.3g} Hz" if pre["method"] != "none" else "none")
             + f" (noise/signal {pre['noise_to_signal']:.2g})"
         )
-    for key in ("A_H", "L1", "Q", "regressor_gain", "gamma_A", "gamma_B"):
+    for key in ("A_H", "L1", "Q", "regressor_gain", "gamma_A", "gamma_B", "memory_s"):
         if key in picked:
             v = picked[key]
             if isinstance(v, (list, tuple, np.ndarray)):
@@ -201,15 +205,78 @@ def without_whitening(config: Config, picked: dict, gram: np.ndarray) -> tuple[C
     scalar gain rule a^2 / (8 lambda_max(R)); the verdict then names the poorly excited entries."""
     a = float(picked["a"]) if "a" in picked else _speed_of_given(config)
     lam = float(np.linalg.eigvalsh(gram).max())
-    g = a * a / (8.0 * max(lam, 1e-300))
     ob = config.observer
+    nominal = max(lam, 1e-300) / a  # the rate per unit Gamma of a regressor slower than a (memory_rates)
+    g, tau = gamma_of(a, ob.memory_s, (nominal, nominal), lam)
     changes = {"regressor_gain": "none"}
-    picked = dict(picked, regressor_gain="none (the regressor is not exciting enough to whiten)")
+    picked = dict(picked, regressor_gain="none (the regressor is not exciting enough to whiten)", memory_s=tau)
     for key in ("gamma_A", "gamma_B"):
         if key in picked:
             changes[key] = g
             picked[key] = g
     return replace(config, observer=replace(ob, **changes)), picked
+
+
+def gamma_of(a: float, memory_s: float | None, rates: tuple[float, float], lam: float | None = None) -> tuple[float, float]:
+    """(Gamma_A = Gamma_B, the memory it gives in seconds) for the observer speed a.
+
+    ``rates``: the slowest and the fastest rate (1/s) of the averaged parameter error per unit
+    Gamma (memory_rates); ``lam``: lambda_max of the Gram matrix without whitening (None: whitened).
+    No memory given: Gamma = a^2 / 4 whitened (NOTES §5), a^2 / (8 lambda_max) without. A memory
+    tau given: Gamma = 1 / (tau r) with r the slowest rate whitened (every direction then follows
+    within tau) and the fastest without (the poorly excited directions are slower still), at most
+    the Gamma that puts the fastest rate at a / MIN_MEMORY: the averaging behind the rates needs
+    the parameters slower than the observer's error. The memory returned is 1 / (Gamma r)."""
+    slow, fast = rates
+    r = slow if lam is None else fast
+    if memory_s is None:
+        g = a * a / 4.0 if lam is None else a * a / (8.0 * max(lam, 1e-300))
+    else:
+        g = min(1.0 / (float(memory_s) * r), a / (MIN_MEMORY * fast))
+    return float(g), float(1.0 / (g * r))
+
+
+def memory_rates(config: Config, rec: Recording, pre: PrefilterSpec, a: float, whitened: bool) -> tuple[float, float]:
+    """The slowest and the fastest rate of the averaged parameter error per unit Gamma, over the rows.
+
+    Row i of the error obeys e_i' = -a e_i + phi_J^T theta~_i (P = I, Q = 2 a I: A_H = -a I, or
+    A_1 + L1 = -a I), so e_i = H phi_J^T theta~_i with H = 1 / (s + a), and for parameters slower
+    than the regressor the adaptation theta~_i' = -Gamma Gamma_x phi_J e_i averages to
+    theta~_i' = -Gamma Gamma_x C_JJ theta~_i with C = mean(phi (H phi)^T) and Gamma_x = R_JJ^-1
+    (whitened, R = mean(phi phi^T)) or I. The rates: the real parts of the eigenvalues of
+    Gamma_x C_JJ, over the rows; phi = [y; u] of the record through the prefilter chosen. For a
+    regressor much slower than a, C = R / a and every whitened rate is Gamma / a; the faster
+    parts of the regressor lag behind H and count less. Not finite or not positive: 1 / a
+    whitened, lambda_max(R) / a without (the slow-regressor values)."""
+    from ..observer.prefilter import apply
+
+    t, y, u = rec.t, rec.y, rec.u
+    if pre.method not in ("none", "auto"):
+        y = apply(pre, t, y)
+        if pre.inputs:
+            u = apply(pre, t, u)
+    phi = np.hstack([y, u])
+    h = float(np.median(np.diff(t)))
+    E = float(np.exp(-a * h))
+    from scipy.signal import lfilter
+
+    Hphi = lfilter([0.0, (1.0 - E) / a], [1.0, -E], phi, axis=0)  # 1 / (s + a), phi held over each interval
+    R = phi.T @ phi / len(t)
+    C = phi.T @ Hphi / len(t)
+    mdl = config.model
+    slow, fast = np.inf, 0.0
+    with np.errstate(all="ignore"):
+        for i in np.unique(mdl.rows):
+            J = mdl.regressor_index[mdl.rows == i]
+            M = C[np.ix_(J, J)]
+            if whitened:
+                M = np.linalg.solve(R[np.ix_(J, J)], M) if np.linalg.cond(R[np.ix_(J, J)]) < 1e12 else np.full_like(M, np.nan)
+            ev = np.linalg.eigvals(M).real if np.all(np.isfinite(M)) else np.array([np.nan])
+            slow, fast = min(slow, float(ev.min())), max(fast, float(ev.max()))
+    nominal = 1.0 / a if whitened else float(np.linalg.eigvalsh(R).max()) / a
+    if not (np.isfinite(slow) and np.isfinite(fast) and slow > 0 and fast > 0):
+        return nominal, nominal
+    return slow, fast
 
 
 def _quick_ls(config: Config, rec: Recording) -> np.ndarray:

@@ -28,7 +28,7 @@ _SCHEMA: dict[str, set[str]] = {
     "model": {"n", "m", "p", "A", "B", "unknown_A", "unknown_B", "sigma_A", "bias"},
     "observer": {
         "A_H", "L1", "Q", "gamma_A", "gamma_B", "robust", "noise_free", "integrator", "input_hold", "coupling",
-        "regressor_gain", "adaptation_signal", "x0_hat", "projection",
+        "regressor_gain", "adaptation_signal", "x0_hat", "projection", "memory_s",
     },
     "observer.projection": {"enabled", "theta_max", "epsilon"},
     "prefilter": {"method", "cutoff_hz", "order", "window", "inputs", "trim"},
@@ -64,6 +64,7 @@ class ObserverConfig:
     adaptation_signal: str | None = None
     x0_hat: np.ndarray | None = None
     projection: tuple[float, float] | str | None = None  # (theta_max, epsilon), or "auto" (p < n)
+    memory_s: float | None = None  # the estimates' tracking time constant that sets the automatic gammas (auto.py)
 
 
 @dataclass(frozen=True)
@@ -508,6 +509,7 @@ def _observer(ot: _Table, model: ModelStructure, sigma_A: float | None) -> Obser
         adaptation_signal=ot.string("adaptation_signal", None, ("filtered", "measured")),
         x0_hat=x0,
         projection=proj,
+        memory_s=_memory(ot),
     )
     if observer.coupling and model.full_state:
         raise ConfigError("observer.coupling applies only when p < n (Section III)")
@@ -525,6 +527,18 @@ def _check_gammas(ot: _Table) -> None:
         g = ot.numeric(key)
         if np.ndim(g) == 0 and g <= 0:
             raise ConfigError(f"observer.{key} must be > 0, got {g}")
+
+
+def _memory(ot: _Table) -> float | None:
+    """observer.memory_s: a positive time in seconds, which sets the gammas left to adaptid."""
+    if not ot.has("memory_s"):
+        return None
+    tau = ot.number("memory_s")
+    if not (np.isfinite(tau) and tau > 0):
+        raise ConfigError(f"observer.memory_s must be a positive number of seconds, got {tau}")
+    if not any(isinstance(ot.raw(k, "auto"), str) for k in ("gamma_A", "gamma_B")):
+        raise ConfigError("observer.memory_s sets gamma_A and gamma_B, and both are given: give memory_s or the gammas")
+    return float(tau)
 
 
 def _regressor_gain(ot: _Table) -> Any:
