@@ -208,3 +208,31 @@ def test_validate_gives_the_states_of_another_record(tmp_path, capsys):
     assert (tmp_path / "v" / "kalman_states.png").is_file()
     x_s = np.loadtxt(tmp_path / "v" / "states.csv", delimiter=",", skiprows=1)[:, 5:7]
     assert np.sqrt(np.mean((x_s - sim.x) ** 2)) < 0.3 * 0.03 * np.std(sim.y)  # well below the measurement noise
+
+
+def test_a_model_of_twenty_states_gets_its_states_with_shared_noise_factors():
+    """Above SHARED_ABOVE states the likelihood searches one factor for Q_c and one for R."""
+    import adaptid.identify.states as S
+
+    n, m, N = 20, 2, 3000
+    rng = np.random.default_rng(0)
+    M = rng.standard_normal((n, n))
+    A = M - (np.abs(np.linalg.eigvals(M)).max() + 0.5) * np.eye(n)
+    B = rng.standard_normal((n, m))
+    t = np.arange(N) * H
+    u = np.column_stack([np.sin(t * (j + 1)) + np.sin(3.1 * t * (j + 1)) for j in range(m)])
+    F, G0, G1 = discretize(A, B, H)
+    x = np.zeros((N, n))
+    for k in range(N - 1):
+        x[k + 1] = F @ x[k] + G0 @ u[k] + G1 @ (u[k + 1] - u[k])
+    sd = 0.02 * np.std(x, axis=0)
+    y = x + sd * rng.standard_normal((N, n))
+    assert n > S.SHARED_ABOVE and n <= S.MAX_STATES
+    st = estimate_states(A, B, t, u, y, hold="linear")
+    R = np.diag(st.measurement_noise)
+    ratio = R / sd**2
+    assert np.allclose(ratio, ratio[0], rtol=0.5)  # one factor on the fourth-difference reference
+    assert np.all((ratio > 0.5) & (ratio < 2.0))
+    late = slice(N // 2, None)
+    assert np.sqrt(np.mean((st.x_smoothed[late] - x[late]) ** 2)) < 0.5 * np.sqrt(np.mean((y[late] - x[late]) ** 2))
+    assert st.checks() == []

@@ -6,8 +6,8 @@ best linear estimate of the states given that model is the Kalman filter (causal
 the Rauch-Tung-Striebel smoother (offline, x_(k|N)). This module estimates them for a fit:
 
 - the model: the fit's returned estimates (FitResult.A_est, B_est);
-- the noise covariances, unless given: R (p, p) and Q_c (n, n), both diagonal, by maximum
-  likelihood of the innovations (the steady-state filter's -2 log L, kalman.steady_neg2_loglik,
+- the noise covariances, unless given: R (p, p) and Q_c (n, n), both diagonal (above
+  SHARED_ABOVE states, one factor on each reference), by maximum likelihood of the innovations (the steady-state filter's -2 log L, kalman.steady_neg2_loglik,
   minimized over log R_jj and log Q_c,ii by Nelder-Mead within NOISE_RANGE decades of a
   reference: the measurement noise from the outputs' fourth differences, auto.noise_estimate,
   and a process noise whose one-sample standard deviation is 1 % of each state's);
@@ -41,8 +41,10 @@ ML_SAMPLES = 20_000  # the noise covariances are estimated over the last this ma
 ML_SAMPLES_VARYING = 600  # ... on a non-uniform grid, where each evaluation is a loop over the samples
 ML_EVALUATIONS = 1500  # the likelihood searches together evaluate -2 log L at most this many times (then the best noise so far)
 PROCESS_P = 1e-3  # the process noise found is kept when the likelihood-ratio test against none rejects at this level
-MAX_STATES = 16  # models with more states get no state estimate yet (the filter's covariances are n x n per sample)
+MAX_STATES = 64  # models with more states get no state estimate (the filter keeps n x n covariances per sample until its gain settles)
+SHARED_ABOVE = 16  # above this many states the likelihood searches one factor for all of Q_c and one for all of R
 SENSITIVITY_BYTES = 512 * 2**20  # the parameters' term of the bands is left out when its arrays would take more
+SENSITIVITY_RUNS = 128  # ... or when it would take more than this many filter runs (one per estimated entry)
 NIS_Z = 3.0  # the consistency check's band of the mean NIS, in standard deviations of that mean
 
 
@@ -174,7 +176,8 @@ def _parameters_term(A, B, t, u, y, x0, P0, hold, Qc, R, run: KalmanRun, paramet
     cov = np.asarray(cov, dtype=float)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
     N, n = run.x_filtered.shape
-    if not np.all(np.isfinite(cov)) or not np.any(sd > 0) or 2 * 8 * N * n * len(theta) > SENSITIVITY_BYTES:
+    runs = int(np.count_nonzero(sd > 0))
+    if not np.all(np.isfinite(cov)) or not runs or 2 * 8 * N * n * len(theta) > SENSITIVITY_BYTES or runs > SENSITIVITY_RUNS:
         return None
     Sf = np.zeros((N, n, len(theta)))
     Ss = np.zeros((N, n, len(theta)))
@@ -213,6 +216,7 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
 
     n, p = A.shape[0], y.shape[1]
     forcing = _forcing(A, B, t, u, hold) if uniform_grid(t) else None
+    nq, nr = (1, 1) if n > SHARED_ABOVE else (n, p)  # the searched factors of Q_c and of R (one each: broadcast)
 
     def cost_of(Q, Rm):
         if forcing is not None:
@@ -245,16 +249,16 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
     zq = np.zeros(0)
     if Q_ref is not None:  # the process noise alone, R at its reference (or given)
         R_fix = R if R_ref is None else np.diag(R_ref)
-        best = min((search(lambda z: cost_of(np.diag(Q_ref * 10.0 ** z), R_fix), np.full(n, q)) for q in (0.0, -4.0)), key=lambda r: r.fun)
+        best = min((search(lambda z: cost_of(np.diag(Q_ref * 10.0 ** z), R_fix), np.full(nq, q)) for q in (0.0, -4.0)), key=lambda r: r.fun)
         zq = np.clip(best.x, *NOISE_RANGE)
         Qc = np.diag(Q_ref * 10.0 ** zq)
     if R_ref is not None:
         def both(z):
-            Q = np.diag(Q_ref * 10.0 ** z[:n]) if Q_ref is not None else Qc
+            Q = np.diag(Q_ref * 10.0 ** z[: len(zq)]) if Q_ref is not None else Qc
             return cost_of(Q, np.diag(R_ref * 10.0 ** z[len(zq) :]))
 
-        z = np.clip(search(both, np.concatenate([zq, np.zeros(p)])).x, *NOISE_RANGE)
-        Qc = np.diag(Q_ref * 10.0 ** z[:n]) if Q_ref is not None else Qc
+        z = np.clip(search(both, np.concatenate([zq, np.zeros(nr)])).x, *NOISE_RANGE)
+        Qc = np.diag(Q_ref * 10.0 ** z[: len(zq)]) if Q_ref is not None else Qc
         R = np.diag(R_ref * 10.0 ** z[len(zq) :])
     if Q_ref is None:
         return Qc, R, None
@@ -265,7 +269,8 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
     Q0 = np.diag(Q_ref * 10.0 ** NOISE_RANGE[0])
     R0, c0 = R, cost_of(Q0, R)
     if R_ref is not None:
-        r0 = search(lambda z: cost_of(Q0, np.diag(R_ref * 10.0 ** z)), np.log10(np.diag(R) / R_ref), capped=False)
+        z_r = np.log10(np.diag(R) / R_ref)
+        r0 = search(lambda z: cost_of(Q0, np.diag(R_ref * 10.0 ** z)), z_r if nr == p else z_r[:1], capped=False)
         if r0.fun < c0:
             R0, c0 = np.diag(R_ref * 10.0 ** np.clip(r0.x, *NOISE_RANGE)), float(r0.fun)
     if len(t) * (c0 - cost_of(Qc, R)) > chi2.isf(PROCESS_P, n):
