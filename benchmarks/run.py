@@ -143,13 +143,13 @@ def monte_carlo(runs: int, N: int) -> tuple[float, int]:
     return sec, os.cpu_count() or 1
 
 
-def stream_throughput(N: int, every: int, causal: bool = False, filtered: bool = False, chosen: bool = False) -> float:
+def stream_throughput(N: int, every: int, causal: bool = False, filtered: bool = False, chosen: bool = False, alarms: bool = False) -> float:
     """Samples per second of `adaptid stream` with CSV lines through a pipe (cat | adaptid stream);
     ``causal``: with the causal Butterworth prefilter (2 Hz, order 4) on y and u; ``filtered``:
     with --filtered (the Kalman filter of the current model); ``chosen``: a configuration with
-    only [model] and [data], the observer chosen from the first 2000 samples. A record with 1 %
-    noise for the last two."""
-    sim = paper_data(N, 2, noise=0.01 if filtered or chosen else 0.0)
+    only [model] and [data], the observer chosen from the first 2000 samples; ``alarms``: with
+    --alarms (the change test on the estimates). A record with 1 % noise for the last three."""
+    sim = paper_data(N, 2, noise=0.01 if filtered or chosen or alarms else 0.0)
     with tempfile.TemporaryDirectory() as tmp:
         data = Path(tmp) / "rec.csv"
         with open(data, "w") as f:
@@ -162,7 +162,7 @@ def stream_throughput(N: int, every: int, causal: bool = False, filtered: bool =
             model + "sigma_A = 4.5\n[observer]\nA_H = -10.0\nQ = 20.0\ngamma_A = 40.0\ngamma_B = 1.0\n" + data_table
             + ('[prefilter]\nmethod = "causal-butterworth"\ncutoff_hz = 2.0\n' if causal else '[prefilter]\nmethod = "none"\n')
         ))
-        cmd = f"cat {data} | {sys.executable} -m adaptid stream {cfg} --every {every}{' --filtered' if filtered else ''} > /dev/null 2> {tmp}/err"
+        cmd = f"cat {data} | {sys.executable} -m adaptid stream {cfg} --every {every}{' --filtered' if filtered else ''}{' --alarms' if alarms else ''} > /dev/null 2> {tmp}/err"
         t0 = time.perf_counter()
         subprocess.run(cmd, shell=True, check=True)
         sec = time.perf_counter() - t0
@@ -275,6 +275,8 @@ def main() -> int:
     out(f"| none, with `--filtered` (the Kalman filter's states too) | every sample | {filtered / 1e3:.0f} k |")
     chosen = stream_throughput(Ns, 1, chosen=True)
     out(f"| chosen from the first 2,000 samples (only [model] and [data]; causal Butterworth, run block by block) | every sample | {chosen / 1e3:.0f} k |")
+    alarmed = stream_throughput(Ns, 1, chosen=True, alarms=True)
+    out(f"| chosen from the first 2,000 samples, with `--alarms` (the change test on the estimates) | every sample | {alarmed / 1e3:.0f} k |")
     causal = stream_throughput(Ns, 1, causal=True)
     out(f"| causal Butterworth (order 4, on y and u; filtered block by block in the C recursion) | every sample | {causal / 1e3:.0f} k |")
     out()
@@ -289,6 +291,7 @@ def main() -> int:
         (">= 200,000 samples/s through a pipe, every estimate written", f"{stream[1] / 1e3:.0f} k/s", stream[1] >= 200e3),
         (">= 200,000 samples/s through a pipe with --filtered, every estimate written", f"{filtered / 1e3:.0f} k/s", filtered >= 200e3),
         (">= 200,000 samples/s through a pipe, the observer chosen from the stream", f"{chosen / 1e3:.0f} k/s", chosen >= 200e3),
+        (">= 200,000 samples/s through a pipe, the observer chosen and the alarms on", f"{alarmed / 1e3:.0f} k/s", alarmed >= 200e3),
     ]
     out("## Targets")
     out()

@@ -493,7 +493,7 @@ def cmd_stream(args: argparse.Namespace) -> int:
     try:
         stats = run_stream(
             cfg, sys.stdin.buffer, sys.stdout, sys.stderr, every=args.every, resume=args.resume, save=args.save,
-            control=control, filtered=args.filtered, from_fit=args.from_fit,
+            control=control, filtered=args.filtered, from_fit=args.from_fit, alarms=args.alarms,
         )
     except DivergenceError as e:
         print(f"adaptid: error: {e}" + (f"; state saved to {args.save}" if args.save else ""), file=sys.stderr)
@@ -608,6 +608,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start from a fit (its folder or estimates.json): its observer and gains, at its estimates")
     p.add_argument("--filtered", action="store_true",
                    help="also write x_filtered1..: the Kalman filter's states of the current estimated model")
+    p.add_argument("--alarms", action="store_true",
+                   help="test the estimates for a change: an 'alarms' column (the count so far) and a note on standard error at each")
     p.set_defaults(func=cmd_stream)
 
     p = sub.add_parser("reproduce", help="reproduce the paper's Section IV examples")

@@ -51,6 +51,7 @@ import numpy as np
 from ..inputs.config import Config
 from ..inputs.recording import MAX_VALUE
 from ..errors import ConfigError, DataError, DivergenceError
+from ..identify.alarms import ChangeAlarm
 from ..identify.auto import describe
 from ..identify.configure import longest_stable_step, make_observer
 from ..identify.startup import STARTUP_SAMPLES, Startup, as_saved, choose, from_saved, needs_startup, stream_problems
@@ -92,7 +93,7 @@ class Stream:
     """Feeds CSV lines to a streaming observer, block by block."""
 
     def __init__(self, config: Config, out: TextIO, err: TextIO, every: int = 1, filtered: bool = False,
-                 from_fit: str | None = None) -> None:
+                 from_fit: str | None = None, alarms: bool = False) -> None:
         if config.data is None:
             raise DataError("the configuration has no [data] table (time, inputs, outputs column names)")
         if not 1 <= every <= MAX_EVERY:
@@ -136,6 +137,10 @@ class Stream:
 
             hold = "zoh" if config.observer.input_hold == "zoh" else "linear"
             self.kf = OnlineStates(mdl, hold=hold, measurement_noise=measurement_noise)
+        self.alarms = alarms  # --alarms: the change test on the estimates (identify/alarms.py), made with the observer
+        self.alarm: ChangeAlarm | None = None
+        if alarms:
+            self._alarm_memory(check=True)  # a configuration the test cannot run is refused before any line is read
 
     # -- header ---------------------------------------------------------------
     def header(self, line: bytes, lineno: int) -> None:
@@ -148,7 +153,8 @@ class Stream:
         mdl = self.config.model
         params = [n.replace("[", "").replace("]", "").replace(",", "_") for n in mdl.parameter_names()]
         filtered = [f"x_filtered{i + 1}" for i in range(mdl.n)] if self.kf is not None else []
-        self.out.write(",".join(["t"] + [f"x_hat{i + 1}" for i in range(mdl.n)] + params + filtered) + "\n")
+        alarms = ["alarms"] if self.alarms else []
+        self.out.write(",".join(["t"] + [f"x_hat{i + 1}" for i in range(mdl.n)] + params + filtered + alarms) + "\n")
 
     def _skip(self, lineno: int, why: str) -> None:
         self.stats.skipped += 1
@@ -241,6 +247,41 @@ class Stream:
     def _set_observer(self, obs: Observer) -> None:
         self.obs = obs
         self.h_max = longest_stable_step(obs.spec)
+
+    def _alarm_memory(self, check: bool = False) -> float | None:
+        """The estimates' memory for the change test: the one chosen or reported with the
+        observer (picked["memory_s"]), else a / Gamma of a whitened observer with given gains
+        (the rate of a regressor slower than a, docs/theory.md §20). ``check``: before the
+        observer is chosen, only whether the test will have a memory (a ConfigError if not)."""
+        picked = self.startup.picked if self.startup is not None else {}
+        if isinstance(picked.get("memory_s"), (int, float)):
+            return float(picked["memory_s"])
+        ob = self.config.observer
+        if check and any(isinstance(v, str) for v in (ob.gamma_A, ob.gamma_B)):
+            return None  # the gammas, and the memory with them, will be chosen from the data
+        g = [float(np.min(np.atleast_1d(np.asarray(v, dtype=float)))) for v in (ob.gamma_A, ob.gamma_B) if not isinstance(v, str)]
+        whitened = isinstance(ob.regressor_gain, str) and ob.regressor_gain == "whiten"
+        if not whitened or not g:
+            raise ConfigError(f"{self.config.source}: --alarms needs the estimates' memory: give observer.memory_s "
+                              "(or leave the gammas to the data), or whiten the regressor (observer.regressor_gain = \"whiten\")")
+        if check:
+            return None
+        from ..identify.auto import speed_of_given
+
+        a = float(picked["a"]) if isinstance(picked.get("a"), (int, float)) else speed_of_given(self.config)
+        return a / max(min(g), 1e-300)
+
+    def _alarm_counts(self, t: np.ndarray, ths: np.ndarray, lineno: np.ndarray) -> np.ndarray | None:
+        """The alarms so far at each sample of the block (--alarms), each alarm noted on standard error."""
+        if not self.alarms or not len(t):
+            return None
+        if self.alarm is None:
+            self.alarm = ChangeAlarm(self.config.model.parameter_names(), self._alarm_memory())
+        before = len(self.alarm.alarms)
+        flags = self.alarm.feed(t, ths)
+        for a, k in zip(self.alarm.alarms[before:], np.flatnonzero(flags)):
+            self._notes.append((int(lineno[k]), a.text()))
+        return before + np.cumsum(flags)
 
     def _take(self, sel: np.ndarray, lineno: np.ndarray) -> None:
         """Accepted lines: run, or held in the start-up window while the observer is not chosen."""
@@ -371,9 +412,10 @@ class Stream:
             k = start + max(e.index, 0)  # the failing sample of this block
             if e.partial is not None:
                 xs[start:k], ths[start:k] = e.partial
-            self._write(t[:k], xs[:k], ths[:k], self._filtered(t[:k], y[:k], u[:k], ths[:k], xs[:k]))
+            self._write(t[:k], xs[:k], ths[:k], self._filtered(t[:k], y[:k], u[:k], ths[:k], xs[:k]),
+                        self._alarm_counts(t[:k], ths[:k], lineno[:k]))
             raise DivergenceError(f"<stdin> line {int(lineno[k])}: {e}", e.index, e.t, what=e.what) from None
-        self._write(t, xs, ths, self._filtered(t, y, u, ths, xs))
+        self._write(t, xs, ths, self._filtered(t, y, u, ths, xs), self._alarm_counts(t, ths, lineno))
 
     def _filtered(self, t, y, u, ths, xs) -> np.ndarray | None:
         """x_(k|k) of the block (--filtered), the observer's estimates in its model."""
@@ -381,7 +423,8 @@ class Stream:
             return None
         return self.kf.feed(t, y, u, ths, xs)[0]
 
-    def _write(self, t: np.ndarray, xs: np.ndarray, ths: np.ndarray, xf: np.ndarray | None = None) -> None:
+    def _write(self, t: np.ndarray, xs: np.ndarray, ths: np.ndarray, xf: np.ndarray | None = None,
+               alarms: np.ndarray | None = None) -> None:
         if len(t) == 0:
             return
         steps = np.diff(np.concatenate([[self.last_t], t]))
@@ -394,7 +437,8 @@ class Stream:
         self.since = (self.since + len(t)) % self.every
         try:
             if pick.any():
-                block = np.column_stack([t[pick], xs[pick], ths[pick]] + ([xf[pick]] if xf is not None else []))
+                block = np.column_stack([t[pick], xs[pick], ths[pick]] + ([xf[pick]] if xf is not None else [])
+                                        + ([alarms[pick].astype(float)] if alarms is not None else []))
                 _write_rows(self.out, block)
                 self.stats.written += int(pick.sum())
             self.out.flush()
@@ -472,6 +516,7 @@ def run_stream(
     control: StreamControl | None = None,
     filtered: bool = False,
     from_fit: str | None = None,
+    alarms: bool = False,
 ) -> StreamStats:
     """Read ``inp`` to the end (or until ``control.stop``, checked between blocks);
     returns the counts of lines, accepted, skipped and written.
@@ -484,10 +529,13 @@ def run_stream(
     the saved state, and a resumed stream's filter starts afresh from the observer's x^.
     ``from_fit``: a fit's folder (or estimates.json): its observer, prefilter (made causal)
     and gains, started at its estimates, and its measurement noise for the filter.
+    ``alarms``: the change test on the estimates (identify/alarms.py): an ``alarms`` column,
+    the count so far, and a note on standard error at each alarm; not part of the saved state
+    (a resumed stream's test warms up afresh).
     """
     if from_fit is not None and resume is not None:
         raise DataError("--from-fit and --resume: give one (a saved state holds the observer it was saved by)")
-    s = Stream(config, out, err, every=every, filtered=filtered, from_fit=from_fit)
+    s = Stream(config, out, err, every=every, filtered=filtered, from_fit=from_fit, alarms=alarms)
     if save is not None:
         _check_writable(save)
     if resume is not None:

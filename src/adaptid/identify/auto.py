@@ -149,7 +149,7 @@ def resolve(config: Config, rec: Recording) -> tuple[Config, dict]:
         changes["Q"] = 2 * a
         picked["Q"] = f"{2 * a:.4g} I"
     if a is None:
-        a = _speed_of_given(config)
+        a = speed_of_given(config)
     if auto_gamma:
         rg = ob.regressor_gain
         if rg is None:
@@ -203,7 +203,7 @@ def without_whitening(config: Config, picked: dict, gram: np.ndarray) -> tuple[C
     """The automatic choice when whitening was picked and a row's regressor turned out not to be
     exciting (its Gram matrix singular, a nearly constant input): no regressor gain and the
     scalar gain rule a^2 / (8 lambda_max(R)); the verdict then names the poorly excited entries."""
-    a = float(picked["a"]) if "a" in picked else _speed_of_given(config)
+    a = float(picked["a"]) if "a" in picked else speed_of_given(config)
     lam = float(np.linalg.eigvalsh(gram).max())
     ob = config.observer
     nominal = max(lam, 1e-300) / a  # the rate per unit Gamma of a regressor slower than a (memory_rates)
@@ -299,7 +299,7 @@ def _plant_speed(config: Config, theta_ls: np.ndarray) -> float:
     return float(np.abs(np.linalg.eigvals(A)).max())
 
 
-def _speed_of_given(config: Config) -> float:
+def speed_of_given(config: Config) -> float:
     """a for the gain rule when the observer matrix is given: its slowest pole."""
     from .configure import make_design
 
