@@ -9,7 +9,8 @@ and 5 %. The observer is the one `adaptid stream` chooses from the first 2,000 s
 configuration with only [model] and [data]; the alarms follow its estimates with its memory
 (ChangeAlarm, as `adaptid stream --alarms` runs them). Reported: the share of records whose
 change raised an alarm, the median delay (from the step, or from the ramp's start), the share of
-the first alarms that named a changed entry first, the alarms before the change (false), and,
+the first alarms that named a changed entry (among the entries whose |z| > 3, and as the first of
+them: the largest z; a changed row's other entries move with it while the estimates adapt), the alarms before the change (false), and,
 on records of ``--hours`` hours without any change (simulated at the plant's rate), the false
 alarms per 10^4 s. The slowest mode of each plant is given for scale (the issue's "a few time
 constants of the slowest mode").
@@ -62,7 +63,8 @@ def one_change(args) -> dict:
     first = after[0] if after else None
     return {"plant": pi, "change": change, "noise": noise, "seed": seed, "memory": memory, "false": len(before),
             "detected": first is not None, "delay": first.t - start if first else np.nan,
-            "named": bool(first and first.entries and first.entries[0] in changed_names(plant))}
+            "named": bool(first and first.entries and first.entries[0] in changed_names(plant)),
+            "among": bool(first and set(first.entries) & changed_names(plant))}
 
 
 def one_long(args) -> dict:
@@ -114,8 +116,8 @@ def main() -> int:
     out()
     out("## Changes: detection and delay")
     out()
-    out("| plant | slowest mode (s) | memory (s) | noise | change | detected | median delay (s) | named a changed entry first | alarms before the change |")
-    out("|---|---|---|---|---|---|---|---|---|")
+    out("| plant | slowest mode (s) | memory (s) | noise | change | detected | median delay (s) | named a changed entry | ... first | alarms before the change |")
+    out("|---|---|---|---|---|---|---|---|---|---|")
     for pi, plant in enumerate(PLANTS):
         for nz in noises:
             for ch in ("step", "ramp"):
@@ -123,7 +125,8 @@ def main() -> int:
                 det = [r for r in rows if r["detected"]]
                 delay = float(np.median([r["delay"] for r in det])) if det else float("nan")
                 out(f"| {plant.name} | {slowest_mode(plant):.2g} | {np.median([r['memory'] for r in rows]):.2g} | {nz:.0%} | {ch} | "
-                    f"{len(det)}/{len(rows)} | {delay:.3g} | {sum(r['named'] for r in det)}/{len(det)} | {sum(r['false'] for r in rows)} |")
+                    f"{len(det)}/{len(rows)} | {delay:.3g} | {sum(r['among'] for r in det)}/{len(det)} | {sum(r['named'] for r in det)}/{len(det)} | "
+                    f"{sum(r['false'] for r in rows)} |")
     out()
     out("The delay of a ramp counts from its start; the ramp reaches its full 25 % a third of the record later.")
     out()

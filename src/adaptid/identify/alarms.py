@@ -20,7 +20,7 @@ from where it stood by more than its estimates wander when nothing changes:
 
 The test is armed (WARMUP + SPREAD) x tau after the first sample: the estimates have converged
 from their start and the spread is known. The averages run over a block as
-linear filters (scipy.signal.lfilter with the interval h of the first samples); the spread's
+linear filters (the C core's linear recursion, with the interval h of the first samples); the spread's
 bound and the state machine change only at chunk boundaries counted from the first sample
 (CHUNK samples) and at the alarms, so the alarms do not depend on how the stream is cut into
 blocks. With z near Gaussian and its correlation time about 2 tau, Z = 6 gives far less than
@@ -33,14 +33,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..simulation.lti import recursion
+
 Z = 6.0  # the alarm's threshold on |z|; the entries named: |z| above Z / 2
 REFERENCE = 100.0  # the reference averages over this many memories
 SPREAD = 30.0  # memories of the reference phase, which measures the spread before the test is armed
 WARMUP = 50.0  # memories after the first sample before the reference starts (the estimates converge from their start)
 HOLD = 30.0  # memories after an alarm before the reference starts again
 LAG = 6.0  # memories between the two averages whose difference gives the spread
-FLOOR = 1e-3  # the spread is at least this share of an entry's size (of its row's largest)
-CHUNK = 256  # samples between updates of the spread's bound, counted from the first
+FLOOR = 1e-3  # the spread is at least this share of an entry's size (an entry near 0: of the largest)
+CHUNK = 2048  # samples between updates of the spread's bound, counted from the first
 
 
 @dataclass(frozen=True)
@@ -110,11 +112,10 @@ class ChangeAlarm:
 
     # -- one stretch ------------------------------------------------------------------
     def _ewma(self, x, state, T):
-        """x through y_k = c y_(k-1) + (1 - c) x_k, c = exp(-h / T), from y_(-1) = state: (N, q)."""
-        from scipy.signal import lfilter
-
+        """x through y_k = c y_(k-1) + (1 - c) x_k, c = exp(-h / T), from y_(-1) = state: (N, q)
+        (the C core's linear recursion)."""
         c = float(np.exp(-self._h / T))
-        return lfilter([1.0 - c], [1.0, -c], x, axis=0, zi=(c * state)[None, :])[0]
+        return recursion(c * np.eye(x.shape[1]), (1.0 - c) * x, state)[1:]
 
     def _set_test(self) -> None:
         """The test's spread from the mean square so far: widened by 1 + 3 / sqrt(nu) for the

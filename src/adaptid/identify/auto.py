@@ -258,9 +258,10 @@ def memory_rates(config: Config, rec: Recording, pre: PrefilterSpec, a: float, w
     phi = np.hstack([y, u])
     h = float(np.median(np.diff(t)))
     E = float(np.exp(-a * h))
-    from scipy.signal import lfilter
+    from ..simulation.lti import recursion
 
-    Hphi = lfilter([0.0, (1.0 - E) / a], [1.0, -E], phi, axis=0)  # 1 / (s + a), phi held over each interval
+    # 1 / (s + a), phi held over each interval: z_(k+1) = E z_k + (1 - E) / a phi_k from z_0 = 0
+    Hphi = recursion(E * np.eye(phi.shape[1]), (1.0 - E) / a * phi, np.zeros(phi.shape[1]))[:-1]
     R = phi.T @ phi / len(t)
     C = phi.T @ Hphi / len(t)
     mdl = config.model
