@@ -73,7 +73,7 @@ class ChangeAlarm:
         if not (np.isfinite(self.memory_s) and self.memory_s > 0):
             raise ValueError(f"the alarms need a positive memory, got {self.memory_s}")
         self._h: float | None = None
-        self._bar = self._ref = self._s2 = None  # the averages' states and the spread's mean square (q,)
+        self._bar = self._ref = None  # the averages' states (q,)
         self._past = None  # (L, q) the last L values of theta_bar
         self._sum, self._n = None, 0  # the spread's running sum over a reference phase
         self._sd = self._bound = None  # the test's spread and the cap of one sample's square: set at chunk boundaries
@@ -120,9 +120,8 @@ class ChangeAlarm:
     def _set_test(self) -> None:
         """The test's spread from the mean square so far: widened by 1 + 3 / sqrt(nu) for the
         few independent samples behind it (nu = 2 x the time averaged / (LAG tau))."""
-        self._s2 = self._sum / self._n
         scale = np.maximum(np.abs(self._ref), 1e-3 * float(np.max(np.abs(self._ref))) + 1e-300)
-        s2 = np.maximum(self._s2, (FLOOR * scale) ** 2)
+        s2 = np.maximum(self._sum / self._n, (FLOOR * scale) ** 2)
         nu = 2.0 * self._n * self._h / (LAG * self.memory_s)
         self._sd, self._bound = np.sqrt(s2 * (1.0 + 3.0 / np.sqrt(nu))), (Z / 2) ** 2 * s2
 

@@ -37,6 +37,7 @@ from ..observer.prefilter import PrefilterSpec
 NOISE_FLOOR = 1e-4  # relative noise below which the measurements count as clean
 CUTOFF_FACTOR = 1.5  # prefilter cutoff = this x the input's band (the states have no power above it)
 EDGE_SHARE = 0.25  # the automatic prefilter's trimmed edges take at most this share of the record
+RATE_SAMPLES = 20_000  # memory_rates averages over at most the first this many samples (the rates of a longer record agree to a few 1e-3)
 MIN_MEMORY = 2.0  # observer.memory_s gives the parameter error's fastest direction at most the rate a / MIN_MEMORY (gamma_of)
 
 
@@ -244,13 +245,14 @@ def memory_rates(config: Config, rec: Recording, pre: PrefilterSpec, a: float, w
     than the regressor the adaptation theta~_i' = -Gamma Gamma_x phi_J e_i averages to
     theta~_i' = -Gamma Gamma_x C_JJ theta~_i with C = mean(phi (H phi)^T) and Gamma_x = R_JJ^-1
     (whitened, R = mean(phi phi^T)) or I. The rates: the real parts of the eigenvalues of
-    Gamma_x C_JJ, over the rows; phi = [y; u] of the record through the prefilter chosen. For a
+    Gamma_x C_JJ, over the rows; phi = [y; u] of the record's first RATE_SAMPLES samples through
+    the prefilter chosen. For a
     regressor much slower than a, C = R / a and every whitened rate is Gamma / a; the faster
     parts of the regressor lag behind H and count less. Not finite or not positive: 1 / a
     whitened, lambda_max(R) / a without (the slow-regressor values)."""
     from ..observer.prefilter import apply
 
-    t, y, u = rec.t, rec.y, rec.u
+    t, y, u = rec.t[:RATE_SAMPLES], rec.y[:RATE_SAMPLES], rec.u[:RATE_SAMPLES]
     if pre.method not in ("none", "auto"):
         y = apply(pre, t, y)
         if pre.inputs:
