@@ -13,10 +13,12 @@ Every method sees the samples once, in order, as a stream feeds them, and choose
 needs from the first STARTUP samples (the start-up window of `adaptid stream`):
 - adaptid: the observer that `adaptid stream` chooses for a configuration with only [model],
   [data] and observer.memory_s (identify/startup.py; the knob: memory_s, seconds);
-- RLS: exponential forgetting per row on a state-variable filter (baselines.py; the knob: the
-  memory h / (1 - lambda), seconds); its filter at 3 x the input band of the window;
-- UKF: the joint state and parameter UKF (baselines.py; the knob: the parameters' random-walk
-  intensity, relative to their prior per sqrt(s)); its measurement noise from the window.
+- RLS: exponential forgetting per row on a state-variable filter, as `adaptid stream --method rls`
+  runs it (identify/trackers.py; the knob: observer.memory_s, which sets the memory
+  h / (1 - lambda), seconds); its filter at 3 x the input band of the window;
+- UKF: the joint state and parameter UKF, as `adaptid stream --method ukf` runs it
+  (identify/trackers.py; the knob: ukf.parameter_noise, the parameters' random-walk intensity
+  relative to their prior per sqrt(s)); its measurement noise and prior from the window.
 
 Measures, per run: the relative error of the two entries that change (the larger of
 |theta^_j(t) - theta_j(t)| / |theta_j(t)|; the others may be far smaller or larger than they
@@ -127,7 +129,7 @@ def simulate(plant: Plant, change: str, noise: float, seed: int):
     return t, u, y, x, A, B
 
 
-def config_for(plant: Plant, memory_s: float | None = None):
+def config_for(plant: Plant, memory_s: float | None = None, **tables):
     from adaptid.inputs.config import parse
 
     n, m = np.array(plant.B).shape
@@ -138,33 +140,25 @@ def config_for(plant: Plant, memory_s: float | None = None):
     return parse({
         "model": {"n": n, "m": m, "p": n, "A": np.zeros((n, n)).tolist(), "B": np.zeros((n, m)).tolist(), "unknown_A": uA, "unknown_B": uB},
         "data": {"time": "t", "inputs": [f"u{j + 1}" for j in range(m)], "outputs": [f"x{i + 1}" for i in range(n)]},
-        **ob,
+        **ob, **tables,
     })
 
 
 def run_method(method: str, knob: float, plant: Plant, t, u, y) -> tuple[np.ndarray, float]:
-    """theta (N, q) of the method on the samples, and the seconds it took (the choice included)."""
-    from adaptid.identify import baselines as bl
-    from adaptid.identify.auto import input_band_hz, noise_estimate
+    """theta (N, q) of the method on the samples, and the seconds it took (the choice included):
+    each chosen from the start-up window as `adaptid stream [--method rls|ukf]` chooses it."""
     from adaptid.identify.startup import choose
+    from adaptid.identify.trackers import choose_tracker
 
     w = slice(0, STARTUP)
     t0 = time.perf_counter()
     if method == "adaptid":
-        cfg = config_for(plant, knob)
-        s = choose(cfg, t[w], y[w], u[w])
+        s = choose(config_for(plant, knob), t[w], y[w], u[w])
         _, theta, *_ = s.observer.feed(t, y, u)
-    elif method == "rls":
-        cfg = config_for(plant)
-        h = float(t[1] - t[0])
-        lam = max(1.0 - h / knob, 0.9)
-        opts = bl.RLSOptions(forgetting=lam, filter_hz=3.0 * input_band_hz(t[w], u[w]))
-        theta = bl.recursive_least_squares(cfg.model, t, y, u, opts).theta
-    else:
-        cfg = config_for(plant)
-        sd = float(np.max(noise_estimate(y[w])))
-        opts = bl.UKFOptions(parameter_noise=knob, measurement_noise=max(sd, 1e-6 * float(np.max(np.std(y[w], axis=0)))))
-        theta = bl.unscented_kalman(cfg.model, t, y, u, opts).theta
+    else:  # RLS: its forgetting from memory_s = the knob; the UKF: its parameter_noise
+        cfg = config_for(plant, knob) if method == "rls" else config_for(plant, ukf={"parameter_noise": knob})
+        tracker, _ = choose_tracker(cfg, method, t[w], y[w], u[w])
+        _, theta = tracker.feed(t, y, u)
     return np.asarray(theta), time.perf_counter() - t0
 
 

@@ -31,6 +31,7 @@ _WHERE = {
     "fit": "identify.pipeline", "fit_many": "identify.pipeline", "fit_segments": "identify.pipeline",
     "make_observer": "identify.configure", "OnlineStates": "identify.online", "choose_observer": "identify.startup:choose",
     "ChangeAlarm": "identify.alarms", "Alarm": "identify.alarms",
+    "choose_tracker": "identify.trackers", "RLSTracker": "identify.trackers", "UKFTracker": "identify.trackers",
     "Validation": "identify.validation", "validate": "identify.validation",
     "from_table": "inputs.readers", "read_csv": "inputs.readers", "read_recording": "inputs.readers", "split": "inputs.readers",
     "gain_matrix": "model.gains", "gram_matrix": "model.gains",
@@ -59,7 +60,7 @@ def __dir__() -> list[str]:
 __all__ = [
     "AdaptidError", "Condition", "Config", "ConfigError", "DataError", "Design", "DesignError", "DivergenceError",
     "Alarm", "ChangeAlarm", "EngineSpec", "FitResult", "ModelStructure", "Observer", "ObserverResult", "OnlineStates", "ObserverState", "PrefilterSpec",
-    "Recording", "Run", "SimulationResult", "StepOutput", "Truth", "choose_observer", "design", "fit", "fit_many", "fit_segments",
+    "Recording", "RLSTracker", "Run", "SimulationResult", "StepOutput", "Truth", "UKFTracker", "choose_observer", "choose_tracker", "design", "fit", "fit_many", "fit_segments",
     "from_table", "gain_matrix", "gram_matrix", "load_config", "make_observer", "parse_config", "read_csv", "read_recording",
     "run_many", "simulate", "split", "validate", "Validation",
 ]

@@ -493,7 +493,7 @@ def cmd_stream(args: argparse.Namespace) -> int:
     try:
         stats = run_stream(
             cfg, sys.stdin.buffer, sys.stdout, sys.stderr, every=args.every, resume=args.resume, save=args.save,
-            control=control, filtered=args.filtered, from_fit=args.from_fit, alarms=args.alarms,
+            control=control, filtered=args.filtered, from_fit=args.from_fit, alarms=args.alarms, method=args.method,
         )
     except DivergenceError as e:
         print(f"adaptid: error: {e}" + (f"; state saved to {args.save}" if args.save else ""), file=sys.stderr)
@@ -610,6 +610,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write x_filtered1..: the Kalman filter's states of the current estimated model")
     p.add_argument("--alarms", action="store_true",
                    help="test the estimates for a change: an 'alarms' column (the count so far) and a note on standard error at each")
+    p.add_argument("--method", choices=["adaptive", "rls", "ukf"], default="adaptive",
+                   help="the adaptive observer (default) or a baseline tracker on the same samples: recursive least squares "
+                   "with forgetting, or the UKF with random-walk parameters (chosen from the first 2000 samples)")
     p.set_defaults(func=cmd_stream)
 
     p = sub.add_parser("reproduce", help="reproduce the paper's Section IV examples")

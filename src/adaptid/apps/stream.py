@@ -19,6 +19,8 @@ A stream that skipped more than MAX_SKIPPED of its lines ends with status 2.
 A configuration that leaves choices to the data (only [model] and [data], say) gets its
 observer from the first STARTUP_SAMPLES accepted samples (identify/startup.py): they are held,
 the choices are made and printed on standard error, and then they run with the rest.
+``--method rls|ukf`` (a baseline tracker, identify/trackers.py, in place of the observer) is
+chosen the same way from the same window.
 
 Lines are read and checked in blocks as they arrive (whatever one read of the
 pipe returns, so a slow logger's samples come out at once) and each block runs
@@ -56,6 +58,7 @@ from ..identify.auto import describe
 from ..identify.configure import longest_stable_step, make_observer
 from ..identify.startup import STARTUP_SAMPLES, Startup, as_saved, choose, from_saved, needs_startup, stream_problems
 from ..identify.startup import from_fit as from_fit_choice
+from ..identify.trackers import TRACKERS, choose_tracker, describe_tracker
 from ..observer.observer import Observer
 from ..inputs.readers import column_indices, scale_factors
 
@@ -93,19 +96,27 @@ class Stream:
     """Feeds CSV lines to a streaming observer, block by block."""
 
     def __init__(self, config: Config, out: TextIO, err: TextIO, every: int = 1, filtered: bool = False,
-                 from_fit: str | None = None, alarms: bool = False) -> None:
+                 from_fit: str | None = None, alarms: bool = False, method: str = "adaptive") -> None:
         if config.data is None:
             raise DataError("the configuration has no [data] table (time, inputs, outputs column names)")
         if not 1 <= every <= MAX_EVERY:
             raise DataError(f"--every must be between 1 and {MAX_EVERY}, got {str(every)[:24]}")
-        problems = stream_problems(config) if from_fit is None else []
+        if method not in ("adaptive",) + TRACKERS:
+            raise ConfigError(f"--method must be one of adaptive, {', '.join(TRACKERS)}; got {method!r}")
+        # --method rls or ukf: a baseline tracker (identify/trackers.py) in place of the observer,
+        # chosen from the start-up window like an observer whose choices are left to the data
+        self.method = method
+        if method != "adaptive" and from_fit is not None:
+            raise ConfigError(f"--from-fit starts a fit's observer; it does not apply to --method {method}")
+        problems = stream_problems(config) if from_fit is None and method == "adaptive" else []
         if problems:
             raise ConfigError(f"{config.source}: a stream cannot run this configuration: " + "; ".join(problems))
         self.config = config
         # a configuration that leaves choices to the data: the observer is chosen from the
         # first STARTUP_SAMPLES samples (identify/startup.py), held until then
         self.startup: Startup | None = None
-        self.obs: Observer | None = None
+        self.obs = None  # the Observer, or a tracker (--method rls|ukf), once chosen
+        self._picked: dict = {}  # what a tracker's start-up picked
         self.h_max = np.inf
         measurement_noise = None
         if from_fit is not None:  # the fit's observer, started at its estimates
@@ -113,7 +124,7 @@ class Stream:
             self._set_observer(self.startup.observer)
             err.write(f"adaptid: stream: the observer of {self.startup.picked['from_fit']}, started at its estimates: "
                       + describe(self.startup.picked) + "\n")
-        elif not needs_startup(config):
+        elif method == "adaptive" and not needs_startup(config):
             self._set_observer(make_observer(config))
         self.out, self.err = out, err
         self.every = every
@@ -244,19 +255,24 @@ class Stream:
         finally:
             self._report()
 
-    def _set_observer(self, obs: Observer) -> None:
+    def _set_observer(self, obs) -> None:
+        """The estimator of the stream: an Observer, or a tracker (--method rls|ukf) with its own h_max."""
         self.obs = obs
-        self.h_max = longest_stable_step(obs.spec)
+        self.h_max = longest_stable_step(obs.spec) if isinstance(obs, Observer) else obs.h_max
 
     def _alarm_memory(self, check: bool = False) -> float | None:
         """The estimates' memory for the change test: the one chosen or reported with the
         observer (picked["memory_s"]), else a / Gamma of a whitened observer with given gains
         (the rate of a regressor slower than a, docs/theory.md §20). ``check``: before the
         observer is chosen, only whether the test will have a memory (a ConfigError if not)."""
-        picked = self.startup.picked if self.startup is not None else {}
+        picked = self.startup.picked if self.startup is not None else self._picked
         if isinstance(picked.get("memory_s"), (int, float)):
             return float(picked["memory_s"])
         ob = self.config.observer
+        if self.method != "adaptive":  # RLS: its memory h / (1 - lambda), known once it starts; the UKF: memory_s
+            if check and (self.method == "rls" or ob.memory_s is not None):
+                return None
+            raise ConfigError(f"{self.config.source}: --alarms with --method {self.method} needs the estimates' memory: give observer.memory_s")
         if check and any(isinstance(v, str) for v in (ob.gamma_A, ob.gamma_B)):
             return None  # the gammas, and the memory with them, will be chosen from the data
         g = [float(np.min(np.atleast_1d(np.asarray(v, dtype=float)))) for v in (ob.gamma_A, ob.gamma_B) if not isinstance(v, str)]
@@ -301,10 +317,15 @@ class Stream:
         sel, lineno = self._window_sel, self._window_lineno
         w = sel[:STARTUP_SAMPLES]  # exactly these, however the stream came in blocks
         t, u, y = w[:, 0], w[:, 1 : 1 + mdl.inputs], w[:, 1 + mdl.inputs :]
-        self.startup = choose(self.config, t, y, u)
-        self._set_observer(self.startup.observer)
-        self.err.write(f"adaptid: stream: chosen from the first {len(t)} samples (t = {t[0]:g} to {t[-1]:g}): "
-                       + describe(self.startup.picked) + "\n")
+        if self.method != "adaptive":
+            tracker, self._picked = choose_tracker(self.config, self.method, t, y, u)
+            self._set_observer(tracker)
+            what = describe_tracker(self._picked)
+        else:
+            self.startup = choose(self.config, t, y, u)
+            self._set_observer(self.startup.observer)
+            what = describe(self.startup.picked)
+        self.err.write(f"adaptid: stream: chosen from the first {len(t)} samples (t = {t[0]:g} to {t[-1]:g}): " + what + "\n")
         self.err.flush()
         self._window_sel, self._window_lineno = self._window_sel[:0], self._window_lineno[:0]
         self.last_t = self.resume_t
@@ -397,7 +418,7 @@ class Stream:
         try:
             for g in gaps + [len(t)]:
                 if g > start:
-                    xs[start:g], ths[start:g], _, _, _ = self.obs.feed(t[start:g], y[start:g], u[start:g])
+                    xs[start:g], ths[start:g], *_ = self.obs.feed(t[start:g], y[start:g], u[start:g])
                 if g < len(t):
                     gap = t[g] - (t[g - 1] if g > 0 else self.last_t)
                     self._notes.append(
@@ -517,6 +538,7 @@ def run_stream(
     filtered: bool = False,
     from_fit: str | None = None,
     alarms: bool = False,
+    method: str = "adaptive",
 ) -> StreamStats:
     """Read ``inp`` to the end (or until ``control.stop``, checked between blocks);
     returns the counts of lines, accepted, skipped and written.
@@ -531,11 +553,16 @@ def run_stream(
     and gains, started at its estimates, and its measurement noise for the filter.
     ``alarms``: the change test on the estimates (identify/alarms.py): an ``alarms`` column,
     the count so far, and a note on standard error at each alarm; not part of the saved state
-    (a resumed stream's test warms up afresh).
+    (a resumed stream's test warms up afresh). ``method``: "adaptive" (the observer) or a
+    baseline tracker, "rls" or "ukf" (identify/trackers.py), chosen from the start-up window
+    with its own defaults; the same output (x_hat: the tracker's states), without --save,
+    --resume or --from-fit.
     """
     if from_fit is not None and resume is not None:
         raise DataError("--from-fit and --resume: give one (a saved state holds the observer it was saved by)")
-    s = Stream(config, out, err, every=every, filtered=filtered, from_fit=from_fit, alarms=alarms)
+    if method != "adaptive" and (save is not None or resume is not None):
+        raise DataError(f"--save and --resume keep the observer's state; they do not apply to --method {method}")
+    s = Stream(config, out, err, every=every, filtered=filtered, from_fit=from_fit, alarms=alarms, method=method)
     if save is not None:
         _check_writable(save)
     if resume is not None:

@@ -52,7 +52,7 @@ def noise_estimate(y: np.ndarray) -> np.ndarray:
 
 def input_band_hz(t: np.ndarray, u: np.ndarray, fraction: float = 0.99) -> float:
     """Frequency (Hz) below which `fraction` of the input's power lies (mean removed)."""
-    from .baselines import input_band
+    from .equation_error import input_band
 
     return input_band(t, u, fraction)
 
@@ -284,7 +284,7 @@ def memory_rates(config: Config, rec: Recording, pre: PrefilterSpec, a: float, w
 
 def _quick_ls(config: Config, rec: Recording) -> np.ndarray:
     """theta from equation-error least squares (baselines.least_squares), or the initial values."""
-    from .baselines import least_squares
+    from .equation_error import least_squares
 
     mdl = config.model
     try:

@@ -99,7 +99,7 @@ def refinement_starts(fr: FitResult, records: Sequence[tuple]) -> dict[str, np.n
     estimate first: its final estimate, and the equation-error least-squares estimate of the
     longest record (baselines.least_squares), which needs no observer and so is a start when
     the observer's model is unstable."""
-    from .baselines import least_squares
+    from .equation_error import least_squares
 
     mdl = fr.config.model
     starts = {"average": mdl.theta_of(*fr.observer_estimate), "final": mdl.theta_of(fr.A_hat, fr.B_hat)}
