@@ -32,6 +32,7 @@ import numpy as np
 from ..inputs.config import Config
 from ..inputs.recording import Recording
 from ..errors import AdaptidError
+from ..observer.filters import welch
 from ..observer.prefilter import PrefilterSpec
 
 NOISE_FLOOR = 1e-4  # relative noise below which the measurements count as clean
@@ -66,13 +67,11 @@ def signal_band_hz(t: np.ndarray, y: np.ndarray) -> float:
     measurement noise (noise_estimate: 2 sigma_v^2 h per Hz, one-sided); the Nyquist frequency
     when the noise is too weak to show a floor. With steps or PRBS the input's band is wide
     while the plant passes little of it: this is the band the outputs carry."""
-    from scipy.signal import welch
-
     h = float(np.median(np.diff(t)))
     y = np.asarray(y, dtype=float).reshape(len(t), -1)
     sv = noise_estimate(y)
     nper = int(min(len(t), max(64, len(t) // 8)))
-    f, P = welch(y - y.mean(axis=0), fs=1.0 / h, nperseg=nper, axis=0)
+    f, P = welch(y - y.mean(axis=0), 1.0 / h, nper)
     top = 0.0
     for i in range(y.shape[1]):
         floor = 2.0 * sv[i] ** 2 * h
@@ -84,8 +83,10 @@ def signal_band_hz(t: np.ndarray, y: np.ndarray) -> float:
     return top if top > 0 else float(f[1])
 
 
-def resolve(config: Config, rec: Recording) -> tuple[Config, dict]:
-    """A configuration with every automatic choice made, and what was picked."""
+def resolve(config: Config, rec: Recording, causal: bool = False) -> tuple[Config, dict]:
+    """A configuration with every automatic choice made, and what was picked. ``causal`` (a
+    stream): a Butterworth prefilter chosen here is the causal one of the same cutoff and order,
+    and the rates of the memory are those of the regressor through it."""
     mdl = config.model
     ob = config.observer
     picked: dict = {}
@@ -105,7 +106,9 @@ def resolve(config: Config, rec: Recording) -> tuple[Config, dict]:
             fc = max(fc, probe.edge_seconds(h) / (EDGE_SHARE * 0.5 * (t[-1] - t[0])))
             # zero-order-hold inputs stay raw (input_hold = "zoh" holds them between samples)
             inputs = pre.inputs and ob.input_hold != "zoh"
-            if fc <= 0.4 * 0.5 / h:
+            if fc <= 0.4 * 0.5 / h and causal:
+                pre = PrefilterSpec("causal-butterworth", cutoff_hz=float(fc), order=4, inputs=inputs)
+            elif fc <= 0.4 * 0.5 / h:
                 pre = PrefilterSpec("butterworth", cutoff_hz=float(fc), order=4, inputs=inputs, trim=pre.trim)
             else:  # a record too short for any useful cutoff: the raw measurements
                 pre = PrefilterSpec("none")

@@ -18,6 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ..observer.filters import savgol_filter
 from ..observer.spec import ObserverResult
 from ..errors import ConfigError
 from ..inputs.config import check_method_options
@@ -209,8 +210,6 @@ def least_squares_segments(mdl: ModelStructure, records: Sequence[tuple], opts: 
 def _ls_regression(mdl: ModelStructure, t, y, u, opts: LSOptions):
     """(smoothed states on t (N, n), regressor [x; u] (K, n + m), derivative (K, n)) of one record,
     the edges of the smoothing window left out; a non-uniform record on a uniform grid."""
-    import scipy.signal
-
     h, uniform = _uniform(t)
     if not uniform:
         tu, yu, uu = _on_grid(t, y, u)
@@ -223,9 +222,9 @@ def _ls_regression(mdl: ModelStructure, t, y, u, opts: LSOptions):
     if w % 2 == 0 or w <= opts.order or w > len(t):
         raise ConfigError(f"ls.window must be odd, > ls.order and at most the record length; got {w}")
     x = reconstruct_states(mdl, t, y, u)
-    xs = scipy.signal.savgol_filter(x, w, opts.order, axis=0)
-    dx = scipy.signal.savgol_filter(x, w, opts.order, deriv=1, delta=h, axis=0)
-    us = scipy.signal.savgol_filter(u, w, opts.order, axis=0)
+    xs = savgol_filter(x, w, opts.order)
+    dx = savgol_filter(x, w, opts.order, deriv=1, delta=h)
+    us = savgol_filter(u, w, opts.order)
     edge = w // 2  # the polynomial fits at the ends are the least reliable
     sl = slice(edge, len(t) - edge) if len(t) > 4 * edge else slice(None)
     return xs, np.hstack([xs, us])[sl], dx[sl]

@@ -82,13 +82,7 @@ def choose(config: Config, t, y, u, backend: str = "c") -> Startup:
         raise ConfigError(f"{config.source}: the stream ended after {len(t)} samples; choosing the observer from the data needs {MIN_STARTUP} at least")
     rec = with_bias_input(config, Recording(t, np.asarray(u, dtype=float).reshape(len(t), -1), np.asarray(y, dtype=float).reshape(len(t), -1)))
     check_sizes(config, rec)
-    given_pre = config.prefilter
-    resolved, picked = auto.resolve(config, rec)
-    pre = resolved.prefilter
-    if given_pre.method == "auto" and pre.method == "butterworth":
-        pre = pf.PrefilterSpec("causal-butterworth", cutoff_hz=pre.cutoff_hz, order=pre.order, inputs=pre.inputs)
-        picked["prefilter"] = dict(picked["prefilter"], method="causal-butterworth")
-    resolved = replace(resolved, prefilter=pre)
+    resolved, picked = auto.resolve(config, rec, causal=True)
     return _build(resolved, picked, rec, backend)
 
 

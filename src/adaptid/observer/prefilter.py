@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError, DataError, brief
+from .filters import butterworth_lowpass, savgol_filter
 
 METHODS = ("auto", "none", "butterworth", "savgol", "causal-butterworth")
 CUTOFF_HZ_RANGE = (1e-9, 1e9)  # a Butterworth cutoff beyond it under- or overflows the analog filter's
@@ -174,9 +175,9 @@ def apply(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     else:
         tu = t[0] + h * np.arange(int(np.floor((t[-1] - t[0]) / h + 1e-9)) + 1)
         yu = np.column_stack([np.interp(tu, t, y[:, i]) for i in range(y.shape[1])])
-    import scipy.signal  # imported on use: it is slow to import, and a stream may not need it
-
     if spec.method == "butterworth":
+        import scipy.signal  # imported on use: it takes about a second (observer/filters.py)
+
         nyq = 0.5 / h
         if spec.cutoff_hz >= nyq:
             raise ConfigError(
@@ -197,7 +198,7 @@ def apply(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     else:  # savgol
         if len(tu) < spec.window:
             raise DataError(f"the record has {len(tu)} samples, fewer than prefilter.window = {spec.window}")
-        yf = scipy.signal.savgol_filter(yu, spec.window, spec.order, axis=0)
+        yf = savgol_filter(yu, spec.window, spec.order)
     if uniform:
         return yf
     return np.column_stack([np.interp(t, tu, yf[:, i]) for i in range(y.shape[1])])
@@ -229,10 +230,7 @@ class CausalButterworth:
     """
 
     def __init__(self, order: int, cutoff_hz: float, channels: int) -> None:
-        import scipy.signal
-
-        z, p, k = scipy.signal.butter(order, 2 * np.pi * cutoff_hz, btype="low", analog=True, output="zpk")
-        F, G, H, D = scipy.signal.zpk2ss(z, p, k)
+        F, G, H, D = butterworth_lowpass(order, 2 * np.pi * cutoff_hz)
         self.F = np.asarray(F, dtype=float)
         self.G = np.asarray(G, dtype=float)[:, 0]
         self.H = np.asarray(H, dtype=float)[0]
