@@ -3,8 +3,8 @@ in state space (the causal prefilter), Welch's power spectral density (the outpu
 the Savitzky-Golay filter (the equation-error estimate of the plant's speed, the smoothing
 prefilter).
 
-Why not scipy.signal: importing it takes about a second (it loads scipy.stats and parses
-docstrings), a fifth of the time a million-sample `adaptid stream` takes with the choices left to
+Why not scipy.signal: importing it takes about 0.7 s (it loads scipy.stats and parses
+docstrings), a sixth of the time a million-sample `adaptid stream` takes with the choices left to
 the data. Each function here computes what scipy.signal's function of the same name computes
 with the arguments used in adaptid (tests/test_filters.py checks them against scipy.signal to
 1e-12); scipy.signal is still used, on use, by the zero-phase Butterworth of a fit.

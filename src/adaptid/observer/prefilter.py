@@ -176,7 +176,7 @@ def apply(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray) -> np.ndarray:
         tu = t[0] + h * np.arange(int(np.floor((t[-1] - t[0]) / h + 1e-9)) + 1)
         yu = np.column_stack([np.interp(tu, t, y[:, i]) for i in range(y.shape[1])])
     if spec.method == "butterworth":
-        import scipy.signal  # imported on use: it takes about a second (observer/filters.py)
+        import scipy.signal  # imported on use: it takes about 0.7 s (observer/filters.py)
 
         nyq = 0.5 / h
         if spec.cutoff_hz >= nyq:
