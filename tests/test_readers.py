@@ -253,3 +253,110 @@ def test_a_mat_file_that_crashes_scipy_is_a_one_line_error(tmp_path):
     path.write_bytes(bytes(b))
     with pytest.raises(DataError, match=r"crafted.mat: not a readable MATLAB .mat file \(the reader crashed on it, signal 11\)"):
         read_recording(path, SPEC)
+
+
+# -- CSV dialects, units rows, date-times, time in milliseconds ------------------------------
+
+
+def _text(sep: str, header: str = "t,u,x1,x2", extra: str = "") -> str:
+    rows = np.column_stack([SIM.t, SIM.u, SIM.y])
+    body = "\n".join(sep.join(repr(float(v)) for v in r) for r in rows)
+    return header.replace(",", sep) + "\n" + extra + body + "\n"
+
+
+@pytest.mark.parametrize("sep", [",", ";", "\t", "|"])
+@pytest.mark.parametrize("comment", [False, True])  # a comment line: the careful parser instead of pyarrow's
+def test_the_delimiter_is_found_from_the_header(tmp_path, sep, comment):
+    path = tmp_path / "r.csv"
+    path.write_text(("# exported by a logger\n" if comment else "") + _text(sep), encoding="utf-8")
+    _same(read_recording(path, SPEC))
+    _same(read_recording(path, DataSpec("t", ("u",), ("x1", "x2"), delimiter=sep)))  # or as data.delimiter says
+    other = ";" if sep != ";" else ","
+    with pytest.raises(DataError, match="missing column 't'"):
+        read_recording(path, DataSpec("t", ("u",), ("x1", "x2"), delimiter=other))
+
+
+def test_a_header_no_delimiter_splits_lists_its_fields(tmp_path):
+    path = tmp_path / "r.csv"
+    path.write_text(_text(" "), encoding="utf-8")
+    with pytest.raises(DataError, match=r"missing column 't' \(there are: t u x1 x2\)"):
+        read_recording(path, SPEC)
+    from adaptid.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="delimiter"):
+        parse_config(full_state_config() | {"data": {"time": "t", "inputs": ["u"], "outputs": ["x1", "x2"], "delimiter": " "}})
+
+
+@pytest.mark.parametrize("comment", [False, True])
+def test_a_units_row_is_read_as_units_and_labels_the_outputs(tmp_path, comment):
+    path = tmp_path / "r.csv"
+    path.write_text(("# units under the header\n" if comment else "") + _text("\t", extra="[s]\tN\t(m)\tm/s\n"), encoding="utf-8")
+    rec = read_recording(path, SPEC)
+    _same(rec)
+    assert rec.units == ("s", "N", "m", "m/s")
+    cfg = parse_config(full_state_config() | {"data": {"time": "t", "inputs": ["u"], "outputs": ["x1", "x2"]}})
+    assert cfg.output_labels(rec.names, rec.units) == ["x1 [m]", "x2 [m/s]"]
+    segs, _ = split(rec, cfg.data)
+    assert segs[0].units == rec.units
+    # a row with a number in a column of [data] is data, and a bad one is named
+    path.write_text(_text(",", extra="s,N,1.5,m/s\n"), encoding="utf-8")
+    with pytest.raises(DataError, match="line 2, column 't': not a number: 's'"):
+        read_recording(path, SPEC)
+    assert read_recording(_plain(tmp_path), SPEC).units is None
+
+
+def _plain(tmp_path):
+    p = tmp_path / "plain.csv"
+    p.write_text(_text(","), encoding="utf-8")
+    return p
+
+
+def test_iso_date_times_in_a_csv_time_column_are_seconds_since_1970_utc(tmp_path):
+    base = np.datetime64("2026-03-01T12:00:00", "us")
+    stamps = base + np.round(SIM.t * 1e6).astype("timedelta64[us]")
+    lines = ["time,u,x1,x2"]
+    for k, when in enumerate(stamps):
+        iso = str(when) + ("Z" if k % 2 else "")  # with and without the zone: both UTC
+        lines.append(f"{iso},{float(SIM.u[k, 0])!r},{float(SIM.y[k, 0])!r},{float(SIM.y[k, 1])!r}")
+    path = tmp_path / "iso.csv"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    rec = read_recording(path, DataSpec("time", ("u",), ("x1", "x2")))
+    assert rec.t[0] == 1772366400.0 and rec.warnings == ()
+    np.testing.assert_allclose(rec.t - rec.t[0], SIM.t, atol=1e-6)
+    np.testing.assert_allclose(rec.y, SIM.y, rtol=1e-15)
+    path.write_text("time,u,x1,x2\n2026-03-01T13:00:00+01:00,0,1,2\n2026-03-01T12:00:01Z,0,1,2\n", encoding="utf-8")
+    assert list(read_recording(path, DataSpec("time", ("u",), ("x1", "x2"))).t) == [1772366400.0, 1772366401.0]
+    path.write_text("time,u,x1,x2\n0.0,0,1,2\n2026-03-01T12:00:01Z,0,1,2\n", encoding="utf-8")  # numbers, then a date
+    with pytest.raises(DataError, match="line 3, column 'time': not a number"):
+        read_recording(path, DataSpec("time", ("u",), ("x1", "x2")))
+
+
+def test_a_time_column_in_milliseconds_is_warned_of(tmp_path):
+    ms = DataSpec("time_ms", ("u",), ("x1", "x2"))
+    path = tmp_path / "ms.csv"
+    path.write_text(_text(",", header="time_ms,u,x1,x2"), encoding="utf-8")
+    (said,) = read_recording(path, ms).warnings
+    assert "'time_ms' is in ms by its name" in said and "data.scale = { time_ms = 0.001 }" in said
+    scaled = DataSpec("time_ms", ("u",), ("x1", "x2"), scale=(("time_ms", 0.001),))
+    assert read_recording(path, scaled).warnings == ()
+    path.write_text(_text(",", extra="us,N,m,m/s\n"), encoding="utf-8")  # by the unit
+    (said,) = read_recording(path, SPEC).warnings
+    assert "is in us by its unit" in said and "{ t = 1e-06 }" in said
+    # whole-number stamps 10 apart: a millisecond counter, most likely
+    rows = np.column_stack([np.arange(len(SIM.t)) * 10.0, SIM.u, SIM.y])
+    write_csv(path, ["t", "u", "x1", "x2"], rows)
+    (said,) = read_recording(path, SPEC).warnings
+    assert said.startswith(f"{path}: the time column 't' steps by 10 in whole numbers") and "0.1 Hz" in said
+    assert read_recording(_plain(tmp_path), SPEC).warnings == ()  # seconds: nothing said
+
+
+def test_the_fit_command_prints_the_readers_warning(tmp_path, capsys):
+    from test_cli import run_main, to_toml
+
+    rows = np.column_stack([np.arange(len(SIM.t)) * 10.0, SIM.u, SIM.y])
+    write_csv(tmp_path / "ms.csv", ["t", "u", "x1", "x2"], rows)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(to_toml(full_state_config() | {"data": {"time": "t", "inputs": ["u"], "outputs": ["x1", "x2"]}}), encoding="utf-8")
+    code, _, err = run_main(["fit", cfg, "--data", tmp_path / "ms.csv", "--out", tmp_path / "o", "--no-plots"], capsys)
+    assert err.startswith("adaptid: warning: ") and "steps by 10 in whole numbers" in err.splitlines()[0]
+    assert code == 0 or "adaptid: error: " in err.splitlines()[1]  # whatever the fit then makes of it

@@ -316,3 +316,20 @@ def test_the_writers_short_path_spells_every_value_as_python_does():
     for digits in range(1, 18):
         got = native.csv_rows(vals.reshape(-1, 1), digits).decode().splitlines()
         assert got == [f"%.{digits}g" % v for v in vals.tolist()], digits
+
+
+def test_a_tab_separated_stream_gives_the_comma_separated_estimates():
+    sim = paper_simulation(duration=4.0, noise=0.01, seed=3)
+    cfg = parse_config(full_state_config())
+    lines = csv_lines(sim)
+    _, comma, _ = stream(cfg, "\n".join(["t,u,x1,x2"] + lines) + "\n")
+    tabbed = [ln.replace(",", "\t") for ln in lines]
+    tabbed[50] = "1\t2"  # a bad line is still found and skipped
+    stats, tab, err = stream(cfg, "\n".join(["t\tu\tx1\tx2"] + tabbed) + "\n")
+    assert stats.skipped == 1 and "line 52: 2 fields, the header has 4" in err
+    keep = [k for k in range(len(lines)) if k != 50]
+    np.testing.assert_array_equal(np.loadtxt(io.StringIO(tab), delimiter=",", skiprows=1)[:, 0], sim.t[keep])
+    # a time column named in milliseconds is warned of at the header
+    ms = parse_config(full_state_config() | {"data": {"time": "t_ms", "inputs": ["u"], "outputs": ["x1", "x2"]}})
+    _, _, err = stream(ms, "t_ms;u;x1;x2\n")
+    assert "adaptid: warning: <stdin>: the time column 't_ms' is in ms by its name" in err

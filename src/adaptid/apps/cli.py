@@ -130,10 +130,10 @@ def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), e
             st = fr.states
             if st is not None:
                 plot_kalman_states(tmp / "kalman_states.png", st.t, st.x_smoothed, st.sd_smoothed, st.x_filtered, fr.recording.y[fr.prefiltered.keep][: len(st.t)],
-                                   cfg.state_labels(fr.recording.names), title="states from the returned model: Kalman filter and RTS smoother")
+                                   cfg.state_labels(fr.recording.names, fr.recording.units), title="states from the returned model: Kalman filter and RTS smoother")
             v = fr.validation
             if v is not None and v.simulation.stable:
-                plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}", names=cfg.output_labels(fr.recording.names))
+                plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}", names=cfg.output_labels(fr.recording.names, fr.recording.units))
             (tmp / "report.html").write_text(render(fr, data, tmp, list(warnings)), encoding="utf-8")
         write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data, **(extra or {})}))
 
@@ -205,11 +205,13 @@ def cmd_fit(args: argparse.Namespace) -> int:
     segments, val = [], None
     notes: list[str] = []  # said once the fit has run (an error is one line)
     dropped: dict[str, int] = {}
+    read_warnings: list[str] = []  # what the readers found suspicious (a time column in milliseconds)
     for key, _ in cfg.data.file_segments:  # data.segments as a table: each key one of the files
         if not any(cfg.data.file_key(str(p)) == key for p in args.data):
             raise ConfigError(f"{args.config}: data.segments names the file {brief(key)}, which is not among the data files ({', '.join(map(str, args.data))})")
     for path in args.data:  # several files: their segments in the order given
         rec = read_recording(path, cfg.data)
+        read_warnings += rec.warnings
         if rec.dropped:
             notes.append(f"{path}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")")
             dropped[str(path)] = rec.dropped
@@ -224,10 +226,13 @@ def cmd_fit(args: argparse.Namespace) -> int:
         if val is not None:
             raise ConfigError(f"{args.config}: data.validation and --validate both name validation data; give one")
         vrec = read_recording(args.validate, cfg.data)
+        read_warnings += vrec.warnings
         if vrec.dropped:
             notes.append(f"{args.validate}: {vrec.dropped} data rows with missing values left out (data.missing = \"drop\")")
             dropped[str(args.validate)] = vrec.dropped
         val = detrend(vrec, cfg.data.detrend)
+    for w in read_warnings:  # said before the fit: its own messages may follow from it (a time in milliseconds)
+        print(f"adaptid: warning: {w}", file=sys.stderr)
     progress = _Progress(f"fit {data_name}") if sys.stderr.isatty() else None
     try:
         fr = fit_segments(cfg, segments, method=args.method, progress=progress)
@@ -239,7 +244,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         if e.partial is not None and interrupted and holds_result(args.out):  # Ctrl-C: an older result is not replaced
             message += f"; nothing was written, the older result in {args.out}/ is as it was"
         elif e.partial is not None:
-            _write_fit_held(args.out, e.partial, data_name, not args.no_plots, notes, {"dropped_rows": dropped})
+            _write_fit_held(args.out, e.partial, data_name, not args.no_plots, notes + read_warnings, {"dropped_rows": dropped})
             message += f"; the results up to t = {e.partial.result.t[-1]:.12g} s are in {args.out}/, marked incomplete"
         else:
             message += "; nothing was written (it stopped before two samples were processed)"
@@ -259,7 +264,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     exc_warning = fr.excitation().warning()
     if exc_warning:
         warnings.append(exc_warning)
-    if not _write_fit_held(args.out, fr, data_name, not args.no_plots, notes + warnings, {"dropped_rows": dropped}):
+    if not _write_fit_held(args.out, fr, data_name, not args.no_plots, notes + read_warnings + warnings, {"dropped_rows": dropped}):
         print(f"adaptid: error: interrupted; the complete result was written to {args.out}/ first", file=sys.stderr)
         return 130
     for w in notes:
@@ -307,7 +312,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         print(f"  max relative error per entry vs [truth]: final {rel['final']:.3g}, average {rel['average']:.3g}"
               + (f", {kind} {rel['estimate']:.3g}" if kind != "average" else ""))
     if fr.validation is not None:
-        _print_validation(fr.validation, cfg.output_labels(fr.recording.names))
+        _print_validation(fr.validation, cfg.output_labels(fr.recording.names, fr.recording.units))
     print(fr.verdict.text())
     return VERDICT_EXIT if args.strict and not fr.verdict.good else 0
 
@@ -358,9 +363,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
     v = validate(A, B, part.t, part.u, part.y, source=part.source)
     label = {"final": "final", "average": "averaged", "estimate": f"returned ({doc.get('estimate', 'average')})"}[which]
     print(f"validate {est} ({label} estimates) on {args.data}")
-    _print_validation(v, cfg.output_labels(rec.names))
+    _print_validation(v, cfg.output_labels(rec.names, rec.units))
     if rec.dropped:
         print(f"adaptid: note: {args.data}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")", file=sys.stderr)
+    for w in rec.warnings:
+        print(f"adaptid: warning: {w}", file=sys.stderr)
     st = _validation_states(A, B, part, doc)
     if st is not None:
         print(f"  states: Kalman filter and RTS smoother of these estimates, the noise {'of the fit' if st.noise_source == 'given' else 'estimated on this record'};"
@@ -373,7 +380,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         figure = not args.no_plots and v.simulation.stable
         written = ["validation.json"]
         with OutputDir(args.out) as tmp:
-            labels = cfg.output_labels(rec.names)
+            labels = cfg.output_labels(rec.names, rec.units)
             if figure:
                 from ..outputs.plots import plot_validation
 
@@ -390,7 +397,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
                     from ..outputs.plots import plot_kalman_states
 
                     plot_kalman_states(tmp / "kalman_states.png", st.t, st.x_smoothed, st.sd_smoothed, st.x_filtered, part.y,
-                                       cfg.state_labels(rec.names), title=f"states on {part.source}: Kalman filter and RTS smoother")
+                                       cfg.state_labels(rec.names, rec.units), title=f"states on {part.source}: Kalman filter and RTS smoother")
                     written.append("kalman_states.png")
             write_json(tmp / "validation.json", to_jsonable(doc_out))
         print(f"  written to {args.out}/ ({', '.join(written)})")

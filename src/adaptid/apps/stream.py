@@ -1,8 +1,9 @@
 """Streaming from a pipe: ``adaptid stream CONFIG`` reads CSV samples from
 standard input and writes the estimates to standard output.
 
-The first line is the header (the column names of [data]); every further
-line is one sample. A line that cannot be used is reported on standard error
+The first line is the header (the column names of [data], separated by the
+delimiter of data.delimiter or, by default, the first of , ; tab | that finds
+them); every further line is one sample. A line that cannot be used is reported on standard error
 with its line number and skipped, and the stream goes on:
 
 * a wrong number of fields, a cell that is not a number, a value that is not
@@ -60,7 +61,7 @@ from ..identify.startup import STARTUP_SAMPLES, Startup, as_saved, choose, from_
 from ..identify.startup import from_fit as from_fit_choice
 from ..identify.trackers import TRACKERS, choose_tracker, describe_tracker
 from ..observer.observer import Observer
-from ..inputs.readers import column_indices, scale_factors
+from ..inputs.readers import column_indices, pick_delimiter, scale_factors, time_units
 
 BOM = b"\xef\xbb\xbf"
 LOOK_AHEAD = 8  # lines after a time stamp that tell a corrupted one from a jump of the clock (Stream._decide)
@@ -131,6 +132,7 @@ class Stream:
         self.stats = StreamStats()
         self.cols: np.ndarray | None = None  # positions of time, inputs, outputs in a line
         self.nfields = 0
+        self.sep = ","  # the delimiter, from the header line
         self.last_t = -np.inf
         self.resume_t = -np.inf  # lines at or before this time were processed before a resume
         self.since = 0  # accepted samples since the last written estimate (the phase of --every)
@@ -157,8 +159,13 @@ class Stream:
     def header(self, line: bytes, lineno: int) -> None:
         spec = self.config.data
         text = line[len(BOM) :] if line.startswith(BOM) else line
-        names = [c.strip().strip('"') for c in text.decode("utf-8", errors="replace").strip().split(",")]
+        line_text = text.decode("utf-8", errors="replace").strip()
+        self.sep = pick_delimiter(line_text, spec)  # data.delimiter, or the one that finds the columns
+        names = [c.strip().strip('"') for c in line_text.split(self.sep)]
         self.cols = np.array(column_indices(names, spec, f"<stdin>: line {lineno}"))
+        said = time_units(spec, None, names[self.cols[0]])  # by its name (the stamps are yet to come)
+        if said:
+            self.err.write(f"adaptid: warning: <stdin>: {said}\n")
         self.scale = scale_factors(spec)
         self.nfields = len(names)
         mdl = self.config.model
@@ -191,7 +198,7 @@ class Stream:
         try:  # fast path: every line well formed (numpy's C parser)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # "input contained no data" for a block of blank lines
-                vals = np.loadtxt(io.BytesIO(b"\n".join(lines)), delimiter=",", ndmin=2, comments=None, dtype=float)
+                vals = np.loadtxt(io.BytesIO(b"\n".join(lines)), delimiter=self.sep, ndmin=2, comments=None, dtype=float)
             if vals.shape != (len(lines), self.nfields):
                 raise ValueError("lines were skipped")
         except ValueError:
@@ -210,7 +217,7 @@ class Stream:
             line = raw.rstrip(b"\r\n")
             if not line.strip() or line.lstrip().startswith(b"#"):
                 continue
-            cells = line.split(b",")
+            cells = line.split(self.sep.encode())
             if len(cells) != self.nfields:
                 self._skip(first_lineno + i, f"{len(cells)} fields, the header has {self.nfields}")
                 continue

@@ -40,8 +40,9 @@ error bars do not hold, and says which.
 - the record is shorter than SHORT_RECORD times the slowest time constant of
   the model: questionable;
 - the sample interval is long for the model's fastest mode (h max|lambda| >
-  UNDERSAMPLED), or the time stamps look like milliseconds (whole numbers
-  with intervals of 1 or more): questionable.
+  UNDERSAMPLED), or the time column looks like milliseconds (its name or
+  unit says ms, us or ns, or its stamps are whole numbers 1 or more apart;
+  readers.time_units): questionable.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..inputs.readers import time_units
 from ..simulation.lti import fit_percent, simulate_model
 from .validation import Validation, validate
 
@@ -146,7 +148,7 @@ def judge(fr, validation: Validation | None = None) -> Verdict:
     """The verdict on a FitResult (its validation, when given, from ``fr.validation``)."""
     reasons: list[Reason] = []
     mdl = fr.config.model
-    labels = fr.config.output_labels(fr.recording.names)
+    labels = fr.config.output_labels(fr.recording.names, fr.recording.units)
     if fr.stopped is not None:
         reasons.append(Reason("stopped", FAILED, f"the fit stopped early: {fr.stopped.get('message', fr.stopped.get('reason'))}"))
     A, B = np.asarray(fr.A_est, dtype=float), np.asarray(fr.B_est, dtype=float)
@@ -252,9 +254,10 @@ def judge(fr, validation: Validation | None = None) -> Verdict:
     h = float(np.median(np.diff(fr.recording.t)))
     if h * scale > UNDERSAMPLED:
         reasons.append(Reason("sample-rate", QUESTIONABLE, f"the sample interval ({h:.3g} s) is long for the model's fastest mode (h max|eig(A)| = {h * scale:.2g}): sample faster or check the time column's units"))
-    t = fr.recording.t
-    if h >= 1.0 and np.all(t == np.round(t)):
-        reasons.append(Reason("time-units", QUESTIONABLE, f"the time stamps are whole numbers {h:g} apart: if they are milliseconds, set data.scale = {{ {_time_column(fr)} = 0.001 }}"))
+    rec = fr.recording
+    said = time_units(fr.config.data, rec.t, rec.names[0] if rec.names else None, rec.units[0] if rec.units else None)
+    if said:
+        reasons.append(Reason("time-units", QUESTIONABLE, said))
     return Verdict(_level(reasons), tuple(reasons))
 
 
@@ -275,11 +278,6 @@ def _unsettled(fr) -> list[str]:
     size = np.maximum(np.abs(mean), np.array([row_size[int(i)] for i in rows]) * 1e-2)
     names = mdl.parameter_names()
     return [f"{names[k]}: std {sd[k]:.3g} against {mean[k]:.3g}" for k in np.flatnonzero(sd > UNSETTLED * np.maximum(size, 1e-300))]
-
-
-def _time_column(fr) -> str:
-    d = fr.config.data
-    return str(d.time) if d is not None else "time"
 
 
 def _eig(z: complex) -> str:

@@ -38,7 +38,7 @@ _SCHEMA: dict[str, set[str]] = {
     "ls": {"window", "order"},
     "rls": {"forgetting", "filter_hz", "damping"},
     "ukf": {"measurement_noise", "parameter_noise", "state_noise", "alpha", "beta", "kappa"},
-    "data": {"time", "inputs", "outputs", "scale", "variable", "segments", "validation", "detrend", "missing"},
+    "data": {"time", "inputs", "outputs", "scale", "variable", "segments", "validation", "detrend", "missing", "delimiter"},
     "truth": {"A", "B"},
     "simulation": {"duration", "rate_hz", "x0", "process_noise", "measurement_noise", "seed", "input"},
 }
@@ -135,6 +135,7 @@ class DataSpec:
     validation: tuple[float, float] | None = None
     detrend: str = "none"
     missing: str = "error"  # or "drop": rows with an empty, NaN or null cell are left out
+    delimiter: str = "auto"  # of a CSV file: ",", ";", "\t" or "|"; "auto": the one that finds the columns in the header
     file_segments: tuple[tuple[str, tuple[tuple[float, float], ...]], ...] = ()  # data.segments as a table:
     # per data file (its path as given, or its name) its own ranges; a file not named is fitted whole
 
@@ -196,20 +197,25 @@ class Config:
     def has_truth(self) -> bool:
         return self.truth_A is not None
 
-    def state_labels(self, names: tuple[str, ...] | None = None) -> list[str]:
+    def state_labels(self, names: tuple[str, ...] | None = None, units: tuple[str, ...] | None = None) -> list[str]:
         """One label per state: the measured ones as output_labels, then "x{i} (not measured)"."""
-        return self.output_labels(names) + [f"x{i + 1} (not measured)" for i in range(self.model.p, self.model.n)]
+        return self.output_labels(names, units) + [f"x{i + 1} (not measured)" for i in range(self.model.p, self.model.n)]
 
-    def output_labels(self, names: tuple[str, ...] | None = None) -> list[str]:
+    def output_labels(self, names: tuple[str, ...] | None = None, units: tuple[str, ...] | None = None) -> list[str]:
         """The measured outputs as the file names them (``names``: the recording's time, input
-        and output column names) or as [data] does ("y1".. without [data]); a column read
-        through a scale factor is marked, as its values are no longer in the file's unit."""
+        and output column names) or as [data] does ("y1".. without [data]), with the file's unit
+        when it has a units row (``units``, in the same order: "pos [m]"); a column read through
+        a scale factor is marked, as its values are no longer in the file's unit."""
         if self.data is None:
             return [f"y{i + 1}" for i in range(self.model.p)]
-        file_names = list(names[1 + len(self.data.inputs) :]) if names is not None else None
+        first = 1 + len(self.data.inputs)
+        file_names = list(names[first:]) if names is not None else None
+        file_units = list(units[first:]) if units is not None else None
         out = []
         for k, c in enumerate(self.data.outputs):
             label = c if isinstance(c, str) else (file_names[k] if file_names else f"column #{c}")
+            if file_units and file_units[k]:
+                label += f" [{file_units[k]}]"
             out.append(label + (f" x {self.data.factor(c):.6g}" if self.data.factor(c) != 1.0 else ""))
         return out
 
@@ -759,6 +765,9 @@ def _averaging(at: _Table | None) -> AveragingSpec:
     return AveragingSpec(fraction=fr if sec is None else None, seconds=sec) if (fr or sec) else AveragingSpec()
 
 
+DELIMITERS = (",", ";", "\t", "|")  # data.delimiter of a CSV file; "auto" tries them in this order
+
+
 def _data(dt_: _Table | None, m: int, p: int) -> DataSpec | None:
     """The [data] table, checked against the model's m inputs and p outputs."""
     if dt_ is None:
@@ -781,6 +790,7 @@ def _data(dt_: _Table | None, m: int, p: int) -> DataSpec | None:
         validation=None if val is None else dt_.range("validation", val),
         detrend=dt_.string("detrend", "none", ("none", "mean", "linear")),
         missing=dt_.string("missing", "error", ("error", "drop")),
+        delimiter=dt_.string("delimiter", "auto", ("auto",) + DELIMITERS),
     )
     _check_data_columns(data, m, p)
     return data

@@ -7,7 +7,10 @@ a recording into its segments (manoeuvres) and its validation part, and removes
 the mean or a linear trend per segment when asked (trim offsets).
 
 The format follows the file name: ``.parquet``/``.pq`` is Parquet (pyarrow),
-``.mat`` a MATLAB v5 file (scipy.io), anything else CSV with a header row.
+``.mat`` a MATLAB v5 file (scipy.io), anything else CSV with a header row:
+its delimiter from the header (:func:`pick_delimiter`), an optional units row
+under it, ISO 8601 date-times in the time column. A time column that looks like
+milliseconds gives the recording a warning (:func:`time_units`).
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ from __future__ import annotations
 import csv
 import io
 import math
+import re
+from datetime import datetime, timezone
 from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
@@ -22,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import Column, DataSpec, cut
+from .config import DELIMITERS, Column, DataSpec, cut
 from .recording import MAX_VALUE, Recording
 from ..limits import read_limited
 from ..errors import DataError, brief
@@ -94,8 +99,10 @@ def _transposed_hint(cols: np.ndarray) -> str:
     return " (one row per sample: is the matrix transposed?)" if cols.shape[0] <= cols.shape[1] + 1 else ""
 
 
-def _recording(source: str, spec: DataSpec, cols: np.ndarray, names: list[str] | None = None) -> Recording:
-    """cols (N, 1 + m + p) as read: scaled, checked, split into t, u, y."""
+def _recording(source: str, spec: DataSpec, cols: np.ndarray, names: list[str] | None = None,
+               units: list[str] | None = None) -> Recording:
+    """cols (N, 1 + m + p) as read: scaled, checked, split into t, u, y; ``units``: a CSV
+    file's units row. A time column that looks like milliseconds gives a warning."""
     cols = cols * scale_factors(spec)
     wanted = _wanted(spec)
     if len(cols) == 0:
@@ -125,8 +132,43 @@ def _recording(source: str, spec: DataSpec, cols: np.ndarray, names: list[str] |
         row = int(rows[k + 1]) if rows is not None else k + 2
         raise DataError(f"{source}: column {_label(spec.time)}: time {what} at data row {row} (t = {t[k + 1]:.12g} after {t[k]:.12g})" + _transposed_hint(cols))
     m = len(spec.inputs)
+    said = time_units(spec, t, names[0] if names else None, units[0] if units else None)
     return Recording(t=t, u=cols[:, 1 : 1 + m], y=cols[:, 1 + m :], source=source, dropped=dropped, rows=rows,
-                     names=tuple(names) if names is not None else None)
+                     names=tuple(names) if names is not None else None,
+                     units=tuple(units) if units is not None and any(units) else None,
+                     warnings=(f"{source}: {said}",) if said else ())
+
+
+# a time column's name or unit that says it does not count seconds: ms, msec, millis, us, µs, ns ...
+_NOT_SECONDS = re.compile(
+    r"(?:^|[^a-z])(ms|msec|millis|millisec\w*|us|µs|μs|usec|microsec\w*|ns|nsec|nanosec\w*)(?:[^a-z]|$)", re.IGNORECASE)
+
+
+def time_units(spec: DataSpec | None, t: np.ndarray | None, name: str | None = None, unit: str | None = None) -> str | None:
+    """What says that the time column does not count seconds, or None: its name or unit
+    (ms, msec, millis, us, µs, ns ...), or whole-number stamps a whole number >= 1 apart over
+    100 samples or more (a millisecond or sample counter, most likely; not date-times, which
+    are seconds since 1970: from 1e8, the year 1973, to 1e10, the year 2286). adaptid reads
+    time in seconds, and a time 1000x too long makes every rate estimate 1000x too small.
+    Nothing when data.scale converts the time column."""
+    time = spec.time if spec is not None else None
+    if spec is not None and spec.factor(time) != 1.0:
+        return None
+    col = name or (time if isinstance(time, str) else "time")
+    key = col if re.fullmatch(r"[A-Za-z0-9_-]+", col) else '"' + col.replace('"', '\\"') + '"'
+    for what, text in (("unit", unit), ("name", name)):
+        hit = _NOT_SECONDS.search(text or "")
+        if hit:
+            word = hit.group(1).lower()
+            scale = 1e-9 if word.startswith("n") else (1e-6 if word.startswith(("u", "µ", "μ", "mic")) else 1e-3)
+            return f"the time column {brief(col)} is in {word} by its {what}, but adaptid reads time in seconds: set data.scale = {{ {key} = {scale:g} }}"
+    if t is None or len(t) < 100 or 1e8 <= t[0] < 1e10:
+        return None
+    step = float(np.median(np.diff(t)))
+    if step < 1 or not np.all(t == np.round(t)):
+        return None
+    return (f"the time column {brief(col)} steps by {step:g} in whole numbers ({len(t)} samples over {t[-1] - t[0]:g} s at "
+            f"{1 / step:.3g} Hz); if it counts milliseconds, set data.scale = {{ {key} = 0.001 }}")
 
 
 # -- CSV ------------------------------------------------------------------------------------
@@ -157,7 +199,8 @@ def read_csv(path: str | Path, spec: DataSpec) -> Recording:
     except UnicodeDecodeError as e:
         raise DataError(f"{name}: not UTF-8 text (byte {e.start})") from None
     del raw
-    reader = csv.reader(io.StringIO(text), strict=True)
+    first = next((ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")), "")
+    reader = csv.reader(io.StringIO(text), delimiter=pick_delimiter(first, spec), strict=True)
     try:
         return _parse_csv(name, reader, spec)
     except csv.Error as e:
@@ -183,17 +226,25 @@ def _fast_csv(name: str, raw: bytes, spec: DataSpec) -> Recording | None:
         return None
     if any(raw.find(c, nl + 1) >= 0 for c in (b'"', b"#", b"_")) or any(c in raw[head_end:nl] for c in (b'"', b"#")):
         return None
-    header = [c.strip() for c in raw[head_end:nl].decode("ascii").split(",")]
+    line = raw[head_end:nl].decode("ascii")
+    sep = pick_delimiter(line, spec)
+    header = [c.strip() for c in line.split(sep)]
     try:
         cols = column_indices(header, spec, name)
     except DataError:
         return None
+    units = None
+    nl2 = raw.find(b"\n", nl + 1)
+    if nl2 > nl:  # a units row under the header: its cells are words, not numbers
+        second = [c.strip() for c in raw[nl + 1 : nl2].decode("ascii").split(sep)]
+        if len(second) == len(header) and _is_units_row([second[c] for c in cols]):
+            units, nl = [_unit(second[c]) for c in cols], nl2
     names = [f"c{i}" for i in range(len(header))]
     try:
         table = pacsv.read_csv(
             pa.BufferReader(pa.py_buffer(raw)[nl + 1 :]),
             read_options=pacsv.ReadOptions(column_names=names),
-            parse_options=pacsv.ParseOptions(delimiter=","),
+            parse_options=pacsv.ParseOptions(delimiter=sep),
             convert_options=pacsv.ConvertOptions(
                 include_columns=[names[c] for c in cols], column_types={names[c]: pa.float64() for c in cols}
             ),
@@ -205,7 +256,61 @@ def _fast_csv(name: str, raw: bytes, spec: DataSpec) -> Recording | None:
     arr = np.column_stack([table.column(names[c]).to_numpy() for c in cols])
     if not np.all(np.isfinite(arr)) or np.any(np.abs(arr[:, 1:] * scale_factors(spec)[1:]) > MAX_VALUE):
         return None
-    return _recording(name, spec, arr, [header[c] for c in cols])
+    return _recording(name, spec, arr, [header[c] for c in cols], units)
+
+
+def pick_delimiter(line: str, spec: DataSpec) -> str:
+    """The delimiter of a CSV file from its header ``line``: data.delimiter when given; for
+    "auto", the first of , ; tab | whose fields hold the columns of [data], else the one that
+    splits the line into the most fields (then the header's message lists them as they are)."""
+    if spec.delimiter != "auto":
+        return spec.delimiter
+    split = {d: [c.strip().strip('"') for c in line.split(d)] for d in DELIMITERS}
+    for d, fields in split.items():
+        try:
+            column_indices(fields, spec, "")
+        except DataError:
+            continue
+        return d
+    return max(DELIMITERS, key=lambda d: len(split[d]))  # the first of the most fields on a tie
+
+
+def _is_number(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
+
+
+def _is_units_row(cells: list[str]) -> bool:
+    """The row under the header holds units when none of the columns of [data] holds a number
+    (or a date-time, or a missing-value mark) there, and at least one holds a word: "s", "[N]", "m/s"."""
+    words = [c for c in cells if c]
+    return bool(words) and not any(_is_number(c) or c.lower() in MISSING or _date_seconds(c) is not None for c in cells)
+
+
+def _unit(cell: str) -> str:
+    """A units cell without its brackets: "[m/s]" and "(m/s)" are "m/s"."""
+    cell = cell.strip()
+    if len(cell) >= 2 and (cell[0], cell[-1]) in (("[", "]"), ("(", ")"), ("{", "}")):
+        cell = cell[1:-1].strip()
+    return cell
+
+
+def _date_seconds(cell: str) -> float | None:
+    """An ISO 8601 date-time ("2026-03-01T12:00:00.25", "... Z", "+01:00") as seconds since
+    1970-01-01 UTC, as a DataFrame's or a Parquet file's time stamps are read; one without a
+    zone is taken as UTC. None when the cell is not one."""
+    if len(cell) < 10 or not cell[:4].isdigit() or cell[4] != "-":
+        return None
+    try:
+        when = datetime.fromisoformat(cell)
+    except ValueError:
+        return None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=timezone.utc)
+    return when.timestamp()
 
 
 MISSING = ("", "nan", "na", "n/a", "null", "none")  # cells read as missing with data.missing = "drop"
@@ -229,12 +334,17 @@ def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
     wanted = _wanted(spec)
     drop = spec.missing == "drop"
     rows: list[list[float]] = []
+    units = None
+    dated = False
     for row in reader:
         ln = reader.line_num
         if _skip(row):
             continue
         if len(row) != len(header):
             raise DataError(f"{name}: line {ln}: {len(row)} fields, the header has {len(header)}")
+        if not rows and units is None and _is_units_row([row[c].strip() for c in cols]):
+            units = [_unit(row[c]) for c in cols]  # the units row under the header
+            continue
         vals = []
         for c, w in zip(cols, wanted):
             cell = row[c].strip()
@@ -246,6 +356,11 @@ def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
                     raise ValueError  # float() would take 1_0 and non-ASCII digits; the stream does not
                 v = float(cell)
             except ValueError:
+                when = _date_seconds(cell) if w == spec.time and (dated or not rows) else None
+                if when is not None:
+                    dated = True
+                    vals.append(when)
+                    continue
                 hint = " (an empty cell; data.missing = \"drop\" leaves such rows out)" if not cell else ""
                 raise DataError(f"{name}: line {ln}, column {_label(w)}: not a number: {brief(cell)}{hint}") from None
             if not math.isfinite(v):
@@ -255,8 +370,8 @@ def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
             vals.append(v)
         rows.append(vals)
     if not rows:
-        raise DataError(f"{name}: no data rows after the header")
-    return _recording(name, spec, np.array(rows), [header[c] for c in cols])
+        raise DataError(f"{name}: no data rows after the header" + (" and its units row" if units else ""))
+    return _recording(name, spec, np.array(rows), [header[c] for c in cols], units)
 
 
 # -- Parquet --------------------------------------------------------------------------------
@@ -476,7 +591,8 @@ def _part(rec: Recording, mask: np.ndarray, label: str) -> Recording:
             f"the record runs from t = {rec.t[0]:.12g} to {rec.t[-1]:.12g} s)"
         )
     rows = (rec.rows if rec.rows is not None else np.arange(1, rec.samples + 1))[mask]
-    return Recording(rec.t[mask], rec.u[mask], rec.y[mask], source=f"{rec.source} {label}", rows=rows, names=rec.names)
+    return Recording(rec.t[mask], rec.u[mask], rec.y[mask], source=f"{rec.source} {label}", rows=rows, names=rec.names,
+                     units=rec.units, warnings=rec.warnings)
 
 
 def detrend(rec: Recording, how: str) -> Recording:

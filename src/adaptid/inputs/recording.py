@@ -42,6 +42,8 @@ class Recording:
     dropped: int = 0  # rows the reader left out for missing values (data.missing = "drop")
     rows: np.ndarray | None = None  # (N,) the data row of the file of each sample (1-based), when not 1..N
     names: tuple[str, ...] | None = None  # the file's names of the time, input and output columns
+    units: tuple[str, ...] | None = None  # their units, from a CSV file's units row under the header ("" where none)
+    warnings: tuple[str, ...] = ()  # what the reader found suspicious (a time column in milliseconds, say)
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t, dtype=float)

@@ -152,13 +152,13 @@ def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) ->
         parts.append("<h2>Passes</h2>" + _table(["pass", "change", "output error", "fit %", ""], rows))
     if fr.validation is not None:
         v = fr.validation
-        labels = fr.config.output_labels(fr.recording.names)
+        labels = fr.config.output_labels(fr.recording.names, fr.recording.units)
         rows = [[_e(labels[i]), f"{v.fit_percent[i]:.2f}", _num(r.bias), _num(r.std), f"{100 * r.whiteness_outside:.0f} %", _num(r.ljung_box_p), "yes" if r.white else "no"] for i, r in enumerate(v.residuals)]
         parts.append(f"<h2>Validation on {_e(v.source)}</h2>" + _table(["output", "fit %", "residual bias", "residual std", "autocorr. outside 95 %", "Ljung-Box p", "white"], rows))
         parts.append(_image(figures / "validation.png", "validation"))
     st = fr.states
     if st is not None:
-        labels = fr.config.state_labels(fr.recording.names)
+        labels = fr.config.state_labels(fr.recording.names, fr.recording.units)
         half = st.t >= st.t[0] + 0.5 * (st.t[-1] - st.t[0])
         rows = [[_e(labels[i]), _num(float(np.median(st.sd_filtered[half, i]))), _num(float(np.median(st.sd_smoothed[half, i]))),
                  _num(float(np.sqrt(st.process_noise[i, i]))), _num(float(np.sqrt(st.measurement_noise[i, i]))) if i < st.measurement_noise.shape[0] else "—"]
