@@ -48,14 +48,30 @@ CUTOFF_HZ_TEXT = "[1e-9, 1e9] Hz"
 
 @dataclass(frozen=True)
 class PrefilterSpec:
-    """Which prefilter makes x^_f, with its parameters."""
+    """Which prefilter makes x^_f, with its parameters.
+
+    Attributes
+    ----------
+    method
+        the prefilter: "none", "butterworth", "causal-butterworth", "savgol" ...
+    cutoff_hz
+        the cut-off frequency (Hz) of a Butterworth prefilter
+    order
+        the Butterworth order (or the Savitzky-Golay polynomial order)
+    window
+        the Savitzky-Golay window (samples)
+    inputs
+        filter u with the same filter
+    trim
+        seconds cut from each end; None = automatic
+    """
 
     method: str = "none"
     cutoff_hz: float | None = None
     order: int = 4
     window: int | None = None
-    inputs: bool = True  # filter u with the same filter
-    trim: float | None = None  # seconds cut from each end; None = automatic
+    inputs: bool = True
+    trim: float | None = None
 
     def __post_init__(self) -> None:
         if self.trim is not None and not (np.isfinite(self.trim) and self.trim >= 0):
@@ -161,11 +177,8 @@ def apply(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray) -> np.ndarray:
         return y.copy()
     if spec.method == "causal-butterworth":
         check_cutoff(spec, np.asarray(t, dtype=float))
-        f = CausalButterworth(spec.order, float(spec.cutoff_hz), y.shape[1])
-        out = np.empty_like(y)
-        for k in range(len(t)):
-            out[k] = f.step(float(t[k]), y[k])
-        return out
+        # the whole record as one block: the same arithmetic as sample by sample (CausalButterworth.block)
+        return CausalButterworth(spec.order, float(spec.cutoff_hz), y.shape[1]).block(np.asarray(t, dtype=float), y)
     t = np.asarray(t, dtype=float)
     dt = np.diff(t)
     h = float(np.median(dt))
