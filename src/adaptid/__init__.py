@@ -28,7 +28,7 @@ _WHERE = {
     "Observer": "observer.observer",
     "AdaptidError": "errors", "ConfigError": "errors", "DataError": "errors", "DesignError": "errors", "DivergenceError": "errors",
     "FitResult": "identify.result",
-    "fit": "identify.pipeline", "fit_many": "identify.pipeline", "fit_segments": "identify.pipeline",
+    "fit": "identify.api", "fit_many": "identify.pipeline", "fit_segments": "identify.pipeline",
     "make_observer": "identify.configure", "OnlineStates": "identify.online", "choose_observer": "identify.startup:choose",
     "ChangeAlarm": "identify.alarms", "Alarm": "identify.alarms",
     "choose_tracker": "identify.trackers", "RLSTracker": "identify.trackers", "UKFTracker": "identify.trackers",

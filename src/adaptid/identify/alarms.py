@@ -47,7 +47,13 @@ CHUNK = 2048  # samples between updates of the spread's bound, counted from the 
 
 @dataclass(frozen=True)
 class Alarm:
-    """A change: the time, the sample (counted from the first fed), the entries and their z."""
+    """A change: the time, the sample (counted from the first fed), the entries and their z.
+
+    Attributes
+    ----------
+    t
+        the time of the change (s)
+    """
 
     t: float
     sample: int
@@ -55,6 +61,7 @@ class Alarm:
     z: tuple[float, ...]
 
     def text(self) -> str:
+        """The change in words: its time and the entries that moved, with their z."""
         moved = ", ".join(f"{name} ({z:+.1f} sd)" for name, z in zip(self.entries, self.z))
         return f"change at t = {self.t:.6g} s: {moved}"
 
@@ -62,7 +69,15 @@ class Alarm:
 @dataclass
 class ChangeAlarm:
     """The alarm test of a stream's estimates (module docstring). ``names``: the entries of
-    theta (ModelStructure.parameter_names()); ``memory_s``: the estimates' memory tau."""
+    theta (ModelStructure.parameter_names()); ``memory_s``: the estimates' memory tau.
+
+    Attributes
+    ----------
+    alarms
+        the changes found so far (Alarm)
+    samples
+        the samples fed so far
+    """
 
     names: list[str]
     memory_s: float
@@ -82,6 +97,7 @@ class ChangeAlarm:
 
     @property
     def armed(self) -> bool:
+        """True once the spread's bound is known and the test watches for changes."""
         return self._phase == "armed"
 
     def feed(self, t, theta) -> np.ndarray:

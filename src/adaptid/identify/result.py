@@ -20,28 +20,70 @@ from .validation import Validation
 
 @dataclass(frozen=True, eq=False)
 class FitResult:
-    """Everything a fit produced."""
+    """Everything a fit produced. ``A_est``, ``B_est`` are the estimates it returns
+    (``estimate_kind``), ``std_errors`` their standard errors, ``verdict`` whether to trust
+    them, ``states`` the state estimates, ``to_statespace()`` the model for python-control.
+
+    Attributes
+    ----------
+    config
+        the configuration of the fit (Config)
+    recording
+        the recording fitted (the last segment's, with several)
+    prefiltered
+        what the observer ran on (trimmed, filtered)
+    design
+        the observer's design (Design: A_H, Q, P and the paper's conditions); None for the baselines
+    spec
+        the observer's constants (EngineSpec); None for the baselines
+    result
+        the returned pass's run over the record (ObserverResult): x_hat, theta, e over time
+    gram
+        (p+m, p+m) Gram matrix of the regressor [s; u]
+    average_from
+        start time of the averaging window
+    A_hat, B_hat
+        (n, n), (n, m) the observer's final estimates (at the end of the returned pass)
+    A_hat_avg, B_hat_avg
+        (n, n), (n, m) the observer's estimates time-averaged over the trailing window (average_from on)
+    stopped
+        why the run ended early: reason, t, sample, message
+    method
+        "adaptive" (the observer) or a baseline: "ls", "rls", "ukf"
+    picked
+        the choices made from the data (auto.py)
+    passes
+        per pass: {"pass", "change", and "error" when the truth is known}
+    segments
+        the FitResults of the segments before this one (fit_segments)
+    validation
+        the model against held-out data (validation.py)
+    refinement
+        the output-error refinement (refine.py), when it ran
+    combined
+        with several segments: their averaged estimates together (segments.py)
+    """
 
     config: Config
     recording: Recording
-    prefiltered: pf.Prefiltered  # what the observer ran on (trimmed, filtered)
-    design: Design | None  # None for the baselines
+    prefiltered: pf.Prefiltered
+    design: Design | None
     spec: EngineSpec | None
     result: ObserverResult
-    gram: np.ndarray  # (p+m, p+m) Gram matrix of the regressor [s; u]
-    average_from: float  # start time of the averaging window
-    A_hat: np.ndarray  # (n, n) final
-    B_hat: np.ndarray  # (n, m) final
-    A_hat_avg: np.ndarray  # (n, n) time-averaged over the trailing window
-    B_hat_avg: np.ndarray  # (n, m)
-    stopped: dict | None = None  # why the run ended early: reason, t, sample, message
-    method: str = "adaptive"  # or a baseline: "ls", "rls", "ukf"
-    picked: dict = field(default_factory=dict)  # the choices made from the data (auto.py)
-    passes: tuple = ()  # per pass: {"pass", "change", and "error" when the truth is known}
-    segments: tuple = ()  # the FitResults of the segments before this one (fit_segments)
-    validation: Validation | None = None  # the model against held-out data (validation.py)
-    refinement: Refinement | None = None  # the output-error refinement (refine.py), when it ran
-    combined: Combined | None = None  # with several segments: their averaged estimates together (segments.py)
+    gram: np.ndarray
+    average_from: float
+    A_hat: np.ndarray
+    B_hat: np.ndarray
+    A_hat_avg: np.ndarray
+    B_hat_avg: np.ndarray
+    stopped: dict | None = None
+    method: str = "adaptive"
+    picked: dict = field(default_factory=dict)
+    passes: tuple = ()
+    segments: tuple = ()
+    validation: Validation | None = None
+    refinement: Refinement | None = None
+    combined: Combined | None = None
 
     @property
     def estimate_kind(self) -> str:
@@ -86,7 +128,36 @@ class FitResult:
             raise ValueError(f"which must be one of {', '.join(mats)}, got {which!r}")
         A, B = mats[which]
         C = np.eye(mdl.p, mdl.n)
-        return control.ss(A, B, C, np.zeros((mdl.p, mdl.m)))
+        inputs, outputs, states = self.signal_names()
+        return control.ss(A, B, C, np.zeros((mdl.p, mdl.m)), inputs=inputs, outputs=outputs, states=states,
+                          name=f"adaptid {self.method} {which}")
+
+    def signal_names(self) -> tuple[list[str], list[str], list[str]]:
+        """The names of the inputs, outputs and states, from the recording's columns ("u1".., "y1"..
+        without them): a measured state is named after its output, an unmeasured one "x{i}"; the
+        constant input of a bias model is "1"."""
+        mdl = self.config.model
+        names = self.recording.names
+        m = mdl.m - int(mdl.bias)
+        if names is not None and len(names) == 1 + m + mdl.p and len(set(names)) == len(names):
+            inputs, outputs = list(names[1 : 1 + m]), list(names[1 + m :])
+        else:
+            inputs, outputs = [f"u{i + 1}" for i in range(m)], [f"y{i + 1}" for i in range(mdl.p)]
+        states = outputs + [f"x{i + 1}" for i in range(mdl.p, mdl.n)]
+        if len(set(states)) < len(states):
+            states = [f"x{i + 1}" for i in range(mdl.n)]
+        return inputs + (["1"] if mdl.bias else []), outputs, states
+
+    def __repr__(self) -> str:
+        """A short summary: the model's size, the record, the estimate returned and the verdict
+        (the arrays are in the attributes; ``adaptid fit`` writes the whole report)."""
+        mdl = self.config.model
+        with np.printoptions(precision=4, suppress=True, threshold=30, linewidth=1000):
+            A, B = (" ".join(np.array2string(M, separator=", ").split()) for M in (self.A_est, self.B_est))
+        state = "" if self.complete else f", stopped at t = {self.result.t[self.result.samples - 1]:.6g} s"
+        verdict = self.verdict.level
+        return (f"FitResult({self.method}, n={mdl.n} (p={mdl.p} measured), m={mdl.m}, {self.samples} samples over "
+                f"{self.duration:.6g} s{state}, estimate {self.estimate_kind}, verdict {verdict}; A_est={A}, B_est={B})")
 
     def excitation(self, window: float | None = None):
         """The excitation of the regressor the estimates came from (excitation.py)."""

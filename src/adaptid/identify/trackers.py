@@ -166,10 +166,12 @@ class RLSTracker:
 
     @property
     def theta(self) -> np.ndarray:
+        """Current unknown entries (absolute values, in model.parameter_names() order)."""
         return self._th.copy()
 
     @property
     def x_hat(self) -> np.ndarray:
+        """Current state estimate (n,) of the tracker."""
         return self._x.copy()
 
     @property
@@ -216,9 +218,11 @@ class RLSTracker:
         self._x = self._svf.z[0, : self.mdl.n].copy()
 
     def get_state(self) -> tuple:
+        """A copy of everything the tracker needs to resume exactly here."""
         return (self._th.copy(), [P.copy() for P in self._Ps], self._x.copy(), self._states.get_state(), self._svf.get_state())
 
     def set_state(self, state: tuple) -> None:
+        """Resume from a state of :meth:`get_state`."""
         th, Ps, x, st, svf = state
         self._th, self._Ps, self._x = th.copy(), [P.copy() for P in Ps], x.copy()
         self._states.set_state(st)
@@ -349,10 +353,12 @@ class UKFTracker:
 
     @property
     def theta(self) -> np.ndarray:
+        """Current unknown entries (absolute values, in model.parameter_names() order)."""
         return self.ukf.z[self.mdl.n :].copy()
 
     @property
     def x_hat(self) -> np.ndarray:
+        """Current state estimate (n,) of the augmented filter."""
         return self.ukf.z[: self.mdl.n].copy()
 
     @property
@@ -412,9 +418,11 @@ class UKFTracker:
         return "lower ukf.parameter_noise or ukf.state_noise, or give ukf.measurement_noise (the std of the noise in y)"
 
     def get_state(self) -> tuple:
+        """A copy of everything the tracker needs to resume exactly here."""
         return (self.ukf.z.copy(), self.ukf.P.copy(), self._last)
 
     def set_state(self, state: tuple) -> None:
+        """Resume from a state of :meth:`get_state`."""
         self.ukf.z, self.ukf.P, self._last = state[0].copy(), state[1].copy(), state[2]
 
 

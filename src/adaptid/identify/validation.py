@@ -57,14 +57,30 @@ def residual_statistics(e: np.ndarray, lags: int = WHITENESS_LAGS) -> Residuals:
 
 @dataclass(frozen=True, eq=False)
 class Validation:
-    """An identified model against one record: per output fit % and residual statistics."""
+    """An identified model against one record: per output fit % and residual statistics.
+
+    Attributes
+    ----------
+    source
+        the record validated on
+    simulation
+        the model simulated over the record
+    y
+        (N, p) the measured outputs compared
+    fit_percent
+        (p,)
+    residuals
+        one per output
+    parts
+        the parts of the record between its time gaps, each simulated from its own initial state
+    """
 
     source: str
     simulation: ModelSimulation
-    y: np.ndarray  # (N, p) the measured outputs compared
-    fit_percent: np.ndarray  # (p,)
-    residuals: tuple[Residuals, ...]  # one per output
-    parts: int = 1  # the parts of the record between its time gaps, each simulated from its own initial state
+    y: np.ndarray
+    fit_percent: np.ndarray
+    residuals: tuple[Residuals, ...]
+    parts: int = 1
 
     def as_dict(self) -> dict:
         """For JSON: null where a number is undefined (an unstable model)."""

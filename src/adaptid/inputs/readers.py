@@ -527,11 +527,13 @@ def _numeric(v: Any, where: str) -> np.ndarray:
     """Real numbers as float; date-times (numpy, pandas, timezone-aware too) as seconds."""
     if hasattr(v, "dt") and hasattr(v.dt, "tz") and v.dt.tz is not None:  # a timezone-aware pandas column
         v = v.dt.tz_convert("UTC").dt.tz_localize(None)
+    elif getattr(v, "tz", None) is not None and hasattr(v, "tz_convert"):  # a timezone-aware pandas index
+        v = v.tz_convert("UTC").tz_localize(None)
     if hasattr(v, "to_numpy"):
         v = v.to_numpy()
     arr = np.asarray(v)
-    if arr.dtype.kind == "M":
-        ns = arr.astype("datetime64[ns]")
+    if arr.dtype.kind in "Mm":  # date-times: seconds since 1970 UTC; durations: seconds
+        ns = arr.astype("datetime64[ns]" if arr.dtype.kind == "M" else "timedelta64[ns]")
         out = ns.astype(np.int64) / 1e9
         out[np.isnat(ns)] = np.nan
         return out
@@ -564,8 +566,16 @@ def from_table(data: Any, spec: DataSpec, source: str = "<table>") -> Recording:
     if hasattr(data, "column_names") and hasattr(data, "to_pydict"):  # a pyarrow Table
         data = {k: data.column(k).to_numpy(zero_copy_only=False) for k in data.column_names}
     if hasattr(data, "columns") and hasattr(data, "__getitem__"):  # a DataFrame
+        index = getattr(data, "index", None)
+        if _index_is_time(data, spec):  # its index as the time column
+            data = data.reset_index(names=spec.time)
         header = [str(c) for c in data.columns]
-        idx = column_indices(header, spec, source)
+        try:
+            idx = column_indices(header, spec, source)
+        except DataError as e:
+            if index is not None and spec.time not in header and isinstance(spec.time, str):
+                raise DataError(f"{e} (the DataFrame's index is used as time when it is named {brief(spec.time)}, or holds date-times)") from None
+            raise
         keys = list(data.columns)
         cols = [_numeric(data[keys[i]], f"{source}: column {brief(header[i])}") for i in idx]
         return _recording(source, spec, np.column_stack(cols), [header[i] for i in idx])
@@ -578,6 +588,17 @@ def from_table(data: Any, spec: DataSpec, source: str = "<table>") -> Recording:
             raise DataError(f"{source}: the columns have different lengths")
         return _recording(source, spec, np.column_stack(cols), [header[i] for i in idx])
     raise DataError(f"{source}: a recording must be a DataFrame, a pyarrow Table, a mapping of columns or a 2-D array, got {type(data).__name__}")
+
+
+def _index_is_time(df: Any, spec: DataSpec) -> bool:
+    """A DataFrame's index serves as its time column when the time column is not among its
+    columns and the index is named so, or holds date-times or durations."""
+    index = getattr(df, "index", None)
+    if index is None or not isinstance(spec.time, str) or spec.time in [str(c) for c in df.columns] or not hasattr(df, "reset_index"):
+        return False
+    name = getattr(index, "name", None)
+    kind = getattr(getattr(index, "dtype", None), "kind", "")
+    return (name is not None and str(name) == spec.time) or kind in ("M", "m") or str(getattr(index, "dtype", "")).startswith("datetime64")
 
 
 # -- segments, validation, trends ------------------------------------------------------------

@@ -33,17 +33,33 @@ MAX_VALUE = 1e150  # |u|, |y| beyond this overflow in the observer's products (s
 
 @dataclass(frozen=True, eq=False)
 class Recording:
-    """Samples of u and y at times t (axis 0 is time)."""
+    """Samples of u and y at times t (axis 0 is time).
+
+    Attributes
+    ----------
+    source
+        where the samples came from (a file name, "simulation" ...)
+    dropped
+        rows the reader left out for missing values (data.missing = "drop")
+    rows
+        (N,) the data row of the file of each sample (1-based), when not 1..N
+    names
+        the file's names of the time, input and output columns
+    units
+        their units, from a CSV file's units row under the header ("" where none)
+    warnings
+        what the reader found suspicious (a time column in milliseconds, say)
+    """
 
     t: np.ndarray  # (N,)
     u: np.ndarray  # (N, m)
     y: np.ndarray  # (N, p)
     source: str = "<arrays>"
-    dropped: int = 0  # rows the reader left out for missing values (data.missing = "drop")
-    rows: np.ndarray | None = None  # (N,) the data row of the file of each sample (1-based), when not 1..N
-    names: tuple[str, ...] | None = None  # the file's names of the time, input and output columns
-    units: tuple[str, ...] | None = None  # their units, from a CSV file's units row under the header ("" where none)
-    warnings: tuple[str, ...] = ()  # what the reader found suspicious (a time column in milliseconds, say)
+    dropped: int = 0
+    rows: np.ndarray | None = None
+    names: tuple[str, ...] | None = None
+    units: tuple[str, ...] | None = None
+    warnings: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t, dtype=float)
@@ -88,10 +104,12 @@ class Recording:
 
     @property
     def samples(self) -> int:
+        """The number of samples N."""
         return len(self.t)
 
     @property
     def duration(self) -> float:
+        """t[-1] - t[0] (s)."""
         return float(self.t[-1] - self.t[0])
 
 

@@ -45,6 +45,15 @@ class ModelStructure:
         True where an entry of A is unknown.
     unknown_B : (n, m) bool ndarray
         True where an entry of B is unknown.
+
+    bias
+        the last column of B multiplies the constant input 1 (with_bias) derived, filled in
+        __post_init__: for each entry k of theta, its row i_k and its column c_k in Theta = [A B]
+        (c_k < n: A[i, c]; else B[i, c - n])
+    rows
+        (q,) the row of [A B] of each unknown entry
+    cols
+        (q,) the column of [A B] of each unknown entry
     """
 
     n: int
@@ -54,9 +63,7 @@ class ModelStructure:
     B: np.ndarray
     unknown_A: np.ndarray
     unknown_B: np.ndarray
-    bias: bool = False  # the last column of B multiplies the constant input 1 (with_bias)
-    # derived, filled in __post_init__: for each entry k of theta, its row i_k
-    # and its column c_k in Theta = [A B] (c_k < n: A[i, c]; else B[i, c - n])
+    bias: bool = False
     rows: np.ndarray = field(init=False, repr=False)
     cols: np.ndarray = field(init=False, repr=False)
 
@@ -77,6 +84,14 @@ class ModelStructure:
         uB = _mask("model.unknown_B", self.unknown_B, (n, m))
         if p < n:
             bound = p * p + p * m
+            for key, value, allowed, shape in (("unknown_A", self.unknown_A, f"the top-left {p}x{p} block of A", (n, n)),
+                                               ("unknown_B", self.unknown_B, f"the top {p} row{'s' if p > 1 else ''} of B", (n, m))):
+                if isinstance(value, str) and value == "all":
+                    example = (np.arange(shape[0])[:, None] < p) & ((np.arange(shape[1])[None, :] < p) if key == "unknown_A" else True)
+                    raise ConfigError(
+                        f"model.{key} = \"all\" marks every entry unknown, but with p = {p} < n = {n} only {allowed} may be "
+                        f"unknown (Assumption 3.1): give a 0/1 mask, such as {example.astype(int).tolist()}, and the known entries in model.{key[-1]}"
+                    )
             for i, j in zip(*np.nonzero(uA)):
                 if i >= p or j >= p:
                     raise ConfigError(

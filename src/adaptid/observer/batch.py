@@ -22,13 +22,21 @@ from ..errors import ConfigError, DataError, RunStopped
 
 @dataclass(frozen=True, eq=False)
 class Run:
-    """One recording for :func:`run_many`: t (N,), y (N, p), u (N, m), optional y_f (N, p)."""
+    """One recording for :func:`run_many`: t (N,), y (N, p), u (N, m), optional y_f (N, p).
+
+    Attributes
+    ----------
+    theta_start
+        start deviation of theta (a later pass)
+    x_start
+        (n,) the initial state estimate, when not x^ = [y; 0]
+    """
 
     t: np.ndarray
     y: np.ndarray
     u: np.ndarray
     y_f: np.ndarray | None = None
-    theta_start: np.ndarray | None = None  # start deviation of theta (a later pass)
+    theta_start: np.ndarray | None = None
     x_start: np.ndarray | None = None
 
 

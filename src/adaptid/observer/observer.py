@@ -162,6 +162,7 @@ class Observer:
 
     @_reads
     def get_state(self) -> ObserverState:
+        """A copy of everything the observer needs to resume exactly here (ObserverState)."""
         mdl = self.spec.model
         s = self._core.get_state()
         n, q, p = mdl.n, mdl.q, mdl.p
@@ -177,6 +178,7 @@ class Observer:
 
     @_changes
     def set_state(self, state: ObserverState) -> None:
+        """Resume from a state of :meth:`get_state` (of an observer of the same configuration)."""
         mdl = self.spec.model
         if state.last is None:
             flat = np.concatenate([[0.0, 0.0], state.x_hat, state.theta, np.zeros(2 * mdl.p + mdl.m)])
@@ -317,6 +319,7 @@ class Observer:
 
     @property
     def x_hat(self) -> np.ndarray:
+        """Current state estimate x^ (n,)."""
         return self._core.x.copy()
 
     # -- one sample ----------------------------------------------------------

@@ -28,6 +28,39 @@ class EngineSpec:
 
     Shapes: A_H (n, n); L (n, p); B_bar (n, m); P (p, p); P_tilde (n, n);
     G_u2 = P~^-1 C^T (n, p); K (q, q); row, reg (q,) index arrays; x0_hat (n,).
+
+    Attributes
+    ----------
+    model
+        the plant's structure (ModelStructure)
+    u2
+        "off" | "constant" | "adaptive"
+    kappa
+        constant: sigma*/2; adaptive: sigma_bar_P~ (factor of ||A^_0 - L|| + 2)
+    adaptation
+        "filtered" | "measured"
+    integrator
+        "rk4" | "euler"
+    projection
+        whether the projection Proj_K is on (Section III)
+    theta_max
+        the radius of the projection's set K
+    epsilon
+        the width of the projection's boundary layer
+    input_hold
+        "linear" | "zoh": u between samples, for RK4
+    limit
+        |x^| or |estimate| beyond this counts as divergence
+    theta0
+        (q,) the initial values of the unknown entries
+    idx_A
+        entries of theta that belong to A
+    idx_B
+        entries of theta that belong to B
+    flat_M
+        where theta[idx_A] sits in vec(M), M = A^_0 - L (n x p)
+    flat_B
+        where theta[idx_B] sits in vec(B^) (n x m)
     """
 
     model: ModelStructure
@@ -38,23 +71,23 @@ class EngineSpec:
     P_tilde: np.ndarray
     G_u2: np.ndarray
     K: GainMatrix  # (an array is turned into one)
-    u2: str  # "off" | "constant" | "adaptive"
-    kappa: float  # constant: sigma*/2; adaptive: sigma_bar_P~ (factor of ||A^_0 - L|| + 2)
-    adaptation: str  # "filtered" | "measured"
-    integrator: str  # "rk4" | "euler"
+    u2: str
+    kappa: float
+    adaptation: str
+    integrator: str
     projection: bool
     theta_max: float
     epsilon: float
     x0_hat: np.ndarray
-    input_hold: str = "linear"  # "linear" | "zoh": u between samples, for RK4
-    limit: float = 1e150  # |x^| or |estimate| beyond this counts as divergence
+    input_hold: str = "linear"
+    limit: float = 1e150
     theta0: np.ndarray = field(init=False)
     row: np.ndarray = field(init=False)
     reg: np.ndarray = field(init=False)
-    idx_A: np.ndarray = field(init=False)  # entries of theta that belong to A
-    idx_B: np.ndarray = field(init=False)  # entries of theta that belong to B
-    flat_M: np.ndarray = field(init=False)  # where theta[idx_A] sits in vec(M), M = A^_0 - L (n x p)
-    flat_B: np.ndarray = field(init=False)  # where theta[idx_B] sits in vec(B^) (n x m)
+    idx_A: np.ndarray = field(init=False)
+    idx_B: np.ndarray = field(init=False)
+    flat_M: np.ndarray = field(init=False)
+    flat_B: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         mdl = self.model
@@ -162,35 +195,77 @@ class EngineSpec:
 
 @dataclass(frozen=True, eq=False)
 class StepOutput:
-    """Estimates at one sample time."""
+    """Estimates at one sample time.
+
+    Attributes
+    ----------
+    t
+        the sample time
+    x_hat
+        (n,)
+    A_hat
+        (n, n) known entries filled in
+    B_hat
+        (n, m)
+    error
+        (p,) e = s - C x^ (NOTES §1)
+    projection_active
+        during the interval that ended at t
+    projection_clipped
+        theta was scaled back onto the set at t (clip_to_set)
+    """
 
     t: float
-    x_hat: np.ndarray  # (n,)
-    A_hat: np.ndarray  # (n, n) known entries filled in
-    B_hat: np.ndarray  # (n, m)
-    error: np.ndarray  # (p,) e = s - C x^ (NOTES §1)
-    projection_active: bool  # during the interval that ended at t
-    projection_clipped: bool  # theta was scaled back onto the set at t (clip_to_set)
+    x_hat: np.ndarray
+    A_hat: np.ndarray
+    B_hat: np.ndarray
+    error: np.ndarray
+    projection_active: bool
+    projection_clipped: bool
 
 
 @dataclass(frozen=True, eq=False)
 class ObserverState:
-    """Everything an :class:`Observer` needs to resume exactly where it was."""
+    """Everything an :class:`Observer` needs to resume exactly where it was.
+
+    Attributes
+    ----------
+    t
+        the time of the last sample processed (None before the first)
+    x_hat
+        (n,) the state estimate at t
+    theta
+        deviation from the initial values
+    last
+        (s_f, s_a, u) at t
+    prefilter
+        the causal prefilter's state, when one runs
+    """
 
     t: float | None
     x_hat: np.ndarray
-    theta: np.ndarray  # deviation from the initial values
-    last: tuple[np.ndarray, np.ndarray, np.ndarray] | None  # (s_f, s_a, u) at t
+    theta: np.ndarray
+    last: tuple[np.ndarray, np.ndarray, np.ndarray] | None
     prefilter: dict | None
 
 
 @dataclass(frozen=True, eq=False)
 class Truth:
-    """Known true parameters (and optionally states) to evaluate V(t) of Eq. (8)/(23)."""
+    """Known true parameters (and optionally states) to evaluate V(t) of Eq. (8)/(23).
+
+    Attributes
+    ----------
+    A
+        (n, n) the true A
+    B
+        (n, m) the true B
+    x
+        (N, n) true states at the sample times
+    """
 
     A: np.ndarray
     B: np.ndarray
-    x: np.ndarray | None = None  # (N, n) true states at the sample times
+    x: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -199,16 +274,31 @@ class ObserverResult:
 
     theta holds the unknown entries (absolute values, in model.parameter_names()
     order); A_hat and B_hat are the full matrices with the known entries filled in.
+
+    Attributes
+    ----------
+    t
+        (N,)
+    x_hat
+        (N, n)
+    error
+        (N, p) e = s - C x^
+    projection_active
+        (N,) bool, during the interval ending at the sample
+    projection_clipped
+        (N,) bool, theta scaled back onto the set at the sample
+    V
+        (N,) Lyapunov function Eq. (8) / (23), when the truth is known
     """
 
     model: ModelStructure
-    t: np.ndarray  # (N,)
-    x_hat: np.ndarray  # (N, n)
+    t: np.ndarray
+    x_hat: np.ndarray
     theta: np.ndarray  # (N, q)
-    error: np.ndarray  # (N, p) e = s - C x^
-    projection_active: np.ndarray  # (N,) bool, during the interval ending at the sample
-    projection_clipped: np.ndarray  # (N,) bool, theta scaled back onto the set at the sample
-    V: np.ndarray | None  # (N,) Lyapunov function Eq. (8) / (23), when the truth is known
+    error: np.ndarray
+    projection_active: np.ndarray
+    projection_clipped: np.ndarray
+    V: np.ndarray | None
 
     @property
     def A_hat(self) -> np.ndarray:
@@ -222,6 +312,7 @@ class ObserverResult:
 
     @property
     def samples(self) -> int:
+        """The samples processed (N)."""
         return len(self.t)
 
 

@@ -31,12 +31,24 @@ from .signals import Chirp, Component, PiecewiseConstant, Sinusoid, evaluate, ma
 
 @dataclass(frozen=True, eq=False)
 class SimulationResult:
-    """Samples of a simulated plant."""
+    """Samples of a simulated plant.
 
-    t: np.ndarray  # (N,)
-    u: np.ndarray  # (N, m)
-    x: np.ndarray  # (N, n) true states
-    y: np.ndarray  # (N, p) measured first p states, with noise v
+    Attributes
+    ----------
+    t
+        (N,)
+    u
+        (N, m)
+    x
+        (N, n) true states
+    y
+        (N, p) measured first p states, with noise v
+    """
+
+    t: np.ndarray
+    u: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
 
 
 def _noise_std(name: str, value, size: int) -> np.ndarray:
