@@ -185,6 +185,20 @@ def test_design_examples(name, capsys):
     assert "the observer can run" in out
 
 
+def test_design_checks_the_sample_time_whenever_a_rate_is_known(capsys):
+    # [simulation] rate_hz = 50 of the example: checked, and it holds
+    code, out, _ = run_main(["design", EXAMPLES / "full_state.toml"], capsys)
+    assert "[holds] sample time short enough (sampled data)" in out and "with h = 0.02 s" in out
+    assert out.rstrip().endswith("the observer can run at 50 Hz")
+    # --rate: at 1 Hz its integrator is unstable, as the fit would find at once
+    code, out, _ = run_main(["design", EXAMPLES / "full_state.toml", "--rate", "1"], capsys)
+    assert code == 0 and "[does not hold] sample time short enough" in out and "with h = 1 s; RK4 needs < 2.78" in out
+    assert "the observer cannot run at 1 Hz: its integrator is unstable" in out
+    with pytest.raises(SystemExit):
+        run_main(["design", EXAMPLES / "full_state.toml", "--rate", "-1"], capsys)
+    assert "argument --rate: invalid positive number value: '-1'" in capsys.readouterr().err
+
+
 def test_design_full_state_content(capsys):
     code, out, _ = run_main(["design", EXAMPLES / "full_state.toml"], capsys)
     assert code == 0

@@ -356,6 +356,18 @@ def test_missing_model_matrix(key):
         parse_config(without(full_state_config(), f"model.{key}"))
 
 
+def test_missing_keys_are_reported_at_once():
+    d = without(without(full_state_config(), "model.A"), "model.B")
+    with pytest.raises(ConfigError, match=esc("missing keys model.A (known values and initial values of the unknown entries), model.B")):
+        parse_config(d)
+    d = without(without(full_state_config(), "model.n"), "model.B")
+    with pytest.raises(ConfigError, match=esc("missing keys model.n (states), model.B")):
+        parse_config(d)
+    d = full_state_config() | {"data": {"time": "t"}}
+    with pytest.raises(ConfigError, match=esc("missing keys data.inputs, data.outputs")):
+        parse_config(d)
+
+
 @pytest.mark.parametrize("key", ["n", "m"])
 def test_missing_model_size(key):
     with pytest.raises(ConfigError, match=esc(f"missing key model.{key}")):
@@ -485,9 +497,13 @@ def test_unknown_A_outside_identifiable_block():
     assert "p^2 + pm = 2" in msg
 
 
-def test_unknown_A_all_with_p_lt_n_names_first_bad_entry():
+def test_unknown_A_all_with_p_lt_n_says_all_is_the_cause():
     d = with_(partial_state_config(), "model.unknown_A", "all")
-    with pytest.raises(ConfigError, match=esc("model.unknown_A marks A[1,2] unknown") + ".*" + esc("p^2 + pm = 2")):
+    with pytest.raises(ConfigError, match=esc('model.unknown_A = "all" marks every entry unknown, but with p = 1 < n = 2 only the top-left 1x1 block')
+                       + ".*" + esc("give a 0/1 mask, such as [[1, 0], [0, 0]], and the known entries in model.A")):
+        parse_config(d)
+    d = with_(partial_state_config(), "model.unknown_B", "all")
+    with pytest.raises(ConfigError, match=esc('model.unknown_B = "all" marks every entry unknown') + ".*" + esc("only the top 1 row of B")):
         parse_config(d)
 
 
@@ -514,12 +530,6 @@ def test_unknown_B_outside_top_rows():
     assert "B[2,1]" in msg
     assert "top 1 rows of B" in msg
     assert "p^2 + pm = 2" in msg
-
-
-def test_unknown_B_all_with_p_lt_n():
-    d = with_(partial_state_config(), "model.unknown_B", "all")
-    with pytest.raises(ConfigError, match=esc("model.unknown_B marks B[2,1] unknown")):
-        parse_config(d)
 
 
 # ---------------------------------------------------------------------------

@@ -91,7 +91,7 @@ def test_stream_command_through_a_pipe(tmp_path):
     assert len(r.stdout.splitlines()) == 1 + len(sim.t) // 10
     err = r.stderr.strip().splitlines()
     assert err[0] == "adaptid: <stdin> line 102: 3 fields, the header has 4; skipped"
-    assert err[-1].startswith(f"adaptid: stream: {len(sim.t)} samples, 1 lines skipped")
+    assert err[-1].startswith(f"adaptid: stream: {len(sim.t)} samples, 1 line skipped")
     # errors before any sample are one line, exit 2
     r = run_cli(["stream", str(cfg)], "a,b,c\n1,2,3\n")
     assert r.returncode == 2 and r.stderr.strip().startswith("adaptid: error: <stdin>: line 1: missing column 't'")

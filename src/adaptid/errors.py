@@ -61,3 +61,8 @@ def brief(value, limit: int = BRIEF) -> str:
     message never echoes a huge bad value back (a long string, a long list)."""
     text = repr(value)
     return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def counted(k: int, noun: str, plural: str | None = None) -> str:
+    """"1 simulation", "28 simulations": k and the noun, in the plural unless k is 1."""
+    return f"{k} {noun if k == 1 else (plural or noun + 's')}"

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..errors import AdaptidError
+from ..errors import AdaptidError, counted
 
 
 def _fmt(M: np.ndarray, indent: str = "    ") -> str:
@@ -25,10 +25,14 @@ def _fmt(M: np.ndarray, indent: str = "    ") -> str:
 
 def cmd_design(args: argparse.Namespace) -> int:
     from ..inputs.config import load
-    from ..identify.configure import make_design
+    from ..identify.configure import design_sampling, make_design
 
     cfg = load(args.config)
     d = make_design(cfg)
+    rate = args.rate if args.rate is not None else (cfg.simulation.rate_hz if cfg.simulation is not None else None)
+    conditions = list(d.conditions)
+    if rate is not None:  # the fit checks it against the record; with a rate known, say it now
+        conditions.append(design_sampling(cfg, d, rate))
     mdl = cfg.model
     sec = "Section II: all states measured" if mdl.full_state else "Section III: the first p states measured"
     print(f"{args.config}: {sec} (n = {mdl.n}, m = {mdl.m}, p = {mdl.p})")
@@ -59,10 +63,16 @@ def cmd_design(args: argparse.Namespace) -> int:
     else:
         print(f"sigma~* = sigma_bar_P~ (||A0 - L|| + 2) = {d.sigma_tilde_star:.6g} at the initial estimate")
     print("conditions:")
-    for c in d.conditions:
+    for c in conditions:
         mark = "holds" if c.holds else ("FAILS" if c.required else "does not hold")
-        print(f"  [{mark}] {c.name}: {c.detail}")
-    print("the observer can run" if d.ok else "the observer cannot run: a required condition fails")
+        print(f"  [{mark}] {c.name}: {c.text()}")
+    sampled = conditions[-1] if rate is not None else None
+    if not d.ok:
+        print("the observer cannot run: a required condition fails")
+    elif sampled is not None and not sampled.holds:
+        print(f"the observer cannot run at {rate:g} Hz: its integrator is unstable at that sample time (above)")
+    else:
+        print("the observer can run" + (f" at {rate:g} Hz" if sampled is not None else " (the sample time is checked against the record when it is known: --rate HZ)"))
     return 0
 
 
@@ -260,7 +270,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     warnings = []
     for c in fr.design.conditions if fr.design is not None else ():
         if not c.holds and not c.required:  # advisory conditions that fail: say so, the fit still ran
-            warnings.append(f"{c.name} does not hold: {c.detail}")
+            warnings.append(f"{c.name} does not hold: {c.text()}")
     exc_warning = fr.excitation().warning()
     if exc_warning:
         warnings.append(exc_warning)
@@ -278,16 +288,18 @@ def cmd_fit(args: argparse.Namespace) -> int:
     if fr.picked and fr.method == "adaptive":
         print("  picked from the data: " + describe(fr.picked))
     if len(fr.passes) > 1:
+        outs = cfg.output_labels(fr.recording.names)
+
         def one(p):
             parts = [] if p["change"] is None else [f"change {p['change']:.2g}"]
             if p.get("fit_percent"):
-                parts.append("fit " + "/".join(f"{v:.1f}" for v in p["fit_percent"]) + " %")
+                parts.append("fit " + ", ".join(f"{o} {v:.1f} %" for o, v in zip(outs, p["fit_percent"])))
             return f"{p['pass']}" + (f" ({', '.join(parts)})" if parts else "") + (" <- returned" if p.get("selected") else "")
 
         print("  passes: " + "; ".join(one(p) for p in fr.passes))
     ref = fr.refinement
     if ref is not None:
-        print(f"  output-error refinement (u {ref.hold} between samples, {ref.evaluations} simulations): {ref.message}; "
+        print(f"  output-error refinement (u {ref.hold} between samples, {counted(ref.evaluations, 'simulation')}): {ref.message}; "
               f"the estimate is the {'refined' if ref.accepted else 'segments' if fr.combined is not None else 'averaged'} one")
         if fr.std_errors is not None:
             print(f"  standard errors: {ref.std_error_kind}; they assume an exact input")
@@ -303,7 +315,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     w = max(len(n) for n in names)
     print(f"  {'':{w}}  " + " ".join(f"{c:>11}" for c, _ in cols))
     for i, n in enumerate(names):
-        print(f"  {n:{w}}  " + " ".join(f"{v[i]:11.5g}" for _, v in cols))
+        print(f"  {n:{w}}  " + " ".join(f"{v[i]:#11.5g}" for _, v in cols))  # 5 significant digits, trailing zeros kept
     err, rel = fr.errors(), fr.errors(relative=True)
     if err is not None:
         kind = fr.estimate_kind
@@ -518,7 +530,7 @@ def cmd_stream(args: argparse.Namespace) -> int:
         )
         return 130
     print(
-        f"adaptid: stream: {stats.accepted} samples, {stats.skipped} lines skipped, {stats.written} estimates written",
+        f"adaptid: stream: {counted(stats.accepted, 'sample')}, {counted(stats.skipped, 'line')} skipped, {counted(stats.written, 'estimate')} written",
         file=sys.stderr,
     )
     if stats.lines and stats.skipped > MAX_SKIPPED * stats.lines:
@@ -551,6 +563,17 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"adaptid: error: {message} (see '{self.prog} --help')\n")
 
 
+def _positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0 (argparse turns the ValueError into a one-line error)."""
+    value = float(text)
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(text)
+    return value
+
+
+_positive_float.__name__ = "positive number"  # argparse names the type so: "invalid positive number value: '-1'"
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(
         prog="adaptid",
@@ -562,6 +585,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("design", help="print the observer design (P, sigma*, conditions) of a configuration")
     p.add_argument("config", help="configuration file (TOML)")
+    p.add_argument("--rate", type=_positive_float, default=None, metavar="HZ",
+                   help="the sample rate, to check the sampling condition (default: [simulation] rate_hz, when given)")
     p.set_defaults(func=cmd_design)
 
     p = sub.add_parser("simulate", help="simulate the [truth] system of a configuration into a CSV file")

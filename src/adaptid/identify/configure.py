@@ -98,7 +98,18 @@ def sampling_condition(spec: EngineSpec, t: np.ndarray) -> Condition:
         h * rho < limit,
         f"h max|eig(A_H - kappa P~^-1 C^T C)| = {h * rho:.3g} with h = {h:.3g} s; {spec.integrator.upper()} needs < {limit:g}",
         False,
+        f"sample faster than {rho / limit:.3g} Hz, or slow the observer down (A_H or L1, Q; u2's kappa with observer.robust)",
     )
+
+
+def design_sampling(config: Config, d: Design, rate_hz: float) -> Condition:
+    """The sampling condition of a design at a sample rate, before any data: the gains do not
+    enter the observer's fastest mode, so they are left out (K = I)."""
+    ob = config.observer
+    spec = EngineSpec.from_design(d, np.eye(config.model.q), robust=ob.robust, integrator=ob.integrator,
+                                  adaptation=adaptation_signal(config), projection=ob.projection, x0_hat=ob.x0_hat,
+                                  input_hold=ob.input_hold)
+    return sampling_condition(spec, np.array([0.0, 1.0 / rate_hz]))
 
 
 def make_spec(config: Config, d: Design, gram: np.ndarray | None = None, scale: float = 1.0) -> EngineSpec:

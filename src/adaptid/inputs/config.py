@@ -177,11 +177,41 @@ class SimulationSpec:
 
 @dataclass(frozen=True, eq=False)
 class Config:
-    """A parsed configuration file."""
+    """A parsed configuration file.
+
+    Attributes
+    ----------
+    model
+        the [model] table: sizes, known entries and unknown-entry masks (ModelStructure)
+    observer
+        the [observer] table: gains and options of the observer
+    sigma_A
+        Assumption 2.2 bound
+    prefilter
+        the [prefilter] table (PrefilterSpec)
+    averaging
+        the [averaging] table: the trailing window of the averaged estimates
+    data
+        the [data] table: the columns of a recording (None without one)
+    truth_A
+        (n, n) the true A of [truth], when known
+    truth_B
+        (n, m) the true B of [truth], when known
+    simulation
+        the [simulation] table, when given
+    passes
+        the [passes] table: repeated passes over the record and the one returned
+    refine
+        the [refine] table: the output-error refinement
+    method_options
+        [ls], [rls], [ukf] tables as given
+    source
+        the file it was read from
+    """
 
     model: ModelStructure
     observer: ObserverConfig
-    sigma_A: float | None = None  # Assumption 2.2 bound
+    sigma_A: float | None = None
     prefilter: PrefilterSpec = field(default_factory=PrefilterSpec)
     averaging: AveragingSpec = field(default_factory=AveragingSpec)
     data: DataSpec | None = None
@@ -190,11 +220,12 @@ class Config:
     simulation: SimulationSpec | None = None
     passes: "PassesSpec" = field(default_factory=lambda: PassesSpec())
     refine: RefineSpec = field(default_factory=RefineSpec)
-    method_options: dict = field(default_factory=dict)  # [ls], [rls], [ukf] tables as given
+    method_options: dict = field(default_factory=dict)
     source: str = "<config>"
 
     @property
     def has_truth(self) -> bool:
+        """True when [truth] gives the true A and B."""
         return self.truth_A is not None
 
     def state_labels(self, names: tuple[str, ...] | None = None, units: tuple[str, ...] | None = None) -> list[str]:
@@ -472,12 +503,13 @@ def parse(data: dict, source: str = "<config>") -> Config:
 
 def _model(mt: _Table) -> tuple[ModelStructure, float | None]:
     """The [model] table: the structure, and the bound sigma_A of Assumption 2.2 (or None)."""
+    missing = [k for k in ("n", "m", "A", "B") if not mt.has(k)]
+    if missing:  # every one at once
+        what = {"n": "states", "m": "inputs", "A": "known values and initial values of the unknown entries", "B": "the same for B"}
+        raise ConfigError(f"missing key{'s' if len(missing) > 1 else ''} " + ", ".join(f"model.{k} ({what[k]})" for k in missing))
     n = mt.integer("n", minimum=1)
     m = mt.integer("m", minimum=1)
     p = mt.integer("p", default=n, minimum=1)
-    for key in ("A", "B"):
-        if not mt.has(key):
-            raise ConfigError(f"missing key model.{key} (known values and initial values of the unknown entries)")
     A = mt.numeric("A")
     B = mt.numeric("B")
     uA = mt.raw("unknown_A", "all")
@@ -772,6 +804,9 @@ def _data(dt_: _Table | None, m: int, p: int) -> DataSpec | None:
     """The [data] table, checked against the model's m inputs and p outputs."""
     if dt_ is None:
         return None
+    missing = [k for k in ("inputs", "outputs") if not dt_.has(k)]
+    if len(missing) > 1:  # both at once
+        raise ConfigError("missing keys data.inputs, data.outputs (the columns of the inputs and of the measured states)")
     tcol = dt_.raw("time", "t")
     if not ((isinstance(tcol, str) and tcol) or (isinstance(tcol, int) and not isinstance(tcol, bool) and tcol >= 0)):
         raise ConfigError(f"data.time must be one column (a name, or a 0-based index), got {brief(tcol)}")

@@ -30,36 +30,85 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import DesignError
+from ..errors import DesignError, counted
 from .structure import ModelStructure
 
 
 @dataclass(frozen=True)
 class Condition:
-    """One design condition of the paper and whether it holds."""
+    """One design condition of the paper and whether it holds.
+
+    Attributes
+    ----------
+    name
+        the condition, as the paper writes it
+    detail
+        the numbers behind it, in words
+    required
+        the observer refuses to run when a required condition fails
+    advice
+        what to do when it fails (the advisory conditions: the fit runs anyway)
+    """
 
     name: str
     holds: bool
     detail: str
-    required: bool  # the observer refuses to run when a required condition fails
+    required: bool
+    advice: str = ""
+
+    def text(self) -> str:
+        """The condition's numbers, and what to do when it fails."""
+        return self.detail + (f"; {self.advice}" if self.advice and not self.holds else "")
 
 
 @dataclass(frozen=True, eq=False)
 class Design:
-    """Result of :func:`design`: every matrix and bound the observer uses."""
+    """Result of :func:`design`: every matrix and bound the observer uses.
+
+    Attributes
+    ----------
+    model
+        the plant's structure (ModelStructure)
+    A_bar
+        (n, n) known part of A used by the observer (Remark 3.5)
+    B_bar
+        (n, m) known part of B (initial values at unknown entries)
+    L
+        (n, p) output-injection gain, A_H = A_bar + L C
+    A_H
+        (n, n) Hurwitz observer matrix
+    Q
+        (n, n) symmetric positive definite
+    P_tilde
+        (n, n) solution of Eq. (3) / Eq. (18)
+    P
+        (p, p) C P~ C^T (= P~ for p = n)
+    sigma_P
+        sigma_bar_P = sigma_max(P~), Remark 2.8 / 3.11
+    sigma_A
+        user bound of Assumption 2.2 (Section II)
+    sigma_star
+        Eq. (13): 2 sigma_bar_P (sigma_bar_A + 2), Section II
+    sigma_tilde_star
+        below Eq. (27) at the initial estimate, Section III
+    coupling
+        whether the partial-state coupling term is on (NOTES §4)
+    conditions
+        the paper's conditions and whether each holds (Condition)
+    """
 
     model: ModelStructure
-    A_bar: np.ndarray  # (n, n) known part of A used by the observer (Remark 3.5)
-    B_bar: np.ndarray  # (n, m) known part of B (initial values at unknown entries)
-    L: np.ndarray  # (n, p) output-injection gain, A_H = A_bar + L C
-    A_H: np.ndarray  # (n, n) Hurwitz observer matrix
-    Q: np.ndarray  # (n, n) symmetric positive definite
-    P_tilde: np.ndarray  # (n, n) solution of Eq. (3) / Eq. (18)
-    P: np.ndarray  # (p, p) C P~ C^T (= P~ for p = n)
-    sigma_P: float  # sigma_bar_P = sigma_max(P~), Remark 2.8 / 3.11
-    sigma_A: float | None  # user bound of Assumption 2.2 (Section II)
-    sigma_star: float | None  # Eq. (13): 2 sigma_bar_P (sigma_bar_A + 2), Section II
-    sigma_tilde_star: float | None  # below Eq. (27) at the initial estimate, Section III
+    A_bar: np.ndarray
+    B_bar: np.ndarray
+    L: np.ndarray
+    A_H: np.ndarray
+    Q: np.ndarray
+    P_tilde: np.ndarray
+    P: np.ndarray
+    sigma_P: float
+    sigma_A: float | None
+    sigma_star: float | None
+    sigma_tilde_star: float | None
     coupling: bool
     conditions: tuple[Condition, ...]
 
@@ -69,6 +118,7 @@ class Design:
         return all(c.holds for c in self.conditions if c.required)
 
     def condition(self, name: str) -> Condition:
+        """The condition called ``name`` (KeyError when there is none)."""
         for c in self.conditions:
             if c.name == name:
                 return c
@@ -248,6 +298,8 @@ def _hurwitz_conditions(model: ModelStructure, AH: np.ndarray, coupling: bool) -
                 bool(off == 0.0),
                 f"max |off-diagonal block| = {off:.6g}" + (" (coupling on)" if coupling else ""),
                 False,
+                "the Lyapunov argument of Section III assumes it; with observer.coupling = false A2 goes into the "
+                "regressor and the block is 0 (docs/theory.md, the coupling term)",
             )
         )
     return conditions
@@ -295,6 +347,7 @@ def _p_block_condition(P_tilde: np.ndarray, Qm: np.ndarray, p: int) -> Condition
         bool(offP <= 1e-12 * np.abs(P_tilde).max()),
         f"max |P~ off-diagonal block| = {offP:.3g}" + (" (Q not block diagonal)" if np.abs(Qm[:p, p:]).max() > 0 else ""),
         False,
+        "give a diagonal observer.Q (Fact 3.12), or leave Q to the data",
     )
 
 
@@ -315,6 +368,7 @@ def _sigma_star(sigma_P: float, sigma_A: float | None, A_true: np.ndarray | None
             normA <= sigma_A * (1 + 1e-12),
             f"||A_true||_2 = {normA:.6g}, sigma_bar_A = {float(sigma_A):.6g}",
             False,
+            f"set model.sigma_A to at least {normA:.4g}: u2 (Eq. 13) is sized by this bound",
         )
     ]
 
@@ -330,6 +384,8 @@ def _sigma_tilde_star(L: np.ndarray, sigma_P: float, q_eig: np.ndarray) -> tuple
         lq > 2.0 * sigma_tilde_star,
         f"lambda_min(Q) = {lq:.6g}, 2 sigma~* = {2 * sigma_tilde_star:.6g} at the initial estimate",
         False,
+        "nothing to do: this sufficient condition of the paper cannot hold at the initial estimate 0 with a diagonal "
+        "L1 and Q (docs/theory.md §9), and the observer converges without it; judge the fit by its verdict",
     )
 
 
@@ -339,6 +395,8 @@ def _identifiability_condition(model: ModelStructure) -> Condition:
     return Condition(
         "identifiability count (Sec. III-F)",
         model.q <= bound,
-        f"{model.q} unknowns ({model.q_A} in A, {model.q - model.q_A} in B); at most p^2 + pm = {bound}",
+        f"{counted(model.q, 'unknown')} ({model.q_A} in A, {model.q - model.q_A} in B); at most p^2 + pm = {bound}",
         False,
+        "more unknowns than the measurements can tell apart: give more entries as known (model.A, model.B and the "
+        "unknown_A, unknown_B masks), or measure more states",
     )

@@ -365,7 +365,7 @@ def design_dict(d: Design) -> dict:
         "sigma_tilde_star": d.sigma_tilde_star,
         "coupling": d.coupling,
         "conditions": [
-            {"name": c.name, "holds": c.holds, "required": c.required, "detail": c.detail} for c in d.conditions
+            {"name": c.name, "holds": c.holds, "required": c.required, "detail": c.detail, "advice": c.advice} for c in d.conditions
         ],
     }
     if not d.model.full_state:

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
+from ..errors import counted
 from ..identify.result import FitResult
 
 _CSS = """
@@ -34,7 +35,7 @@ def _e(x) -> str:
 
 
 def _num(v: float) -> str:
-    return "—" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{v:.6g}"
+    return "—" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{v:#.5g}"  # 5 significant digits, trailing zeros kept
 
 
 def _table(header: list[str], rows: list[list[str]], left: int = 1) -> str:
@@ -94,7 +95,7 @@ def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) ->
                 ["method", _e(fr.method)],
                 ["samples", f"{fr.samples} ({fr.samples_used} used)"],
                 ["duration", f"{fr.duration:.6g} s"],
-                ["model", f"n = {mdl.n}, m = {mdl.inputs}{' + bias' if mdl.bias else ''}, p = {mdl.p}, {mdl.q} unknowns"],
+                ["model", f"n = {mdl.n}, m = {mdl.inputs}{' + bias' if mdl.bias else ''}, p = {mdl.p}, {counted(mdl.q, 'unknown')}"],
                 ["status", status],
                 ["adaptid", _e(__version__)],
             ],
@@ -106,7 +107,7 @@ def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) ->
     if fr.picked:
         parts.append("<h2>Choices made from the data</h2><pre>" + _e(json.dumps(_plain(fr.picked), indent=2)) + "</pre>")
     if fr.design is not None:
-        rows = [[_e(c.name), '<span class="ok">holds</span>' if c.holds else ('<span class="bad">fails</span>' if c.required else '<span class="bad">fails (advisory)</span>'), _e(c.detail)] for c in fr.design.conditions]
+        rows = [[_e(c.name), '<span class="ok">holds</span>' if c.holds else ('<span class="bad">fails</span>' if c.required else '<span class="bad">fails (advisory)</span>'), _e(c.text())] for c in fr.design.conditions]
         parts.append("<h2>Design checks</h2>" + _table(["condition", "", "detail"], rows, left=3))
         parts.append(f"<p>σ* = {_num(fr.design.sigma_star)}</p>" if getattr(fr.design, "sigma_star", None) is not None else "")
     kind = fr.estimate_kind
@@ -129,7 +130,7 @@ def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) ->
     parts.append("<h2>Estimates</h2>" + _table(header, rows))
     if fr.refinement is not None:
         ref = fr.refinement
-        parts.append(f"<p>Output-error refinement (u {ref.hold} between samples, {ref.evaluations} simulations): {_e(ref.message)}; "
+        parts.append(f"<p>Output-error refinement (u {ref.hold} between samples, {counted(ref.evaluations, 'simulation')}): {_e(ref.message)}; "
                      f"the estimate returned is the {kind} one.</p>")
     parts.append(f"<h3>Â ({kind})</h3>" + _matrix(fr.A_est) + f"<h3>B̂ ({kind})</h3>" + _matrix(fr.B_est))
     if exc is not None:
