@@ -199,7 +199,7 @@ def test_parquet_uint64_max(tmp_path, capsys, column):
     assert "Traceback" not in err
     assert code in (0, 2, 3), err
     if column == "t":
-        assert_error(code, out, err, "time decreases at data row 7")
+        assert_error(code, out, err, "data row 7, column 't': time decreases")
     cfg = adaptid.parse_config(base_config())
     rec = adaptid.read_recording(path, cfg.data) if column != "t" else None
     if rec is not None:

@@ -105,7 +105,7 @@ def test_dataframe_mapping_and_array():
     bad = _columns()
     bad["x1"] = bad["x1"].copy()
     bad["x1"][5] = np.nan
-    with pytest.raises(DataError, match=r"column 'x1', data row 6: value is not finite"):
+    with pytest.raises(DataError, match=r"data row 6, column 'x1': value is not finite"):
         from_table(bad, SPEC)
 
 
@@ -229,7 +229,7 @@ def test_row_numbers_count_the_dropped_rows(tmp_path):
 
     text = "t,u,x1,x2\n0,1,2,3\n0.02,,2,3\n0.04,1,2,3\n0.04,1,2,3\n"
     (tmp_path / "m.csv").write_text(text)
-    with pytest.raises(DataError, match="time repeats at data row 4"):  # the file's row, not the third kept one
+    with pytest.raises(DataError, match="line 5, column 't': time repeats"):  # the file's line, not the third kept row
         read_recording(tmp_path / "m.csv", DataSpec("t", ("u",), ("x1", "x2"), missing="drop"))
     with pytest.raises(DataError, match=r"not a number: '' \(an empty cell; data.missing"):
         read_recording(tmp_path / "m.csv", SPEC)
@@ -360,3 +360,25 @@ def test_the_fit_command_prints_the_readers_warning(tmp_path, capsys):
     code, _, err = run_main(["fit", cfg, "--data", tmp_path / "ms.csv", "--out", tmp_path / "o", "--no-plots"], capsys)
     assert err.startswith("adaptid: warning: ") and "steps by 10 in whole numbers" in err.splitlines()[0]
     assert code == 0 or "adaptid: error: " in err.splitlines()[1]  # whatever the fit then makes of it
+
+
+@pytest.mark.parametrize("before", ["", "# a comment\n\n"])  # pyarrow's path, and the careful parser's
+def test_every_message_names_a_csv_sample_by_its_line(tmp_path, before):
+    path = tmp_path / "r.csv"
+    path.write_text(before + "t,u,x1,x2\ns,N,m,m/s\n0,1,2,3\n0.1,1,2,3\n0.1,1,2,3\n", encoding="utf-8")
+    line = 5 + before.count("\n")  # the repeated time, as an editor numbers it
+    with pytest.raises(DataError, match=f"r.csv: line {line}, column 't': time repeats"):
+        read_recording(path, SPEC)
+    path.write_text(before + "t,u,x1,x2\n0,1,2,3\n0.1,1,2,3\n0.2,1,2,3\n", encoding="utf-8")
+    rec = read_recording(path, SPEC)
+    assert rec.where(2) == f"line {4 + before.count(chr(10))}" and rec.row_kind == "line"
+    assert from_table(_columns(), SPEC).where(2) == "data row 3"
+
+
+def test_a_converted_column_is_labelled_with_the_unit_it_is_in_now():
+    d = full_state_config() | {"data": {"time": "t", "inputs": ["u"], "outputs": ["alpha_deg", "pos"],
+                                        "scale": {"alpha_deg": 0.0174533, "pos": 0.001}}}
+    cfg = parse_config(d)
+    assert cfg.output_labels(("t", "u", "alpha_deg", "pos"), ("s", "N", "deg", "mm")) == ["alpha_deg [rad]", "pos [mm] x 0.001"]
+    back = parse_config(full_state_config() | {"data": {"time": "t", "inputs": ["u"], "outputs": ["a", "b"], "scale": {"a": 57.29578}}})
+    assert back.output_labels() == ["a [deg]", "b"]

@@ -169,7 +169,7 @@ class Stream:
         self.scale = scale_factors(spec)
         self.nfields = len(names)
         mdl = self.config.model
-        params = [n.replace("[", "").replace("]", "").replace(",", "_") for n in mdl.parameter_names()]
+        params = mdl.column_names()
         filtered = [f"x_filtered{i + 1}" for i in range(mdl.n)] if self.kf is not None else []
         alarms = ["alarms"] if self.alarms else []
         self.out.write(",".join(["t"] + [f"x_hat{i + 1}" for i in range(mdl.n)] + params + filtered + alarms) + "\n")

@@ -29,7 +29,7 @@ def _stopped(plan: Plan, e: RunStopped) -> RunStopped:
     rows = np.nonzero(plan.prefiltered.keep)[0]
     where = ""
     if isinstance(e, DivergenceError):  # the row matters for a blow-up, not for Ctrl-C
-        where = f"{plan.recording.source}: data row {plan.recording.row(int(rows[min(e.index, len(rows) - 1)]))}: "
+        where = f"{plan.recording.source}: {plan.recording.where(int(rows[min(e.index, len(rows) - 1)]))}: "
     message = f"{where}{e}{hint}"
     partial = None
     if isinstance(e.partial, ObserverResult) and e.partial.samples >= 2:

@@ -63,7 +63,7 @@ def check_gaps(rec: Recording) -> None:
     k = int(np.argmax(dt))
     if dt[k] > GAP_FACTOR * med:
         raise DataError(
-            f"{rec.source}: a gap of {dt[k]:g} s between data rows {rec.row(k)} and {rec.row(k + 1)} (t = {rec.t[k]:.12g} to "
+            f"{rec.source}: a gap of {dt[k]:g} s between {rec.row_kind}s {rec.row(k)} and {rec.row(k + 1)} (t = {rec.t[k]:.12g} to "
             f"{rec.t[k + 1]:.12g}), {dt[k] / med:.0f} times the median sample interval: fit the parts on either side as segments "
             "(data.segments)"
         )

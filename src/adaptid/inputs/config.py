@@ -236,7 +236,8 @@ class Config:
         """The measured outputs as the file names them (``names``: the recording's time, input
         and output column names) or as [data] does ("y1".. without [data]), with the file's unit
         when it has a units row (``units``, in the same order: "pos [m]"); a column read through
-        a scale factor is marked, as its values are no longer in the file's unit."""
+        a scale factor names the unit it converts to when it is degrees <-> radians ("alpha_deg
+        [rad]") and is marked otherwise ("pos x 0.001"), as its values are no longer in the file's unit."""
         if self.data is None:
             return [f"y{i + 1}" for i in range(self.model.p)]
         first = 1 + len(self.data.inputs)
@@ -245,9 +246,13 @@ class Config:
         out = []
         for k, c in enumerate(self.data.outputs):
             label = c if isinstance(c, str) else (file_names[k] if file_names else f"column #{c}")
-            if file_units and file_units[k]:
-                label += f" [{file_units[k]}]"
-            out.append(label + (f" x {self.data.factor(c):.6g}" if self.data.factor(c) != 1.0 else ""))
+            unit = file_units[k] if file_units else ""
+            f = self.data.factor(c)
+            to = next((u for v, u in ((np.pi / 180, "rad"), (180 / np.pi, "deg")) if abs(f / v - 1) < 1e-4), None)
+            if f != 1.0 and to is not None:
+                out.append(f"{label} [{to}]")
+            else:
+                out.append(label + (f" [{unit}]" if unit else "") + (f" x {f:.6g}" if f != 1.0 else ""))
         return out
 
     def with_truth(self, system) -> "Config":

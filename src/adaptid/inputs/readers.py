@@ -100,43 +100,47 @@ def _transposed_hint(cols: np.ndarray) -> str:
 
 
 def _recording(source: str, spec: DataSpec, cols: np.ndarray, names: list[str] | None = None,
-               units: list[str] | None = None) -> Recording:
+               units: list[str] | None = None, lines: np.ndarray | None = None) -> Recording:
     """cols (N, 1 + m + p) as read: scaled, checked, split into t, u, y; ``units``: a CSV
-    file's units row. A time column that looks like milliseconds gives a warning."""
+    file's units row; ``lines``: a CSV file's line of each row, which every message then
+    names ("line 17", as the parser's own messages do; else "data row 3"). A time column that
+    looks like milliseconds gives a warning."""
     cols = cols * scale_factors(spec)
     wanted = _wanted(spec)
     if len(cols) == 0:
         raise DataError(f"{source}: no data rows")
+    kind = "line" if lines is not None else "data row"
+    rows = None if lines is None else np.asarray(lines, dtype=np.int64)
     dropped = 0
-    rows = None
     if spec.missing == "drop":
         keep = np.all(np.isfinite(cols), axis=1)
         dropped = int((~keep).sum())
         cols = cols[keep]
-        rows = np.flatnonzero(keep) + 1 if dropped else None
+        if dropped:
+            rows = (np.flatnonzero(keep) + 1) if rows is None else rows[keep]
         if len(cols) == 0:
             raise DataError(f"{source}: every data row has a missing value")
+    at = lambda k: f"{kind} {int(rows[k]) if rows is not None else k + 1}"  # noqa: E731
     bad = ~np.isfinite(cols)
     if bad.any():
         k, j = np.argwhere(bad)[0]
-        raise DataError(f"{source}: column {_label(wanted[j])}, data row {k + 1}: value is not finite ({cols[k, j]})")
+        raise DataError(f"{source}: {at(k)}, column {_label(wanted[j])}: value is not finite ({cols[k, j]})")
     big = np.abs(cols[:, 1:]) > MAX_VALUE
     if big.any():
         k, j = np.argwhere(big)[0]
-        raise DataError(f"{source}: column {_label(wanted[j + 1])}, data row {k + 1}: {cols[k, j + 1]:.3g} is beyond {MAX_VALUE:.0e}, where the observer overflows")
+        raise DataError(f"{source}: {at(k)}, column {_label(wanted[j + 1])}: {cols[k, j + 1]:.3g} is beyond {MAX_VALUE:.0e}, where the observer overflows")
     t = cols[:, 0]
     dt = np.diff(t)
     if len(t) >= 2 and not np.all(dt > 0):
         k = int(np.argmax(~(dt > 0)))
         what = "repeats" if dt[k] == 0 else "decreases"
-        row = int(rows[k + 1]) if rows is not None else k + 2
-        raise DataError(f"{source}: column {_label(spec.time)}: time {what} at data row {row} (t = {t[k + 1]:.12g} after {t[k]:.12g})" + _transposed_hint(cols))
+        raise DataError(f"{source}: {at(k + 1)}, column {_label(spec.time)}: time {what} (t = {t[k + 1]:.12g} after {t[k]:.12g})" + _transposed_hint(cols))
     m = len(spec.inputs)
     said = time_units(spec, t, names[0] if names else None, units[0] if units else None)
     return Recording(t=t, u=cols[:, 1 : 1 + m], y=cols[:, 1 + m :], source=source, dropped=dropped, rows=rows,
                      names=tuple(names) if names is not None else None,
                      units=tuple(units) if units is not None and any(units) else None,
-                     warnings=(f"{source}: {said}",) if said else ())
+                     warnings=(f"{source}: {said}",) if said else (), row_kind=kind)
 
 
 # a time column's name or unit that says it does not count seconds: ms, msec, millis, us, µs, ns ...
@@ -224,8 +228,8 @@ def _fast_csv(name: str, raw: bytes, spec: DataSpec) -> Recording | None:
     nl = raw.find(b"\n", head_end)
     if nl < 0:
         return None
-    if any(raw.find(c, nl + 1) >= 0 for c in (b'"', b"#", b"_")) or any(c in raw[head_end:nl] for c in (b'"', b"#")):
-        return None
+    if any(raw.find(c, nl + 1) >= 0 for c in (b'"', b"#", b"_", b"\n\n", b"\n\r\n")) or any(c in raw[head_end:nl] for c in (b'"', b"#")):
+        return None  # (a blank line among the data: pyarrow would skip it, and the line numbers with it)
     line = raw[head_end:nl].decode("ascii")
     sep = pick_delimiter(line, spec)
     header = [c.strip() for c in line.split(sep)]
@@ -234,11 +238,12 @@ def _fast_csv(name: str, raw: bytes, spec: DataSpec) -> Recording | None:
     except DataError:
         return None
     units = None
+    first_line = raw.count(b"\n", 0, head_end) + 2  # the line of the first data row (after the header)
     nl2 = raw.find(b"\n", nl + 1)
     if nl2 > nl:  # a units row under the header: its cells are words, not numbers
         second = [c.strip() for c in raw[nl + 1 : nl2].decode("ascii").split(sep)]
         if len(second) == len(header) and _is_units_row([second[c] for c in cols]):
-            units, nl = [_unit(second[c]) for c in cols], nl2
+            units, nl, first_line = [_unit(second[c]) for c in cols], nl2, first_line + 1
     names = [f"c{i}" for i in range(len(header))]
     try:
         table = pacsv.read_csv(
@@ -256,7 +261,7 @@ def _fast_csv(name: str, raw: bytes, spec: DataSpec) -> Recording | None:
     arr = np.column_stack([table.column(names[c]).to_numpy() for c in cols])
     if not np.all(np.isfinite(arr)) or np.any(np.abs(arr[:, 1:] * scale_factors(spec)[1:]) > MAX_VALUE):
         return None
-    return _recording(name, spec, arr, [header[c] for c in cols], units)
+    return _recording(name, spec, arr, [header[c] for c in cols], units, first_line + np.arange(len(arr)))
 
 
 def pick_delimiter(line: str, spec: DataSpec) -> str:
@@ -334,6 +339,7 @@ def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
     wanted = _wanted(spec)
     drop = spec.missing == "drop"
     rows: list[list[float]] = []
+    lines: list[int] = []  # the file's line of each row
     units = None
     dated = False
     for row in reader:
@@ -369,9 +375,10 @@ def _parse_csv(name: str, reader, spec: DataSpec) -> Recording:
                 raise DataError(f"{name}: line {ln}, column {_label(w)}: {cut(cell)} is beyond {MAX_VALUE:.0e}, where the observer overflows")
             vals.append(v)
         rows.append(vals)
+        lines.append(ln)
     if not rows:
         raise DataError(f"{name}: no data rows after the header" + (" and its units row" if units else ""))
-    return _recording(name, spec, np.array(rows), [header[c] for c in cols], units)
+    return _recording(name, spec, np.array(rows), [header[c] for c in cols], units, np.array(lines))
 
 
 # -- Parquet --------------------------------------------------------------------------------
@@ -613,7 +620,7 @@ def _part(rec: Recording, mask: np.ndarray, label: str) -> Recording:
         )
     rows = (rec.rows if rec.rows is not None else np.arange(1, rec.samples + 1))[mask]
     return Recording(rec.t[mask], rec.u[mask], rec.y[mask], source=f"{rec.source} {label}", rows=rows, names=rec.names,
-                     units=rec.units, warnings=rec.warnings)
+                     units=rec.units, warnings=rec.warnings, row_kind=rec.row_kind)
 
 
 def detrend(rec: Recording, how: str) -> Recording:

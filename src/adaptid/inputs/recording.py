@@ -49,6 +49,9 @@ class Recording:
         their units, from a CSV file's units row under the header ("" where none)
     warnings
         what the reader found suspicious (a time column in milliseconds, say)
+    row_kind
+        what ``rows`` counts, as messages name it: "line" (of a CSV file, the header and comments
+        counted) or "data row"
     """
 
     t: np.ndarray  # (N,)
@@ -60,6 +63,7 @@ class Recording:
     names: tuple[str, ...] | None = None
     units: tuple[str, ...] | None = None
     warnings: tuple[str, ...] = ()
+    row_kind: str = "data row"
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t, dtype=float)
@@ -99,8 +103,12 @@ class Recording:
         object.__setattr__(self, "y", y)
 
     def row(self, k: int) -> int:
-        """The data row (1-based) of the file that sample k (0-based) came from."""
+        """The data row (1-based) of the file that sample k (0-based) came from, or its line (row_kind)."""
         return int(self.rows[k]) if self.rows is not None else k + 1
+
+    def where(self, k: int) -> str:
+        """Sample k (0-based) as every message names it: "line 17" of a CSV file, else "data row 3"."""
+        return f"{self.row_kind} {self.row(k)}"
 
     @property
     def samples(self) -> int:

@@ -195,6 +195,12 @@ class ModelStructure:
 
         return [name(i, c) for i, c in zip(self.rows, self.cols)]
 
+    def column_names(self) -> list[str]:
+        """The names of the entries of theta as columns of a CSV file and keys of estimates.json,
+        the same in a stream's output, trajectories.csv and estimates.json: ``A1_1``, ``B2_1``,
+        ``bias1`` (parameter_names without brackets or commas)."""
+        return [n.replace("[", "").replace("]", "").replace(",", "_") for n in self.parameter_names()]
+
     @classmethod
     def biased(cls, n: int, m: int, p: int, A, B, unknown_A, unknown_B) -> "ModelStructure":
         """The model of the given m measured inputs with a bias column (with_bias), checked
