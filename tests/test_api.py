@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import re
 
 import numpy as np
 import pandas as pd
@@ -116,3 +117,43 @@ def test_every_public_name_has_a_docstring():
             missing += [f"{name}.{f.name}" for f in dataclasses.fields(obj) if not f.name.startswith("_") and f.name not in doc]
         missing += [f"{name}.{k}" for k, f in _public_members(obj) if not (f.__doc__ or "").strip()]
     assert missing == []
+
+
+def test_the_reports_choices_are_a_table_of_rounded_numbers(tmp_path):
+    from adaptid.outputs.report import picked_rows, render
+
+    rows = dict(picked_rows({"prefilter": {"method": "causal-butterworth", "cutoff_hz": 20.000000000000426}, "Q": [[1.0, 0.0], [0.0, 2.00000001]],
+                             "regressor_gain": "whiten"}))
+    assert rows == {"prefilter": "causal-butterworth", "prefilter cut-off (Hz)": "20", "Q": "[[1., 0.], [0., 2.]]", "regressor gain": "whiten"}
+    fr = adaptid.fit(SIM.t, SIM.u, SIM.y)  # every choice left to the data
+    page = render(fr, "<arrays>", tmp_path)
+    section = page.split("<h2>Choices made from the data</h2>")[1].split("<h2>")[0]
+    assert section.startswith("<table") and "observer speed a (rad/s)" in section and "memory of the estimates (s)" in section
+    assert "<pre>" not in section and not re.search(r"\d\.\d{6,}", section)  # no float noise
+
+
+def test_the_fit_command_exports_the_model_for_matlab_and_as_json(tmp_path, capsys):
+    import json
+
+    import scipy.io
+    from test_cli import run_main, to_toml
+
+    from adaptid.inputs.recording import write_csv
+
+    write_csv(tmp_path / "r.csv", ["time", "force", "pos", "vel"], np.column_stack([SIM.t, SIM.u, SIM.y]))
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(to_toml({"model": full_state_config()["model"]} | COLUMNS), encoding="utf-8")
+    code, _, err = run_main(["fit", cfg, "--data", tmp_path / "r.csv", "--out", tmp_path / "o", "--no-plots"], capsys)
+    assert code == 0, err
+    est = json.loads((tmp_path / "o" / "estimates.json").read_text())
+    doc = json.loads((tmp_path / "o" / "model.json").read_text())
+    np.testing.assert_array_equal(doc["A"], est["A_hat_est"])
+    assert doc["inputs"] == ["force"] and doc["outputs"] == ["pos", "vel"] and doc["states"] == ["pos", "vel"]
+    assert doc["columns"] == est["model"]["columns"] == ["A1_1", "A1_2", "B1_1", "A2_1", "A2_2", "B2_1"]
+    assert np.shape(doc["covariance"]) == (6, 6) and doc["estimate"] == "refined"
+    mat = scipy.io.loadmat(tmp_path / "o" / "model.mat")
+    np.testing.assert_array_equal(mat["A"], est["A_hat_est"])
+    np.testing.assert_array_equal(mat["C"], np.eye(2))
+    assert mat["D"].shape == (2, 1)
+    assert [str(x[0]) for x in mat["inputs"].ravel()] == ["force"] and [str(x[0]) for x in mat["states"].ravel()] == ["pos", "vel"]
+    np.testing.assert_allclose(mat["covariance"], doc["covariance"], rtol=1e-15)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
 import re
 import subprocess
 import sys
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import A_PAPER, B_PAPER, PAPER_INPUT, full_state_config, partial_state_config
+from conftest import A_PAPER, B_PAPER, PAPER_INPUT, full_state_config, paper_simulation, partial_state_config
 
 import adaptid
 from adaptid.apps.cli import main
@@ -320,7 +321,7 @@ def test_fit_no_plots(tmp_path, good_csv, cfg_path, capsys):
     out_dir = tmp_path / "out"
     code, _, err = run_main(["fit", cfg_path, "--data", good_csv, "--out", out_dir, "--no-plots"], capsys)
     assert code == 0, err
-    assert sorted(p.name for p in out_dir.iterdir() if p.name != ".adaptid-manifest.json") == ["estimates.json", "trajectories.csv"]
+    assert sorted(p.name for p in out_dir.iterdir() if p.name != ".adaptid-manifest.json") == ["estimates.json", "model.json", "model.mat", "trajectories.csv"]
 
 
 def test_fit_partial_state(tmp_path, capsys):
@@ -710,3 +711,50 @@ def test_defaults_example_fits_with_every_choice_from_the_data(tmp_path, capsys)
     assert sum(p["selected"] for p in est["passes"]) == 1
     assert all(p["fit_percent"][0] > 90 for p in est["passes"])
     assert est["truth"]["max_abs_error"]["average"] < 0.05
+
+
+def test_the_progress_bar_on_a_narrow_terminal_ticks_through_every_stage(tmp_path):
+    """On a 50-column terminal: reading, each pass, the refinement by its simulations and
+    writing are shown, every line fits the width, and the bar is gone at the end."""
+    import fcntl
+    import pty
+    import re
+    import select
+    import struct
+    import termios
+
+    sim = paper_simulation(duration=60.0, noise=0.01, seed=3)
+    from adaptid.inputs.recording import write_csv
+
+    write_csv(tmp_path / "r.csv", ["t", "u", "x1", "x2"], np.column_stack([sim.t, sim.u, sim.y]))
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(to_toml({"model": full_state_config()["model"], "data": {"time": "t", "inputs": ["u"], "outputs": ["x1", "x2"]}}), encoding="utf-8")
+    main_fd, term = pty.openpty()
+    fcntl.ioctl(term, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 50, 0, 0))
+    proc = subprocess.Popen([sys.executable, "-m", "adaptid", "fit", str(cfg), "--data", str(tmp_path / "r.csv"), "--out", str(tmp_path / "o")],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=term)
+    os.close(term)
+    raw = b""
+    while True:
+        ready, _, _ = select.select([main_fd], [], [], 0.2)
+        if ready:
+            try:
+                chunk = os.read(main_fd, 65536)
+            except OSError:  # the other end closed
+                break
+            if not chunk:
+                break
+            raw += chunk
+        elif proc.poll() is not None:
+            break
+    out = proc.communicate(timeout=300)[0].decode()
+    os.close(main_fd)
+    assert proc.returncode == 0 and out.startswith("fit ")
+    shown = [re.sub(r"\x1b\[[0-9;]*[A-Za-z]", "", s) for s in re.split(r"[\r\n]", raw.decode("utf-8", "replace"))]
+    assert max(len(s) for s in shown) <= 50
+    text = "\n".join(shown)
+    for stage in ("fit: reading", "pass 1 of", "pass 2 of", "output-error refinement", "fit: writing"):
+        assert stage in text, stage
+    ticks = {s.split("%")[0][-3:].strip() for s in shown if "output-error refinement" in s}
+    assert len(ticks) > 2  # it moves inside the refinement
+    assert shown[-1].strip() == ""  # the bar is removed at the end

@@ -89,7 +89,7 @@ def test_ctrl_c_in_the_cli_writes_a_consistent_partial_result(tmp_path):
     assert est["complete"] is False and est["stopped"]["reason"] == "interrupted"
     rows = (out / "trajectories.csv").read_text().splitlines()
     assert len(rows) - 1 == est["samples_used"] == est["stopped"]["sample"] - 1
-    assert sorted(p.name for p in out.iterdir() if p.name != ".adaptid-manifest.json") == ["estimates.json", "trajectories.csv"]
+    assert sorted(p.name for p in out.iterdir() if p.name != ".adaptid-manifest.json") == ["estimates.json", "model.json", "model.mat", "trajectories.csv"]
 
 
 def test_ctrl_c_at_random_moments_keeps_the_older_result(tmp_path):

@@ -51,9 +51,9 @@ def test_new_result_removes_the_files_of_an_older_one(tmp_path, capsys):
     (out / "notes.txt").write_text("the user's own file")
     assert run_main(["fit", cfg, "--data", data, "--out", out, "--no-plots"], capsys)[0] == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == [".adaptid-manifest.json", "estimates.json", "notes.txt", "trajectories.csv"], names
+    assert names == [".adaptid-manifest.json", "estimates.json", "model.json", "model.mat", "notes.txt", "trajectories.csv"], names
     assert json.loads((out / "estimates.json").read_text())["complete"] is True
-    assert sorted(json.loads((out / ".adaptid-manifest.json").read_text())["files"]) == ["estimates.json", "trajectories.csv"]
+    assert sorted(json.loads((out / ".adaptid-manifest.json").read_text())["files"]) == ["estimates.json", "model.json", "model.mat", "trajectories.csv"]
 
 
 def test_a_new_result_removes_only_files_adaptid_wrote(tmp_path, capsys):

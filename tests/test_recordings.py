@@ -204,8 +204,14 @@ def test_progress_stages_and_quiet_off_a_terminal(tmp_path, capsys):
     segs, _ = split(Recording(sim.t, sim.u, sim.y), DataSpec("t", ("u",), ("x1", "x2"), segments=((0.0, 9.0), (10.0, 20.0))))
     seen: list[tuple[str, float]] = []
     fit_segments(cfg, segs, progress=lambda what, done: seen.append((what, done)))
-    assert seen == [("segment 1 of 2, pass 1 of 2", 0.0), ("segment 1 of 2, pass 2 of 2", 0.25),
-                    ("segment 2 of 2, pass 1 of 2", 0.5), ("segment 2 of 2, pass 2 of 2", 0.75), ("output-error refinement", 1.0)]
+    passes = [s for s in seen if "pass" in s[0]]
+    assert passes == [("segment 1 of 2, pass 1 of 2", 0.0), ("segment 1 of 2, pass 2 of 2", 0.25),
+                      ("segment 2 of 2, pass 1 of 2", 0.5), ("segment 2 of 2, pass 2 of 2", 0.75)]
+    refinement = seen[len(passes):]  # then the refinement, from 0 by its simulations
+    assert refinement[0] == ("output-error refinement", 0.0) and len(refinement) > 2
+    assert all(w == "output-error refinement" for w, _ in refinement)
+    shares = [d for _, d in refinement]
+    assert shares == sorted(shares) and 0 < shares[-1] <= 1
     _, _, code, out, err = _fit_files(tmp_path, capsys)
     assert code == 0 and "\r" not in err  # standard error is not a terminal here: no progress line
 

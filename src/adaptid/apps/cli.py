@@ -120,12 +120,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None) -> None:
     """estimates.json, trajectories.csv, figures and report.html of a fit, all or nothing."""
     from ..inputs.recording import write_csv
-    from ..outputs.files import OutputDir, estimates_dict, trajectory_table, write_json
+    from ..outputs.files import OutputDir, estimates_dict, trajectory_table, write_json, write_model
 
     cfg = fr.config
     with OutputDir(out) as tmp:
         header, cols = trajectory_table(fr)
         write_csv(tmp / "trajectories.csv", header, cols)
+        write_model(tmp, fr)  # the model for MATLAB and other tools
         if plots:
             from ..outputs.plots import plot_diagnostics, plot_kalman_states, plot_parameters, plot_states, plot_validation
             from ..outputs.report import render
@@ -171,32 +172,57 @@ def _write_fit_held(out: str, fr, data: str, plots: bool, warnings: list[str] = 
 
 
 class _Progress:
-    """A progress bar on a terminal's standard error, rewritten in place: the share of the
-    passes (and segments) done, what runs, the time so far; a fit not on a terminal writes none."""
+    """A progress bar on a terminal's standard error (tqdm, as wide as the terminal): the stage
+    that runs (reading a file, each pass, the output-error refinement by its simulations,
+    writing) and the share of it done, with the clock redrawn twice a second from a thread
+    while a stage computes; a fit not on a terminal makes none."""
 
     def __init__(self, what: str) -> None:
-        import time
+        import threading
 
-        self.what, self.t0, self.width = what, time.perf_counter(), 0
+        from tqdm import tqdm
+
+        self.what = what
+        self.bar = tqdm(total=100, desc=what, file=sys.stderr, dynamic_ncols=True, leave=False, mininterval=0.1,
+                        bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}")
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._redraw, daemon=True)
+        self._thread.start()
+
+    def _redraw(self) -> None:
+        while not self._stop.wait(0.5):
+            self.bar.refresh()
 
     def __call__(self, stage: str, done: float) -> None:
-        import time
+        self.bar.set_description_str(f"{self.what}: {stage}", refresh=False)
+        self.bar.n = int(round(100 * min(max(done, 0.0), 1.0)))
+        self.bar.refresh()
 
-        k = int(round(20 * min(max(done, 0.0), 1.0)))
-        line = f"{self.what} [{'#' * k}{'.' * (20 - k)}] {100 * done:3.0f} %  {stage}  {time.perf_counter() - self.t0:.1f} s"
-        sys.stderr.write("\r" + line.ljust(self.width))
-        sys.stderr.flush()
-        self.width = len(line)
+    def say(self, line: str) -> None:
+        """A line on standard error above the bar."""
+        self.bar.write(line, file=sys.stderr)
 
     def done(self) -> None:
-        sys.stderr.write("\r" + " " * self.width + "\r")
-        sys.stderr.flush()
+        """Remove the bar (again: nothing)."""
+        if not self._stop.is_set():
+            self._stop.set()
+            self._thread.join()
+            self.bar.close()
 
 
 VERDICT_EXIT = 4  # fit --strict: the verdict is not good
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
+    progress = _Progress("fit") if sys.stderr.isatty() else None
+    try:
+        return _fit(args, progress)
+    finally:  # an error's line is not written over a bar
+        if progress:
+            progress.done()
+
+
+def _fit(args: argparse.Namespace, progress: _Progress | None) -> int:
     from ..inputs.config import load
     from ..errors import ConfigError, DivergenceError, RunStopped
     from ..identify.auto import describe
@@ -219,7 +245,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
     for key, _ in cfg.data.file_segments:  # data.segments as a table: each key one of the files
         if not any(cfg.data.file_key(str(p)) == key for p in args.data):
             raise ConfigError(f"{args.config}: data.segments names the file {brief(key)}, which is not among the data files ({', '.join(map(str, args.data))})")
+    say = progress.say if progress else (lambda line: print(line, file=sys.stderr))
     for path in args.data:  # several files: their segments in the order given
+        if progress:
+            progress(f"reading {path}", 0.0)
         rec = read_recording(path, cfg.data)
         read_warnings += rec.warnings
         if rec.dropped:
@@ -242,8 +271,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
             dropped[str(args.validate)] = vrec.dropped
         val = detrend(vrec, cfg.data.detrend)
     for w in read_warnings:  # said before the fit: its own messages may follow from it (a time in milliseconds)
-        print(f"adaptid: warning: {w}", file=sys.stderr)
-    progress = _Progress(f"fit {data_name}") if sys.stderr.isatty() else None
+        say(f"adaptid: warning: {w}")
     try:
         fr = fit_segments(cfg, segments, method=args.method, progress=progress)
     except RunStopped as e:
@@ -260,8 +288,6 @@ def cmd_fit(args: argparse.Namespace) -> int:
             message += "; nothing was written (it stopped before two samples were processed)"
         print(f"adaptid: error: {message}", file=sys.stderr)
         return 3 if isinstance(e, DivergenceError) else 130
-    if progress:
-        progress.done()
     if val is not None:
         from dataclasses import replace
 
@@ -274,7 +300,12 @@ def cmd_fit(args: argparse.Namespace) -> int:
     exc_warning = fr.excitation().warning()
     if exc_warning:
         warnings.append(exc_warning)
-    if not _write_fit_held(args.out, fr, data_name, not args.no_plots, notes + read_warnings + warnings, {"dropped_rows": dropped}):
+    if progress:
+        progress(f"writing {args.out}/", 0.0)
+    written = _write_fit_held(args.out, fr, data_name, not args.no_plots, notes + read_warnings + warnings, {"dropped_rows": dropped})
+    if progress:
+        progress.done()
+    if not written:
         print(f"adaptid: error: interrupted; the complete result was written to {args.out}/ first", file=sys.stderr)
         return 130
     for w in notes:
@@ -480,7 +511,7 @@ def _montecarlo(args: argparse.Namespace) -> int:
             raise _Stop(3 if isinstance(e, DivergenceError) else 130) from None
         elapsed = time.perf_counter() - t0
         summ = mc.summary()
-        names = [n.replace("[", "").replace("]", "").replace(",", "_") for n in mc.names]
+        names = cfg.model.column_names()  # mc.names as CSV columns
         header = ["seed"] + [f"{n}_final" for n in names] + [f"{n}_avg" for n in names] + ["max_abs_error_final", "max_abs_error_avg"]
         cols = np.column_stack([mc.seeds, mc.theta_final, mc.theta_avg, mc.error_final, mc.error_avg])
         write_csv(tmp / "runs.csv", header, cols, integers={0: mc.seeds})

@@ -55,8 +55,9 @@ def fit(
     (N, n), when known (simulation), lets V(t) of Eq. (23) be evaluated for
     p < n. ``backend``: "c" (compiled core) or "numpy". ``method``: "adaptive"
     (the observer) or a baseline, "ls", "rls" or "ukf" (baselines.py).
-    ``progress``, when given, is told what runs next and the share of the
-    passes done: ("pass 2 of 4", 0.25). Then the output-error refinement (refined), unless
+    ``progress``, when given, is told what runs and the share of that stage done: ("pass 2 of
+    4", 0.25) as each pass starts, ("output-error refinement", 0.4) after each of its
+    simulations (the share of its budget). Then the output-error refinement (refined), unless
     ``refine_output_error`` is False or [refine] output_error is off.
     """
     rec = with_bias_input(config, rec)
@@ -80,12 +81,14 @@ def refined(config: Config, fr: FitResult, records: Sequence[Recording], tell=No
         return fr
     if spec.hold == "auto" and config.observer.input_hold == "zoh":
         spec = replace(spec, hold="zoh")
+    tick = None
     if tell is not None:
-        tell("output-error refinement", 1.0)
+        tell("output-error refinement", 0.0)
+        tick = lambda done: tell("output-error refinement", done)  # noqa: E731  the share of its budget used
     mdl = config.model
     recs = [(r.t, r.u, r.y) for r in (with_bias_input(config, r) for r in records)]
     try:
-        ref = refine_starts(mdl, recs, refinement_starts(fr, recs), spec)
+        ref = refine_starts(mdl, recs, refinement_starts(fr, recs), spec, tick)
     except KeyboardInterrupt:
         message = "interrupted during the output-error refinement; the result is the observer's averaged estimate"
         partial = replace(fr, stopped={"reason": "interrupted", "t": float(fr.result.t[-1]), "sample": fr.result.samples, "message": message})

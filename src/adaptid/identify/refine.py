@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -112,11 +112,13 @@ def refine(
     spec: RefineSpec = RefineSpec(),
     alternative: np.ndarray | None = None,
     began: float | None = None,
+    tick: Callable[[float], None] | None = None,
 ) -> Refinement:
     """The output-error estimate (module docstring) over one or more records, from theta0 (the
     observer's averaged estimate) or from ``alternative`` (its final estimate) when that one's
     simulation fits the records better (_likelihood). ``began``: the perf_counter time from which
-    spec.seconds counts (several searches in one budget); now when None."""
+    spec.seconds counts (several searches in one budget); now when None. ``tick``, when given, is
+    told after each simulation the share of the search's budget used (simulations or seconds)."""
     from scipy.optimize import least_squares
 
     here = time.perf_counter()
@@ -160,9 +162,12 @@ def refine(
 
     def fun(theta):
         nonlocal evaluations
-        if evaluations >= budget or time.perf_counter() - began > spec.seconds:
+        spent = time.perf_counter() - began  # one reading of the clock per simulation
+        if evaluations >= budget or spent > spec.seconds:
             raise _Stop
         evaluations += 1
+        if tick is not None:
+            tick(min(1.0, max(evaluations / budget, spent / spec.seconds)))
         r = _residuals(mdl, records, theta, holds, 1.0 / sigma)
         if r is None:  # an unstable model: a large residual, so that the search backs off
             return PENALTY * (1.0 + np.abs(y_scale)).ravel()
@@ -200,7 +205,8 @@ MAX_SEARCHES = 2  # searches run from the best distinct stable starts
 SAME_START = 1e-3  # starts whose every entry agrees to this (relative) count as one
 
 
-def refine_starts(mdl: ModelStructure, records: Sequence[Record], starts: dict[str, np.ndarray], spec: RefineSpec = RefineSpec()) -> Refinement:
+def refine_starts(mdl: ModelStructure, records: Sequence[Record], starts: dict[str, np.ndarray], spec: RefineSpec = RefineSpec(),
+                  tick: Callable[[float], None] | None = None) -> Refinement:
     """The output-error estimate from several starts (the criterion is not convex): the starts
     are ranked by how well their simulation fits the records (_likelihood; unstable ones last),
     the search (refine) runs from the MAX_SEARCHES best distinct stable ones within one time
@@ -227,10 +233,11 @@ def refine_starts(mdl: ModelStructure, records: Sequence[Record], starts: dict[s
         msg = r.message if mdl.q == 0 else f"every start ({unstable}) is unstable over the record: no output-error search"
         return _replace(r, message=msg, start=fallback, starts=tuple((k, None, None) for k in names))
     done: dict[str, tuple[Refinement, float]] = {}
-    for k in chosen:
+    for i, k in enumerate(chosen):
         if done and time.perf_counter() - began > spec.seconds:
             break
-        r = refine(mdl, records, starts[k], spec, began=began)
+        share = None if tick is None else (lambda f, i=i: tick((i + f) / len(chosen)))  # of all the searches
+        r = refine(mdl, records, starts[k], spec, began=began, tick=share)
         r = _replace(r, start=k)
         done[k] = (r, _likelihood(_residuals(mdl, records, r.theta, holds)) if r.accepted else liks[k])
     summary = tuple((k, liks[k] if np.isfinite(liks[k]) else None, (done[k][1] if k in done else None)) for k in names)

@@ -42,7 +42,7 @@ from ..identify.result import FitResult
 
 MARKS = ("estimates.json", "montecarlo.json", "validation.json")  # their presence marks a complete result
 MANIFEST = ".adaptid-manifest.json"  # the files of the result in a folder: what the next result may remove
-WRITES = (*MARKS, "trajectories.csv", "runs.csv", "states.csv", "report.html")  # what a result may write (and .png figures)
+WRITES = (*MARKS, "trajectories.csv", "runs.csv", "states.csv", "report.html", "model.json", "model.mat")  # what a result may write (and .png figures)
 STALE_AGE = 600.0  # s: a temporary folder of an older version (no process id in its name) this old is left over
 
 
@@ -409,7 +409,7 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
         "samples": fr.samples,
         "duration": fr.duration,
         "samples_used": fr.samples_used,
-        "model": {"n": mdl.n, "m": mdl.m, "p": mdl.p, "unknowns": names},
+        "model": {"n": mdl.n, "m": mdl.m, "p": mdl.p, "unknowns": names, "columns": mdl.column_names()},
         "A_hat": fr.A_hat,
         "B_hat": fr.B_hat,
         "A_hat_avg": fr.A_hat_avg,
@@ -419,8 +419,8 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
         "A_hat_est": fr.A_est,
         "B_hat_est": fr.B_est,
         "parameters": {
-            n: {"final": f, "average": a, "estimate": e, "std_error": None if se is None else se[k]}
-            for k, (n, f, a, e) in enumerate(zip(names, th_fin, th_avg, th_est))
+            n: {"column": c, "final": f, "average": a, "estimate": e, "std_error": None if se is None else se[k]}
+            for k, (n, c, f, a, e) in enumerate(zip(names, mdl.column_names(), th_fin, th_avg, th_est))
         },
         "refinement": None if fr.refinement is None else refinement_dict(fr.refinement),
         "method": fr.method,
@@ -482,6 +482,47 @@ def estimates_dict(fr: FitResult, extra: dict | None = None) -> dict:
     return to_jsonable(out)
 
 
+def model_dict(fr: FitResult) -> dict:
+    """The identified model as a file holds it (model.json, model.mat): x' = A x + B u,
+    y = C x + D u with the estimates the fit returns, the names of its inputs, outputs and
+    states (FitResult.signal_names), the unknown entries (parameter and column names, values)
+    and their covariance and standard errors when the estimate is the refined one (else null)."""
+    mdl = fr.config.model
+    inputs, outputs, states = fr.signal_names()
+    ref = fr.refinement if fr.estimate_kind == "refined" else None
+    return to_jsonable({
+        "A": fr.A_est, "B": fr.B_est, "C": np.eye(mdl.p, mdl.n), "D": np.zeros((mdl.p, mdl.m)),
+        "inputs": inputs, "outputs": outputs, "states": states,
+        "unknowns": mdl.parameter_names(), "columns": mdl.column_names(), "theta": mdl.theta_of(fr.A_est, fr.B_est),
+        "covariance": None if ref is None else ref.covariance, "std_errors": None if ref is None else ref.std_errors,
+        "std_error_kind": None if ref is None else ref.std_error_kind,
+        "estimate": fr.estimate_kind, "verdict": fr.verdict.level, "complete": fr.complete, "method": fr.method,
+        "adaptid_version": __version__,
+    })
+
+
+def write_model(folder: Path, fr: FitResult) -> None:
+    """model.json and model.mat (MATLAB v5: A, B, C, D; names as cell arrays of strings; the
+    covariance an empty matrix when there is none) of :func:`model_dict`."""
+    import scipy.io
+
+    doc = model_dict(fr)
+    write_json(folder / "model.json", doc)
+    mat = {}
+    for key, value in doc.items():
+        if value is None:
+            mat[key] = np.zeros((0, 0))
+        elif isinstance(value, list) and value and all(isinstance(v, str) for v in value):
+            mat[key] = np.array(value, dtype=object)  # a cell array of strings
+        elif isinstance(value, bool):
+            mat[key] = value
+        elif isinstance(value, (list, int, float)):
+            mat[key] = np.asarray(value, dtype=float)
+        else:
+            mat[key] = value
+    scipy.io.savemat(folder / "model.mat", mat, do_compression=True, oned_as="column")
+
+
 def write_json(path: Path, data: dict) -> None:
     with open(path, "w", encoding="utf-8") as f:
         json.dump(data, f, indent=2)
@@ -505,7 +546,7 @@ def trajectory_table(fr: FitResult, x_true: np.ndarray | None = None) -> tuple[l
     cols += [pre.y[:k], pre.y_f[:k]]
     header += [f"x_hat{i + 1}" for i in range(mdl.n)]
     cols.append(r.x_hat)
-    header += [f"{n}_hat".replace("[", "").replace("]", "").replace(",", "_") for n in mdl.parameter_names()]
+    header += mdl.column_names()
     cols.append(r.theta)
     header += [f"error{i + 1}" for i in range(mdl.p)]
     cols.append(r.error)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import base64
 import html
-import json
 from pathlib import Path
 
 import numpy as np
@@ -105,7 +104,7 @@ def render(fr: FitResult, data: str, figures: Path, warnings: list[str] = ()) ->
     for w in warnings:
         parts.append(f'<p class="warn">{_e(w)}</p>')
     if fr.picked:
-        parts.append("<h2>Choices made from the data</h2><pre>" + _e(json.dumps(_plain(fr.picked), indent=2)) + "</pre>")
+        parts.append("<h2>Choices made from the data</h2>" + _table(["choice", "value"], [[_e(k), _e(v)] for k, v in picked_rows(fr.picked)]))
     if fr.design is not None:
         rows = [[_e(c.name), '<span class="ok">holds</span>' if c.holds else ('<span class="bad">fails</span>' if c.required else '<span class="bad">fails (advisory)</span>'), _e(c.text())] for c in fr.design.conditions]
         parts.append("<h2>Design checks</h2>" + _table(["condition", "", "detail"], rows, left=3))
@@ -192,16 +191,40 @@ def _matrix(M: np.ndarray) -> str:
     return _table([""] * M.shape[1], [[_num(v) for v in row] for row in M], left=0)
 
 
-def _plain(x):
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
+PICKED = {  # the choices of auto.resolve, in words (estimates.json "picked" keeps the numbers)
+    "prefilter.method": "prefilter", "prefilter.cutoff_hz": "prefilter cut-off (Hz)",
+    "prefilter.noise_to_signal": "noise / signal of the measurements", "prefilter.signal_band_hz": "signal band (Hz)",
+    "a": "observer speed a (rad/s)", "input_band_hz": "input band (Hz)", "plant_speed": "plant speed (rad/s)",
+    "regressor_gain": "regressor gain", "memory_s": "memory of the estimates (s)", "gamma_A": "Γ_A", "gamma_B": "Γ_B",
+    "projection.theta_max": "projection radius θ_max",
+}
+
+
+def picked_rows(picked: dict, prefix: str = "") -> list[tuple[str, str]]:
+    """The choices made from the data as (what, value) rows: numbers to 4 significant digits,
+    matrices as rows of them, nested tables flattened (prefilter.cutoff_hz)."""
+    rows = []
+    for key, value in picked.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict):
+            rows += picked_rows(value, path + ".")
+            continue
+        rows.append((PICKED.get(path, path), _value(value)))
+    return rows
+
+
+def _value(v) -> str:
+    if isinstance(v, (bool, np.bool_)) or v is None:
+        return str(v)
+    if isinstance(v, (int, float, np.integer, np.floating)):
+        return f"{float(v):.4g}"
+    if isinstance(v, (list, tuple, np.ndarray)):
+        try:
+            arr = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):  # not numbers
+            return ", ".join(map(str, v))
+        return np.array2string(arr, precision=4, separator=", ", suppress_small=True).replace("\n", "")
+    return str(v)
 
 
 __all__ = ["render"]
