@@ -324,6 +324,21 @@ def test_fit_no_plots(tmp_path, good_csv, cfg_path, capsys):
     assert sorted(p.name for p in out_dir.iterdir() if p.name != ".adaptid-manifest.json") == ["estimates.json", "model.json", "model.mat", "trajectories.csv"]
 
 
+def test_trajectories_decimated_or_off(tmp_path, good_csv, cfg_path, capsys):
+    full = tmp_path / "full"
+    assert run_main(["fit", cfg_path, "--data", good_csv, "--out", full, "--no-plots"], capsys)[0] == 0
+    rows = (full / "trajectories.csv").read_text().splitlines()
+    every = tmp_path / "every"
+    assert run_main(["fit", cfg_path, "--data", good_csv, "--out", every, "--no-plots", "--trajectories-every", "10"], capsys)[0] == 0
+    some = (every / "trajectories.csv").read_text().splitlines()
+    assert some[0] == rows[0] and some[1:] == rows[1::10]  # every 10th sample, from the first
+    assert run_main(["fit", cfg_path, "--data", good_csv, "--out", every, "--no-plots", "--trajectories-every", "0"], capsys)[0] == 0
+    assert not (every / "trajectories.csv").exists() and (every / "estimates.json").exists()  # the older one removed
+    with pytest.raises(SystemExit):
+        run_main(["fit", cfg_path, "--data", good_csv, "--out", every, "--trajectories-every", "-1"], capsys)
+    assert "argument --trajectories-every: invalid whole number >= 0 value: '-1'" in capsys.readouterr().err
+
+
 def test_fit_partial_state(tmp_path, capsys):
     d = partial_state_config()
     d["simulation"] = sim_table(10.0)

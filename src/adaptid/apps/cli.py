@@ -117,15 +117,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None) -> None:
-    """estimates.json, trajectories.csv, figures and report.html of a fit, all or nothing."""
+def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None, every: int = 1) -> None:
+    """estimates.json, trajectories.csv (every ``every``-th sample; none for 0), model.mat and
+    model.json, figures and report.html of a fit, all or nothing."""
     from ..inputs.recording import write_csv
     from ..outputs.files import OutputDir, estimates_dict, trajectory_table, write_json, write_model
 
     cfg = fr.config
     with OutputDir(out) as tmp:
-        header, cols = trajectory_table(fr)
-        write_csv(tmp / "trajectories.csv", header, cols)
+        if every > 0:
+            header, cols = trajectory_table(fr)
+            write_csv(tmp / "trajectories.csv", header, [c[::every] for c in cols])  # strided views: nothing copied
         write_model(tmp, fr)  # the model for MATLAB and other tools
         if plots:
             from ..outputs.plots import plot_diagnostics, plot_kalman_states, plot_parameters, plot_states, plot_validation
@@ -159,13 +161,13 @@ def _say_ignored(cfg, what: str) -> None:
         print(f"adaptid: note: {what} does not use data.{', data.'.join(keys)} (they apply to recorded files in fit and validate)", file=sys.stderr)
 
 
-def _write_fit_held(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None) -> bool:
+def _write_fit_held(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None, every: int = 1) -> bool:
     """_write_fit; False when a Ctrl-C came while the result was swapped in (it is whole). A
     Ctrl-C before that leaves the folder as it was (KeyboardInterrupt)."""
     from ..outputs.files import InterruptedAfterWrite
 
     try:
-        _write_fit(out, fr, data, plots, warnings, extra)
+        _write_fit(out, fr, data, plots, warnings, extra, every)
     except InterruptedAfterWrite:
         return False
     return True
@@ -282,7 +284,7 @@ def _fit(args: argparse.Namespace, progress: _Progress | None) -> int:
         if e.partial is not None and interrupted and holds_result(args.out):  # Ctrl-C: an older result is not replaced
             message += f"; nothing was written, the older result in {args.out}/ is as it was"
         elif e.partial is not None:
-            _write_fit_held(args.out, e.partial, data_name, not args.no_plots, notes + read_warnings, {"dropped_rows": dropped})
+            _write_fit_held(args.out, e.partial, data_name, not args.no_plots, notes + read_warnings, {"dropped_rows": dropped}, args.trajectories_every)
             message += f"; the results up to t = {e.partial.result.t[-1]:.12g} s are in {args.out}/, marked incomplete"
         else:
             message += "; nothing was written (it stopped before two samples were processed)"
@@ -302,7 +304,8 @@ def _fit(args: argparse.Namespace, progress: _Progress | None) -> int:
         warnings.append(exc_warning)
     if progress:
         progress(f"writing {args.out}/", 0.0)
-    written = _write_fit_held(args.out, fr, data_name, not args.no_plots, notes + read_warnings + warnings, {"dropped_rows": dropped})
+    written = _write_fit_held(args.out, fr, data_name, not args.no_plots, notes + read_warnings + warnings, {"dropped_rows": dropped},
+                              args.trajectories_every)
     if progress:
         progress.done()
     if not written:
@@ -602,7 +605,18 @@ def _positive_float(text: str) -> float:
     return value
 
 
-_positive_float.__name__ = "positive number"  # argparse names the type so: "invalid positive number value: '-1'"
+_positive_float.__name__ = "positive number"
+
+
+def _whole(text: str) -> int:
+    """An argparse type: a whole number >= 0."""
+    value = int(text)
+    if value < 0:
+        raise ValueError(text)
+    return value
+
+
+_whole.__name__ = "whole number >= 0"  # argparse names the type so: "invalid positive number value: '-1'"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -633,6 +647,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (estimates.json, trajectories.csv, figures, report.html)")
     p.add_argument("--validate", default=None, metavar="FILE", help="a second recording to validate the identified model on (fit %%, residuals)")
     p.add_argument("--no-plots", action="store_true", help="do not write figures or the report")
+    p.add_argument("--trajectories-every", type=_whole, default=1, metavar="K",
+                   help="write every K-th sample to trajectories.csv (default 1: all; 0: no trajectories.csv)")
     p.add_argument(
         "--method",
         choices=["adaptive", "ls", "rls", "ukf"],
