@@ -359,7 +359,7 @@ def test_the_fit_command_prints_the_readers_warning(tmp_path, capsys):
     cfg.write_text(to_toml(full_state_config() | {"data": {"time": "t", "inputs": ["u"], "outputs": ["x1", "x2"]}}), encoding="utf-8")
     code, _, err = run_main(["fit", cfg, "--data", tmp_path / "ms.csv", "--out", tmp_path / "o", "--no-plots"], capsys)
     assert err.startswith("adaptid: warning: ") and "steps by 10 in whole numbers" in err.splitlines()[0]
-    assert code == 0 or "adaptid: error: " in err.splitlines()[1]  # whatever the fit then makes of it
+    assert code == 3 and "the estimates diverged" in err.splitlines()[1]  # the fixed gains cannot run at h = 10 s
 
 
 @pytest.mark.parametrize("before", ["", "# a comment\n\n"])  # pyarrow's path, and the careful parser's

@@ -605,7 +605,7 @@ def _index_is_time(df: Any, spec: DataSpec) -> bool:
         return False
     name = getattr(index, "name", None)
     kind = getattr(getattr(index, "dtype", None), "kind", "")
-    return (name is not None and str(name) == spec.time) or kind in ("M", "m") or str(getattr(index, "dtype", "")).startswith("datetime64")
+    return (name is not None and str(name) == spec.time) or kind in ("M", "m")  # (a time zone's dtype is kind "M" too)
 
 
 # -- segments, validation, trends ------------------------------------------------------------
@@ -619,8 +619,8 @@ def _part(rec: Recording, mask: np.ndarray, label: str) -> Recording:
             f"the record runs from t = {rec.t[0]:.12g} to {rec.t[-1]:.12g} s)"
         )
     rows = (rec.rows if rec.rows is not None else np.arange(1, rec.samples + 1))[mask]
-    return Recording(rec.t[mask], rec.u[mask], rec.y[mask], source=f"{rec.source} {label}", rows=rows, names=rec.names,
-                     units=rec.units, warnings=rec.warnings, row_kind=rec.row_kind)
+    # every other field (names, units, warnings, row_kind) as the record's; its dropped rows counted there
+    return replace(rec, t=rec.t[mask], u=rec.u[mask], y=rec.y[mask], source=f"{rec.source} {label}", rows=rows, dropped=0)
 
 
 def detrend(rec: Recording, how: str) -> Recording:
