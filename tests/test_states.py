@@ -120,6 +120,29 @@ def test_the_parameters_term_and_the_bands_process_noise_count_once(monkeypatch)
     assert np.any(both.sd_smoothed**2 < bands.sd_smoothed**2 + par.sd_smoothed**2 - own.sd_smoothed**2 - 1e-12)
 
 
+def test_the_parameters_term_is_the_first_order_variance_even_for_wide_uncertainty():
+    """S cov S^T with S the states' derivative in each entry: with standard deviations of 30 %
+    of each entry (a step of one of them is far outside the linear range) the term is the one
+    of the derivative by a central difference 1e-5 standard deviations wide, to 1 %."""
+    from adaptid.model.structure import ModelStructure
+
+    t, u, x, y = plant(N=2000, Qc=np.zeros((2, 2)))
+    mdl = ModelStructure(n=2, m=1, p=2, A=np.zeros((2, 2)), B=np.zeros((2, 1)), unknown_A=np.ones((2, 2), bool), unknown_B=np.ones((2, 1), bool))
+    theta = mdl.theta_of(A_PAPER, B_PAPER)  # the filter measures x1 only: the unmeasured x2 depends on every entry
+    sd = 0.3 * np.abs(theta)
+    noise = {"process_noise": [1e-6, 1e-6], "measurement_noise": [0.03**2]}
+    own = estimate_states(A_PAPER, B_PAPER, t, u, y[:, :1], hold="linear", **noise)
+    with_par = estimate_states(A_PAPER, B_PAPER, t, u, y[:, :1], hold="linear", parameters=(theta, np.diag(sd**2), mdl.matrices_of), **noise)
+    expect = np.zeros_like(own.x_smoothed)
+    for j in range(len(theta)):
+        step = 1e-5 * sd[j]
+        moved = [estimate_states(*mdl.matrices_of(theta + sign * step * np.eye(len(theta))[j]), t, u, y[:, :1], hold="linear", **noise).x_smoothed
+                 for sign in (1.0, -1.0)]
+        expect += (sd[j] * (moved[0] - moved[1]) / (2 * step)) ** 2
+    got = with_par.sd_smoothed**2 - own.sd_smoothed**2
+    np.testing.assert_allclose(got.mean(axis=0), expect.mean(axis=0), rtol=1e-2)
+
+
 def test_an_unmeasured_state_is_estimated_with_its_band():
     t, u, x, y = plant(p=1)
     st = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear")

@@ -45,6 +45,7 @@ MAX_STATES = 64  # models with more states get no state estimate (the filter kee
 SHARED_ABOVE = 16  # above this many states the likelihood searches one factor for all of Q_c and one for all of R
 SENSITIVITY_BYTES = 512 * 2**20  # the parameters' term of the bands is left out when its arrays would take more
 SENSITIVITY_RUNS = 128  # ... or when it would take more than this many filter runs (one per estimated entry)
+SENSITIVITY_STEP = 1e-3  # the parameters' term: each entry moved by this many of its standard deviations (a step of one is far outside the linear range: docs/theory.md §17)
 NIS_Z = 3.0  # the consistency check's band of the mean NIS, in standard deviations of that mean
 
 
@@ -115,7 +116,7 @@ def estimate_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measu
     (p,): the covariances Q_c and R when known; estimated by maximum likelihood when None.
     ``parameters``: (theta, its covariance (q, q), theta -> (A, B)) of the estimated entries: their
     uncertainty is then added to the states' variances to first order (each state's sensitivity
-    to each entry, by a difference of one standard deviation)."""
+    to each entry, by a forward difference of SENSITIVITY_STEP standard deviations)."""
     from .auto import noise_estimate
 
     A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
@@ -167,8 +168,8 @@ def estimate_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measu
 
 def _parameters_term(A, B, t, u, y, x0, P0, hold, Qc, R, run: KalmanRun, parameters):
     """The states' variances (filtered, smoothed; (N, n) each) from the estimated entries'
-    covariance to first order (each state's sensitivity to each entry, by a difference of one
-    standard deviation); None without a usable covariance or when its arrays would take more
+    covariance to first order (each state's sensitivity to each entry, by a forward difference of SENSITIVITY_STEP
+    standard deviations); None without a usable covariance or when its arrays would take more
     than SENSITIVITY_BYTES."""
     if parameters is None:
         return None
@@ -183,11 +184,12 @@ def _parameters_term(A, B, t, u, y, x0, P0, hold, Qc, R, run: KalmanRun, paramet
     Ss = np.zeros((N, n, len(theta)))
     for j in np.flatnonzero(sd > 0):
         th = np.array(theta, dtype=float)
-        th[j] += sd[j]
+        step = SENSITIVITY_STEP * sd[j]
+        th[j] += step
         Aj, Bj = matrices_of(th)
         rj = kalman(Aj, Bj, Qc, R, t, u, y, x0, P0, hold=hold)
-        Sf[:, :, j] = (rj.x_filtered - run.x_filtered) / sd[j]
-        Ss[:, :, j] = (rj.x_smoothed - run.x_smoothed) / sd[j]
+        Sf[:, :, j] = (rj.x_filtered - run.x_filtered) / step
+        Ss[:, :, j] = (rj.x_smoothed - run.x_smoothed) / step
     return (np.maximum(np.einsum("kij,jl,kil->ki", Sf, cov, Sf), 0), np.maximum(np.einsum("kij,jl,kil->ki", Ss, cov, Ss), 0))
 
 
