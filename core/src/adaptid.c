@@ -33,7 +33,10 @@ typedef adaptid_real real;
 #define REAL_MAX DBL_MAX
 #endif
 
-#if defined(__GNUC__) || defined(__clang__)
+#if defined(ADAPTID_SMALL_CODE) /* code size first (a small flash): the compiler decides what to inline */
+#define RESTRICT
+#define KERNEL_INLINE static
+#elif defined(__GNUC__) || defined(__clang__)
 #define RESTRICT __restrict__
 #define KERNEL_INLINE static inline __attribute__((always_inline))
 #else
@@ -45,8 +48,9 @@ typedef adaptid_real real;
  * the machine's throughput instead of its add latency (long rows, n >= 8). */
 KERNEL_INLINE real dot(const real *RESTRICT a, const real *RESTRICT b, const int len) {
     real s0 = 0, s1 = 0, s2 = 0, s3 = 0;
+    const int len4 = len - len % 4;
     int j = 0;
-    for (; j + 4 <= len; j += 4) {
+    for (; j < len4; j += 4) {
         s0 += a[j] * b[j];
         s1 += a[j + 1] * b[j + 1];
         s2 += a[j + 2] * b[j + 2];
@@ -274,7 +278,7 @@ int adaptid_init(adaptid_observer *obs, const adaptid_config *cfg, void *work, s
     ws_t w;
     size_t need, kb;
     int n, m, p, q, r, i, j, k;
-    if (!obs || !work || !config_valid(cfg)) return ADAPTID_ERR_ARGUMENT;
+    if (!obs || !work || !config_valid(cfg) || kernel_for(cfg->n, cfg->p, cfg->m) < 0) return ADAPTID_ERR_ARGUMENT;
     if (((size_t)work) % sizeof(double) != 0) return ADAPTID_ERR_WORKSPACE;
     n = cfg->n;
     m = cfg->m;
@@ -585,6 +589,11 @@ KERNEL_INLINE int step_body(adaptid_observer *obs, ws_t *w, const int n, const i
     return ADAPTID_OK;
 }
 
+#if defined(ADAPTID_FIXED_N) && defined(ADAPTID_FIXED_P) && defined(ADAPTID_FIXED_M)
+#define ADAPTID_ONE_KERNEL
+static int step_fixed(adaptid_observer *o, ws_t *w, double t, const real *y, const real *yf, const real *u, unsigned *fl);
+#endif
+
 /* N samples, writing the outputs of adaptid_run. */
 KERNEL_INLINE int run_body(adaptid_observer *obs, ws_t *w, const int n, const int p, const int m, size_t N,
                            const double *t, const real *y, const real *y_f, const real *u, real *x_hat, real *theta,
@@ -595,7 +604,11 @@ KERNEL_INLINE int run_body(adaptid_observer *obs, ws_t *w, const int n, const in
     for (k = 0; k < N; ++k) {
         unsigned fl = 0;
         const real *yk = y + k * (size_t)p;
+#ifdef ADAPTID_ONE_KERNEL /* one size: the run calls its step instead of a second inlined copy */
+        rc = step_fixed(obs, w, t[k], yk, y_f ? y_f + k * (size_t)p : yk, u + k * (size_t)m, &fl);
+#else
         rc = step_body(obs, w, n, p, m, t[k], yk, y_f ? y_f + k * (size_t)p : yk, u + k * (size_t)m, &fl);
+#endif
         if (rc != ADAPTID_OK) break;
         if (x_hat) memcpy(x_hat + k * (size_t)n, w->x, (size_t)n * sizeof(real));
         if (theta) {
@@ -632,6 +645,21 @@ typedef int (*run_fn)(adaptid_observer *, ws_t *, size_t, const double *, const 
         return run_body(o, w, N_, P_, M_, N, t, y, yf, u, x, th, e, f, d);                                     \
     }
 
+#ifdef ADAPTID_ONE_KERNEL
+/* A build for one size only (generated projects, small targets): its kernel alone, and init
+ * refuses any other size with ADAPTID_ERR_ARGUMENT. */
+DEFINE_KERNEL(fixed, ADAPTID_FIXED_N, ADAPTID_FIXED_P, ADAPTID_FIXED_M)
+
+static const struct {
+    int n, p, m;
+    step_fn step;
+    run_fn run;
+} KERNELS[] = {{ADAPTID_FIXED_N, ADAPTID_FIXED_P, ADAPTID_FIXED_M, step_fixed, run_fixed}};
+
+static int kernel_for(int n, int p, int m) {
+    return n == ADAPTID_FIXED_N && p == ADAPTID_FIXED_P && m == ADAPTID_FIXED_M ? 0 : -1;
+}
+#else
 DEFINE_KERNEL(generic, o->n, o->p, o->m)
 DEFINE_KERNEL(1_1_1, 1, 1, 1)
 DEFINE_KERNEL(2_1_1, 2, 1, 1)
@@ -660,6 +688,7 @@ static int kernel_for(int n, int p, int m) {
         if (KERNELS[k].n == n && KERNELS[k].p == p && KERNELS[k].m == m) return k;
     return 0;
 }
+#endif
 
 int adaptid_step(adaptid_observer *obs, double t, const adaptid_real *y, const adaptid_real *y_f,
                  const adaptid_real *u, unsigned *flags) {

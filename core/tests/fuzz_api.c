@@ -126,7 +126,7 @@ int main(int argc, char **argv) {
                 }
                 rc = adaptid_run(&o, 32, ts, ys, NULL, us, xs, ths, es, fl, &done);
                 if (!known(rc) || done > 32) {
-                    fprintf(stderr, "iteration %ld: run returned %d, done %zu\n", it, rc, done);
+                    fprintf(stderr, "iteration %ld: run returned %d, done %lu\n", it, rc, (unsigned long)done);
                     return 1;
                 }
                 adaptid_theta(&o, th);

@@ -233,6 +233,39 @@ static void test_divergence_is_caught(void) {
     for (k = 0; k < 2; ++k) CHECK(isfinite(adaptid_x_hat(&o)[k]));
 }
 
+/* A fault (a non-finite sample, a time that does not increase, a step whose estimate diverges past
+ * the limit) returns its code and leaves the whole state as it was, bit for bit; the next good
+ * sample carries on. Run on the PC and, by make test-embedded, on the Cortex-M4F. */
+static void test_faults_keep_the_state(void) {
+    adaptid_config c = paper_config();
+    adaptid_observer o;
+    double before[16], after[16], t = 0;
+    real y[2] = {1, 5}, u[1] = {1}, bad[2];
+    int k, code;
+    c.limit = 1e3f;
+    CHECK(adaptid_init(&o, &c, work_a, sizeof work_a) == ADAPTID_OK);
+    CHECK(adaptid_state_size(&o) == 2 + 2 + 6 + 2 * 2 + 1);
+    for (k = 0; k < 20; ++k, t += 0.02) CHECK(adaptid_step(&o, t, y, NULL, u, NULL) == ADAPTID_OK);
+    for (code = 0; code < 5; ++code) {
+        const real *yk = y, *uk = u;
+        double tk = t;
+        int want = ADAPTID_ERR_NONFINITE_INPUT;
+        bad[0] = y[0], bad[1] = y[1];
+        if (code == 0) bad[0] = (real)NAN, yk = bad;
+        if (code == 1) bad[1] = (real)-INFINITY, yk = bad;
+        if (code == 2) tk = NAN;
+        if (code == 3) tk = t - 0.04, want = ADAPTID_ERR_TIME;
+        if (code == 4) bad[0] = (real)1e30, yk = bad, want = ADAPTID_ERR_NONFINITE_STATE; /* x^ leaves |x| <= 1e3 */
+        adaptid_get_state(&o, before);
+        CHECK(adaptid_step(&o, tk, yk, NULL, uk, NULL) == want);
+        adaptid_get_state(&o, after);
+        CHECK(memcmp(before, after, sizeof(double) * adaptid_state_size(&o)) == 0);
+    }
+    CHECK(adaptid_step(&o, t, y, NULL, u, NULL) == ADAPTID_OK);
+    adaptid_get_state(&o, after);
+    CHECK(after[1] == t);
+}
+
 /* time is double in either build: a run that starts after days of uptime keeps its steps */
 static void test_long_uptime(void) {
     adaptid_config c = paper_config();
@@ -282,6 +315,7 @@ int main(void) {
     test_paper_noise_free(ADAPTID_EULER, 0.05, 0.5); /* NOTES §2: Euler's bias */
     test_projection_and_copy();
     test_divergence_is_caught();
+    test_faults_keep_the_state();
     if (failures) {
         fprintf(stderr, "%d check(s) failed\n", failures);
         return 1;

@@ -19,6 +19,14 @@ typedef adaptid_real real;
 #define REL_TOL 1e-12
 #endif
 
+/* sizes are read and printed as unsigned long: newlib, the C library of the embedded build, may lack %zu */
+static int read_size(FILE *f, size_t *v) {
+    unsigned long x;
+    if (fscanf(f, "%lu", &x) != 1) return 0;
+    *v = (size_t)x;
+    return 1;
+}
+
 static int read_label(FILE *f, const char *want) {
     char buf[64];
     if (fscanf(f, "%63s", buf) != 1 || strcmp(buf, want) != 0) {
@@ -31,8 +39,8 @@ static int read_label(FILE *f, const char *want) {
 static real *read_reals(FILE *f, const char *label, size_t count) {
     size_t i, declared;
     real *v;
-    if (!read_label(f, label) || fscanf(f, "%zu", &declared) != 1 || declared != count) {
-        fprintf(stderr, "section '%s': expected %zu values\n", label, count);
+    if (!read_label(f, label) || !read_size(f, &declared) || declared != count) {
+        fprintf(stderr, "section '%s': expected %lu values\n", label, (unsigned long)count);
         return NULL;
     }
     v = (real *)malloc((count ? count : 1) * sizeof(real));
@@ -50,7 +58,7 @@ static real *read_reals(FILE *f, const char *label, size_t count) {
 static double *read_doubles(FILE *f, const char *label, size_t count) {
     size_t i, declared;
     double *v;
-    if (!read_label(f, label) || fscanf(f, "%zu", &declared) != 1 || declared != count) return NULL;
+    if (!read_label(f, label) || !read_size(f, &declared) || declared != count) return NULL;
     v = (double *)malloc((count ? count : 1) * sizeof(double));
     for (i = 0; i < count; ++i)
         if (fscanf(f, "%lf", &v[i]) != 1) {
@@ -63,7 +71,7 @@ static double *read_doubles(FILE *f, const char *label, size_t count) {
 static int *read_ints(FILE *f, const char *label, size_t count) {
     size_t i, declared;
     int *v;
-    if (!read_label(f, label) || fscanf(f, "%zu", &declared) != 1 || declared != count) return NULL;
+    if (!read_label(f, label) || !read_size(f, &declared) || declared != count) return NULL;
     v = (int *)malloc((count ? count : 1) * sizeof(int));
     for (i = 0; i < count; ++i)
         if (fscanf(f, "%d", &v[i]) != 1) {
@@ -107,8 +115,8 @@ static int run_case(const char *path, double *worst) {
     ok = fscanf(f, "adaptid-vector 1 %127s", name) == 1 && read_label(f, "sizes") &&
          fscanf(f, "%d %d %d %d", &n, &m, &p, &q) == 4 && read_label(f, "modes") &&
          fscanf(f, "%d %d %d %d %d", &integ, &u2, &measured, &proj, &kind) == 5 && read_label(f, "scalars") &&
-         fscanf(f, "%lf %lf %lf %lf", &kappa, &tmax, &eps, &limit) == 4 && read_label(f, "K_length") && fscanf(f, "%zu", &kl) == 1 &&
-         read_label(f, "samples") && fscanf(f, "%zu", &N) == 1;
+         fscanf(f, "%lf %lf %lf %lf", &kappa, &tmax, &eps, &limit) == 4 && read_label(f, "K_length") && read_size(f, &kl) &&
+         read_label(f, "samples") && read_size(f, &N);
     if (!ok) {
         fprintf(stderr, "%s: bad header\n", path);
         fclose(f);
@@ -179,7 +187,7 @@ static int run_case(const char *path, double *worst) {
         goto out;
     }
     if (adaptid_run(&o, N, t, y, yf, u, ox, oth, oerr, ofl, &done) != ADAPTID_OK || done != N) {
-        fprintf(stderr, "%s: run failed at sample %zu\n", path, done);
+        fprintf(stderr, "%s: run failed at sample %lu\n", path, (unsigned long)done);
         goto out;
     }
     {
@@ -188,8 +196,8 @@ static int run_case(const char *path, double *worst) {
         size_t k, flag_mismatch = 0;
         e = ee > e ? ee : e;
         for (k = 0; k < N; ++k) flag_mismatch += (unsigned)ofl[k] != (unsigned)efl[k];
-        printf("%-40s n=%d m=%d p=%d q=%d N=%zu  max rel diff %.2e  flag mismatches %zu\n", name, n, m, p, q, N, e,
-               flag_mismatch);
+        printf("%-40s n=%d m=%d p=%d q=%d N=%lu  max rel diff %.2e  flag mismatches %lu\n", name, n, m, p, q, (unsigned long)N, e,
+               (unsigned long)flag_mismatch);
         *worst = e > *worst ? e : *worst;
 #ifdef ADAPTID_FLOAT
         rc = e <= REL_TOL ? 0 : 1;

@@ -30,7 +30,9 @@
  * row-major. Inputs are const; failures are return codes.
  *
  * C99, libm only. The float type is adaptid_real: double, or float when
- * compiled with -DADAPTID_FLOAT.
+ * compiled with -DADAPTID_FLOAT. Compiled with -DADAPTID_FIXED_N=n -DADAPTID_FIXED_P=p
+ * -DADAPTID_FIXED_M=m it holds the step for those sizes alone (smaller code, for a target)
+ * and adaptid_init refuses other sizes with ADAPTID_ERR_ARGUMENT.
  */
 #ifndef ADAPTID_H
 #define ADAPTID_H

@@ -574,6 +574,20 @@ def cmd_stream(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_codegen(args: argparse.Namespace) -> int:
+    from ..inputs.config import load
+    from ..outputs.codegen import generate
+    from ..outputs.files import OutputDir
+
+    cfg = load(args.config)
+    if args.estimates is not None and not Path(args.estimates).exists():
+        raise AdaptidError(f"--estimates {args.estimates}: no such fit folder or estimates.json")
+    with OutputDir(args.out) as tmp:
+        files = generate(cfg, tmp, estimates=args.estimates, name=args.name)
+    print(f"adaptid: codegen: wrote {len(files)} files to {args.out}: {', '.join(files)}; build with make -C {args.out}")
+    return 0
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import EXAMPLES, run_example, summary
 
@@ -693,6 +707,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the adaptive observer (default) or a baseline tracker on the same samples: recursive least squares "
                    "with forgetting, or the UKF with random-walk parameters (chosen from the first 2000 samples)")
     p.set_defaults(func=cmd_stream)
+
+    p = sub.add_parser("codegen", help="write a C99 project (no allocation) that runs the stream's observer on a target")
+    p.add_argument("config", help="configuration file (TOML); its observer, as adaptid stream runs it")
+    p.add_argument("--estimates", default=None, metavar="DIR",
+                   help="a fit's folder or estimates.json: its observer, started at its estimates (as stream --from-fit)")
+    p.add_argument("--out", required=True, help="output folder of the C project")
+    p.add_argument("--name", default="adaptid_model", help="C name of the generated observer (default adaptid_model)")
+    p.set_defaults(func=cmd_codegen)
 
     p = sub.add_parser("reproduce", help="reproduce the paper's Section IV examples")
     p.add_argument("example", choices=["full-state", "partial-state", "all"])

@@ -1,0 +1,21 @@
+# The symbols that the core library leaves undefined (nm -u) must all be libm functions or
+# memcpy/memset/memmove: nothing that allocates, does I/O or exits. Run by ctest:
+#   cmake -DNM=nm -DLIB=libadaptid_core.a -P check_symbols.cmake
+execute_process(COMMAND ${NM} -u ${LIB} OUTPUT_VARIABLE out RESULT_VARIABLE rc)
+if(NOT rc EQUAL 0)
+  message(FATAL_ERROR "${NM} -u ${LIB} failed")
+endif()
+string(REGEX MATCHALL "[ \t]U [A-Za-z_0-9.@]+" syms "${out}")
+set(allowed "^(sqrtf?|fabsf?|memcpy|memset|memmove|__aeabi_[a-z0-9]+|__stack_chk_[a-z]+|_GLOBAL_OFFSET_TABLE_)(@.*)?$")
+set(bad "")
+foreach(s ${syms})
+  string(REGEX REPLACE "^[ \t]U " "" s "${s}")
+  if(NOT s MATCHES "${allowed}")
+    list(APPEND bad ${s})
+  endif()
+endforeach()
+list(LENGTH syms count)
+if(bad)
+  message(FATAL_ERROR "the core calls outside libm and memcpy/memset: ${bad}")
+endif()
+message(STATUS "${count} undefined symbols, all libm, memcpy/memset or compiler helpers")
