@@ -3,13 +3,15 @@
     python benchmarks/embedded.py [--write docs/embedded.md]
 
 For each configuration (RK4, u2 on, all entries of [A B] unknown for the full-state ones; the
-paper's Section IV.2 for the partial-state one) it runs ``adaptid codegen`` (prefilter "none"),
+paper's Section IV.2 for the partial-state one; prefilter "none" but in the one row that has the
+stream's causal Butterworth) it runs ``adaptid codegen``,
 cross-builds the project in float with core/embedded/footprint.c, and measures:
 
 * flash: the observer's code and constants (the symbols of adaptid.c and the generated
   configuration, the libgcc and libm helpers they call, memcpy/memset), without the start-up, the
   footprint program and the example samples; and the whole program's text + data;
-* RAM: the workspace adaptid asks for plus the deepest stack of init, reset and step (painted);
+* RAM: the observer's static data (the workspace adaptid asks for, the observer, a prefilter's
+  state) plus the deepest stack of init, reset and step (painted);
 * instructions per sample: QEMU's one-instruction-per-block execution trace (-singlestep -d
   exec,nochain) counted over two runs of 20 and 220 samples, the difference / 200;
 * the highest sample rate on a 168 MHz Cortex-M4 at one instruction per cycle (a proxy: with
@@ -62,6 +64,24 @@ def sh(cmd: list[str], **kw) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, check=True, capture_output=True, text=True, **kw)
 
 
+def _bytes(nm: str, kinds: str) -> int:
+    """Bytes of the observer's symbols of these nm kinds: the union of their address ranges, so that
+    aliases (__aeabi_dadd, __adddf3) and entries into one another (__aeabi_dsub 4 bytes before
+    __aeabi_dadd) count once."""
+    spans = []
+    for line in nm.splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[2] in kinds and not NOT_OBSERVER.match(parts[3]):
+            a = int(parts[0], 16) & ~1
+            spans.append((a, a + int(parts[1], 16)))
+    total, end = 0, -1
+    for a, b in sorted(spans):
+        if b > end:
+            total += b - max(a, end)
+            end = b
+    return total
+
+
 def measure(name: str, toml: str, work: Path) -> dict:
     cfg = work / f"{name}.toml"
     cfg.write_text(toml)
@@ -76,12 +96,9 @@ def measure(name: str, toml: str, work: Path) -> dict:
             "--specs=nosys.specs", str(EMB / "startup.c"), str(EMB / "footprint.c"), str(proj / "adaptid_model.c"), str(proj / "adaptid.c"),
             "-lm", "-o", str(elf)])
         text, data, _ = map(int, sh(["arm-none-eabi-size", str(elf)]).stdout.splitlines()[1].split()[:3])
-        symbols = {}  # address -> size: aliases (__aeabi_dadd and __adddf3) counted once
-        for line in sh(["arm-none-eabi-nm", "-S", "--size-sort", str(elf)]).stdout.splitlines():
-            parts = line.split()
-            if len(parts) == 4 and parts[2] in "tTrRWw" and not NOT_OBSERVER.match(parts[3]):
-                symbols[parts[0]] = max(symbols.get(parts[0], 0), int(parts[1], 16))
-        observer = sum(symbols.values())
+        nm = sh(["arm-none-eabi-nm", "-S", "--size-sort", str(elf)]).stdout
+        observer = _bytes(nm, "tTrRWw")
+        static = _bytes(nm, "bBdD")  # the workspace, the observer struct, the prefilter's state
         counts = []
         for k in (K1, K2):
             log = work / f"{name}.log"
@@ -96,7 +113,7 @@ def measure(name: str, toml: str, work: Path) -> dict:
                 raise SystemExit(f"{name}: the footprint run refused samples: {(run.stdout + run.stderr).strip()}")
         per = (counts[1] - counts[0]) / (K2 - K1)
         row[label] = {"flash_observer": observer, "flash_total": text + data, "workspace": int(got["workspace"]),
-                      "stack": int(got["stack"]), "instructions": per, "rate_khz": 168e6 / per / 1e3}
+                      "static": static, "stack": int(got["stack"]), "instructions": per, "rate_khz": 168e6 / per / 1e3}
     return row
 
 
@@ -104,12 +121,12 @@ def table(rows: list[dict]) -> str:
     out = []
     for label in BUILDS:
         out += [f"**{label}** (`{' '.join(BUILDS[label])}`, float, `-ffunction-sections -fdata-sections -Wl,--gc-sections`)", "",
-                "| configuration | flash, observer (B) | flash, whole program (B) | workspace (B) | stack (B) | RAM (B) | instructions / sample | samples / s at 168 MHz |",
-                "|---|---|---|---|---|---|---|---|"]
+                "| configuration | flash, observer (B) | flash, whole program (B) | workspace (B) | static RAM, all (B) | stack (B) | RAM (B) | instructions / sample | samples / s at 168 MHz |",
+                "|---|---|---|---|---|---|---|---|---|"]
         for r in rows:
             m = r[label]
-            out.append(f"| {r['name']} | {m['flash_observer']} | {m['flash_total']} | {m['workspace']} | {m['stack']} | "
-                       f"{m['workspace'] + m['stack']} | {m['instructions']:.0f} | {m['rate_khz']:.0f} k |")
+            out.append(f"| {r['name']} | {m['flash_observer']} | {m['flash_total']} | {m['workspace']} | {m['static']} | {m['stack']} | "
+                       f"{m['static'] + m['stack']} | {m['instructions']:.0f} | {m['rate_khz']:.0f} k |")
         out.append("")
     return "\n".join(out)
 
@@ -123,6 +140,8 @@ def main() -> int:
             raise SystemExit(f"embedded.py: {tool} not found (apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)")
     configs = [(f"full state, n = {n} (q = {n * (n + 1)})", full_config(n)) for n in (2, 4, 8)]
     configs.insert(1, ("partial state, n = 2, p = 1 (paper IV.2)", partial_config()))
+    configs.insert(1, ("full state, n = 2, causal prefilter (4th order, y and u)",
+                       full_config(2).replace('[prefilter]\nmethod = "none"', '[prefilter]\nmethod = "causal-butterworth"\ncutoff_hz = 2.0\norder = 4')))
     with tempfile.TemporaryDirectory() as d:
         rows = [measure(re.sub(r"\W+", "_", name).strip("_"), toml, Path(d)) for name, toml in configs]
     for r, (name, _) in zip(rows, configs):

@@ -21,11 +21,12 @@ pytestmark = pytest.mark.skipif(shutil.which("make") is None or shutil.which("cc
 FLOAT_TOL = 1e-4  # float: relative to the largest magnitude of each output column
 
 
-def _config(tmp_path, example: str, **edits) -> str:
+def _config(tmp_path, example: str, prefilter: str = 'method = "none"', **edits) -> str:
     from importlib.resources import files
 
     text = (files("adaptid") / "examples" / example).read_text()
-    text = re.sub(r"\[prefilter\].*?\n\n", '[prefilter]\nmethod = "none"\n\n', text, flags=re.S)
+    if prefilter is not None:
+        text = re.sub(r"\[prefilter\].*?\n\n", f"[prefilter]\n{prefilter}\n\n", text, flags=re.S)
     text = text.replace("duration = 200.0", "duration = 40.0")
     for old, new in edits.items():
         assert old in text
@@ -87,8 +88,9 @@ def test_the_generated_project_starts_at_a_fits_estimates(tmp_path):
     assert np.max(np.abs(got[0, 3:] - fresh[0, 3:])) > 0.1  # the fit's start, not the configuration's
 
 
-def test_a_refused_sample_leaves_the_generated_observer_as_it_was(tmp_path):
-    path = _config(tmp_path, "full_state.toml")
+@pytest.mark.parametrize("prefilter", ['method = "none"', 'method = "causal-butterworth"\ncutoff_hz = 2.0'])
+def test_a_refused_sample_leaves_the_generated_observer_as_it_was(tmp_path, prefilter):
+    path = _config(tmp_path, "full_state.toml", prefilter=prefilter)
     assert main(["codegen", path, "--out", str(tmp_path / "c")]) == 0
     lines = ["t,u,x1,x2", "0,1,1,5", "0.02,1,1,5", "0.02,1,1,5", "0.04,nan,1,5", "0.06,1,1,5"]
     good = ["t,u,x1,x2", "0,1,1,5", "0.02,1,1,5", "0.06,1,1,5"]
@@ -101,11 +103,72 @@ def test_a_refused_sample_leaves_the_generated_observer_as_it_was(tmp_path):
     assert bad.stdout == ok.stdout  # the refused samples changed nothing
 
 
-def test_a_stream_prefilter_is_refused_in_one_line(tmp_path, capsys):
-    path = _config(tmp_path, "full_state.toml")
-    text = open(path).read().replace('[prefilter]\nmethod = "none"', '[prefilter]\nmethod = "causal-butterworth"\ncutoff_hz = 2.0')
-    open(path, "w").write(text)
+CAUSAL = 'method = "causal-butterworth"\ncutoff_hz = 2.0\norder = 4'
+
+
+@pytest.mark.parametrize("jitter", [0.0, 0.2])
+def test_the_generated_prefilter_is_the_streams(tmp_path, jitter):
+    """The stream's causal Butterworth on y and u, in C: at the nominal interval with the stream's
+    own discretization, at any other interval (jittered sample times) by the generated
+    balanced matrix exponential."""
+    path = _config(tmp_path, "full_state.toml", prefilter=CAUSAL)
+    record = tmp_path / "rec.csv"
+    assert main(["simulate", path, "--out", str(record)]) == 0
+    if jitter:
+        d = np.genfromtxt(record, delimiter=",", names=True)
+        h = d["t"][1] - d["t"][0]
+        t = d["t"] + np.random.default_rng(3).uniform(-jitter * h, jitter * h, len(d))
+        t[0] = 0.0
+        np.savetxt(record, np.column_stack([t, d["u"], d["x1"], d["x2"]]), delimiter=",", header="t,u,x1,x2", comments="", fmt="%.17g")
+    assert main(["codegen", path, "--out", str(tmp_path / "c")]) == 0
+    ref = _python_stream(load(path), record)
+    assert _rel(_build_and_run(tmp_path / "c", record, False), ref) <= 1e-12
+    assert _rel(_build_and_run(tmp_path / "c", record, True), ref) <= FLOAT_TOL
+
+
+def test_a_fit_with_the_zero_phase_prefilter_streams_with_its_causal_one(tmp_path):
+    path = _config(tmp_path, "partial_state.toml", prefilter=None)  # the example's zero-phase Butterworth
+    record = tmp_path / "rec.csv"
+    assert main(["simulate", path, "--out", str(record)]) == 0
+    assert main(["fit", path, "--data", str(record), "--out", str(tmp_path / "fit"), "--no-plots"]) in (0, 1)
+    assert main(["codegen", path, "--estimates", str(tmp_path / "fit"), "--out", str(tmp_path / "c")]) == 0
+    assert "PF_N 4" in (tmp_path / "c" / "adaptid_model.c").read_text()
+    ref = _python_stream(load(path), record, fit=str(tmp_path / "fit"))
+    assert _rel(_build_and_run(tmp_path / "c", record, False), ref) <= 1e-12
+
+
+def test_codegen_refuses_what_it_cannot_generate_in_one_line(tmp_path, capsys):
+    path = _config(tmp_path, "full_state.toml", prefilter=None)  # zero-phase: not a stream's
     assert main(["codegen", path, "--out", str(tmp_path / "c")]) == 2
     err = capsys.readouterr().err.strip()
-    assert "\n" not in err and "no C version" in err and 'prefilter.method = "none"' in err
+    assert "\n" not in err and "causal-butterworth" in err
     assert not (tmp_path / "c").exists()
+    path = _config(tmp_path, "full_state.toml")
+    assert main(["codegen", path, "--out", str(tmp_path / "c"), "--name", "1bad"]) == 2
+    assert "C identifier" in capsys.readouterr().err
+    assert main(["codegen", path, "--out", str(tmp_path / "c"), "--estimates", str(tmp_path / "nowhere")]) == 2
+    assert "no such fit" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None or shutil.which("qemu-system-arm") is None,
+                    reason="needs arm-none-eabi-gcc and qemu-system-arm (make test-embedded names the packages)")
+@pytest.mark.parametrize("prefilter", ['method = "none"', CAUSAL])
+def test_the_target_example_runs_on_the_cortex_m4f(tmp_path, prefilter):
+    """The generated project's target example (-DADAPTID_MODEL_TARGET: the samples of samples.h),
+    built in float for a Cortex-M4F in the smallest configuration and run under QEMU: init
+    accepts its static workspace (32-bit pointers, float) and no sample is refused (exit 0)."""
+    from pathlib import Path
+
+    emb = Path(__file__).resolve().parents[1] / "core" / "embedded"
+    path = _config(tmp_path, "full_state.toml", prefilter=prefilter)
+    proj = tmp_path / "c"
+    assert main(["codegen", path, "--out", str(proj)]) == 0
+    fixed = re.search(r"DEFS := (-DADAPTID_FIXED_N=\d+ -DADAPTID_FIXED_P=\d+ -DADAPTID_FIXED_M=\d+)", (proj / "Makefile").read_text()).group(1)
+    elf = tmp_path / "example.elf"
+    subprocess.run(["arm-none-eabi-gcc", "-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-Os", "-DADAPTID_SMALL_CODE",
+                    "-std=c99", "-Wall", "-Wextra", "-Werror", "-DADAPTID_FLOAT", "-DADAPTID_NO_STDIO", "-DADAPTID_MODEL_TARGET", *fixed.split(),
+                    f"-I{proj}", "-nostartfiles", "-T", str(emb / "mps2-an386.ld"), "--specs=nosys.specs", str(emb / "startup.c"),
+                    str(proj / "main.c"), str(proj / "adaptid_model.c"), str(proj / "adaptid.c"), "-lm", "-o", str(elf)],
+                   check=True, capture_output=True, text=True)
+    run = subprocess.run([str(emb / "qemu-run"), str(elf)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr

@@ -33,6 +33,8 @@ __attribute__((noinline)) static void paint(uint32_t *top) {
 int main(int argc, char **argv) {
     uint32_t here, *top, *w;
     unsigned long K = 100, k, refused = 0;
+    const double h = adaptid_model_samples_t[1] - adaptid_model_samples_t[0];
+    double t;
     char out[96], *p = out;
     const char *s;
     if (argc > 1)
@@ -40,9 +42,8 @@ int main(int argc, char **argv) {
     top = (uint32_t *)((uintptr_t)&here & ~(uintptr_t)7);
     paint(top);
     if (adaptid_model_init() != ADAPTID_OK) return 255;
-    for (k = 0; k < K; ++k) {
+    for (k = 0, t = 0; k < K; ++k, t += h) {
         const unsigned long j = k % ADAPTID_MODEL_SAMPLES;
-        const double t = (double)k * (adaptid_model_samples_t[1] - adaptid_model_samples_t[0]);
         refused += adaptid_model_step(t, adaptid_model_samples_y + j * ADAPTID_MODEL_P,
                                       adaptid_model_samples_u + j * ADAPTID_MODEL_INPUTS, 0) != ADAPTID_OK;
     }

@@ -17,6 +17,7 @@
 
 #include <float.h>
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 typedef adaptid_real real;
@@ -33,9 +34,12 @@ typedef adaptid_real real;
 #define REAL_MAX DBL_MAX
 #endif
 
-#if defined(ADAPTID_SMALL_CODE) /* code size first (a small flash): the compiler decides what to inline */
+#if defined(ADAPTID_SMALL_CODE) /* code size first (a small flash): the compiler decides what to inline but dot */
 #define RESTRICT
 #define KERNEL_INLINE static
+#if defined(__GNUC__) || defined(__clang__)
+#define DOT_INLINE static inline __attribute__((always_inline))
+#endif
 #elif defined(__GNUC__) || defined(__clang__)
 #define RESTRICT __restrict__
 #define KERNEL_INLINE static inline __attribute__((always_inline))
@@ -43,10 +47,13 @@ typedef adaptid_real real;
 #define RESTRICT
 #define KERNEL_INLINE static inline
 #endif
+#ifndef DOT_INLINE
+#define DOT_INLINE KERNEL_INLINE
+#endif
 
 /* Dot product with four partial sums: the short dependency chains let the loop run at
  * the machine's throughput instead of its add latency (long rows, n >= 8). */
-KERNEL_INLINE real dot(const real *RESTRICT a, const real *RESTRICT b, const int len) {
+DOT_INLINE real dot(const real *RESTRICT a, const real *RESTRICT b, const int len) {
     real s0 = 0, s1 = 0, s2 = 0, s3 = 0;
     const int len4 = len - len % 4;
     int j = 0;
@@ -556,17 +563,26 @@ KERNEL_INLINE void pack_sample(const int measured, const int p, const int m, rea
     }
 }
 
+/* isfinite of a time, from its bits: in the float build on a target without a double FPU this
+ * needs no soft-float comparisons (isfinite calls two there). */
+static int time_finite(double t) {
+    uint64_t b;
+    memcpy(&b, &t, sizeof b);
+    return ((b >> 52) & 0x7ffu) != 0x7ffu;
+}
+
 /* One sample: everything adaptid_step does, for sizes that may be compile-time constants. */
 KERNEL_INLINE int step_body(adaptid_observer *obs, ws_t *w, const int n, const int p, const int m, double t,
                             const real *y, const real *y_f, const real *u, unsigned *flags) {
     const int r = p + m, pr = p * r;
     unsigned fl = 0;
-    if (!isfinite(t) || !all_finite(y, p) || !all_finite(y_f, p) || !all_finite(u, m)) return ADAPTID_ERR_NONFINITE_INPUT;
+    if (!time_finite(t) || !all_finite(y, p) || !all_finite(y_f, p) || !all_finite(u, m)) return ADAPTID_ERR_NONFINITE_INPUT;
     if (w->started[0] != 0) {
         const real h = (real)(t - w->tprev[0]);
         real *b = w->pack + 2 * r;
         int act;
-        if (!(t > w->tprev[0]) || !(h > 0)) return ADAPTID_ERR_TIME;
+        if (!(h > 0)) return ADAPTID_ERR_TIME; /* t - tprev > 0 exactly when t > tprev; a step below the
+                                                  smallest float rounds to 0 and is refused too */
         pack_sample(obs->measured, p, m, b, y, y_f, u);
         memcpy(w->xsave, w->x, (size_t)n * sizeof(real));
         memcpy(w->Tsave, w->T, (size_t)pr * sizeof(real));
@@ -649,12 +665,8 @@ typedef int (*run_fn)(adaptid_observer *, ws_t *, size_t, const double *, const 
 /* A build for one size only (generated projects, small targets): its kernel alone, and init
  * refuses any other size with ADAPTID_ERR_ARGUMENT. */
 DEFINE_KERNEL(fixed, ADAPTID_FIXED_N, ADAPTID_FIXED_P, ADAPTID_FIXED_M)
-
-static const struct {
-    int n, p, m;
-    step_fn step;
-    run_fn run;
-} KERNELS[] = {{ADAPTID_FIXED_N, ADAPTID_FIXED_P, ADAPTID_FIXED_M, step_fixed, run_fixed}};
+#define KERNEL_STEP(obs) step_fixed /* called directly: a program that never runs blocks links no run */
+#define KERNEL_RUN(obs) run_fixed
 
 static int kernel_for(int n, int p, int m) {
     return n == ADAPTID_FIXED_N && p == ADAPTID_FIXED_P && m == ADAPTID_FIXED_M ? 0 : -1;
@@ -682,6 +694,9 @@ static const struct {
     {4, 2, 2, step_4_2_2, run_4_2_2},
 };
 
+#define KERNEL_STEP(obs) KERNELS[(obs)->kernel].step
+#define KERNEL_RUN(obs) KERNELS[(obs)->kernel].run
+
 static int kernel_for(int n, int p, int m) {
     int k;
     for (k = 1; k < (int)(sizeof KERNELS / sizeof KERNELS[0]); ++k)
@@ -695,7 +710,7 @@ int adaptid_step(adaptid_observer *obs, double t, const adaptid_real *y, const a
     unsigned fl = 0;
     int rc;
     if (!obs || !obs->work || !y || !u) return ADAPTID_ERR_ARGUMENT;
-    rc = KERNELS[obs->kernel].step(obs, W(obs), t, y, y_f ? y_f : y, u, &fl);
+    rc = KERNEL_STEP(obs)(obs, W(obs), t, y, y_f ? y_f : y, u, &fl);
     if (flags) *flags = fl;
     return rc;
 }
@@ -715,7 +730,7 @@ int adaptid_run(adaptid_observer *obs, size_t N, const double *t, const adaptid_
     size_t d = 0;
     int rc;
     if (!obs || !obs->work || (N > 0 && (!t || !y || !u))) return ADAPTID_ERR_ARGUMENT;
-    rc = KERNELS[obs->kernel].run(obs, W(obs), N, t, y, y_f, u, x_hat, theta, error, flags, &d);
+    rc = KERNEL_RUN(obs)(obs, W(obs), N, t, y, y_f, u, x_hat, theta, error, flags, &d);
     if (done) *done = d;
     return rc;
 }

@@ -15,9 +15,12 @@ started at the fit's estimates) on the C core, with no memory manager:
 * ``CMakeLists.txt`` and a plain ``Makefile``; ``README.md``.
 
 The observer's sizes are fixed at generation (``-DADAPTID_FIXED_N/P/M``): the core compiles only
-the kernel of those sizes. The prefilter of a stream (a causal Butterworth on y) has no C version:
-a configuration or fit with one is refused with a message (``prefilter.method = "none"``), and
-the generated step takes y^_f = y.
+the kernel of those sizes. The stream's causal prefilter (a Butterworth on y, and u when so
+configured), when there is one, is generated too: the step filters each sample, with the stream's
+own discretization of the nominal interval (the fit's record's, or 1 / [simulation] rate_hz) and
+a balanced matrix exponential for any other interval. Not generated: the stream's handling of
+gaps (a gap longer than the stable step is integrated across) and the state filter of
+``stream --filtered``.
 """
 
 from __future__ import annotations
@@ -37,15 +40,13 @@ WS_HEADER = {4: 128, 8: 256}  # bytes of the core's private header (ws_t) by poi
 
 
 def core_sources() -> tuple[Path, Path]:
-    """(adaptid.c, adaptid.h): installed next to the extension (adaptid/observer/csrc), or in a
-    source checkout under core/."""
+    """(adaptid.c, adaptid.h): of the source checkout (core/) when adaptid runs from one (an
+    editable install), else installed next to the extension (adaptid/observer/csrc)."""
     from ..observer import compiled
 
-    places = []
+    places = [Path(__file__).resolve().parents[3] / "core"]
     if compiled.native is not None:
         places.append(Path(compiled.native.__file__).parent / "csrc")
-    here = Path(__file__).resolve()
-    places.append(here.parents[3] / "core")
     for d in places:
         c, h = d / "adaptid.c", d / "adaptid.h"
         if c.is_file() and h.is_file():
@@ -109,13 +110,210 @@ def _spec_of(config: Config, estimates: str | None):
     else:
         obs = make_observer(config)
         source = "the configuration's initial values"
-    if obs._prefilter is not None:
-        raise ConfigError(
-            f"{config.source}: codegen: the stream's prefilter ({obs._prefilter_text()}) has no C version; "
-            'generate with prefilter.method = "none" (the generated step takes y^_f = y)'
-        )
     theta_start = np.asarray(obs.get_state().theta, dtype=float)
-    return obs.spec, theta_start, source
+    return obs.spec, theta_start, source, obs._prefilter
+
+
+PF_TERMS = 18  # Taylor terms of the prefilter's matrix exponential, after scaling to a norm <= 1/2
+
+
+def _rounded_interval(h: float) -> float:
+    """An interval as the causal prefilter rounds it (30 bits of mantissa)."""
+    mant, ex = np.frexp(h)
+    return float(np.ldexp(np.round(mant * 2.0**30) / 2.0**30, ex))
+
+
+def nominal_interval(config: Config, estimates: str | None) -> float | None:
+    """The sample interval the generated prefilter gets precomputed (by the same scipy
+    discretization as the stream's): the fit's record's mean interval, or 1 / [simulation]
+    rate_hz; None when neither is known."""
+    if estimates is not None:
+        from ..inputs.estimates import read_estimates
+
+        doc, _ = read_estimates(estimates)
+        try:
+            n, d = int(doc.get("samples")), float(doc.get("duration"))
+            if n > 1 and np.isfinite(d) and d > 0:
+                return _rounded_interval(d / (n - 1))
+        except (TypeError, ValueError):
+            pass
+    if config.simulation is not None:
+        return _rounded_interval(1.0 / config.simulation.rate_hz)
+    return None
+
+
+def _prefilter_code(pre, U: str, h0: float | None) -> str:
+    """C of the stream's causal prefilter (observer/prefilter.py, CausalButterworth): its
+    continuous (F, G, H, D), the steady state -F^-1 G, the discretization of an interval h by
+    expm([[F h, G h, 0], [0, 0, 1], [0, 0, 0]]) (scaling, Taylor, squaring; recomputed when h
+    changes, h rounded to 30 bits of mantissa as there), and one step."""
+    f = pre.filter
+    N = f.F.shape[0]
+    Z0 = -np.linalg.solve(f.F, f.G)
+    # balancing by powers of two (exact): the companion form's entries grow as w_c^k, and its
+    # exponential by scaling and squaring loses digits with every squaring (1e-13 at 4th order);
+    # balanced, the entries are about w_c and one or two squarings do
+    k = int(round(np.log2(np.abs(f.F).max() ** (1.0 / N)))) if N > 1 else 0
+    dscale = 2.0 ** (-k * np.arange(N))
+    FB = f.F * dscale[None, :] / dscale[:, None]
+    GB = f.G / dscale
+    if h0 is not None:
+        Phi0, G10, G20 = f._discrete(h0)
+    else:
+        h0, Phi0, G10, G20 = -1.0, np.zeros((N, N)), np.zeros(N), np.zeros(N)
+    return f"""
+/* the stream's causal prefilter: {pre.filter.F.shape[0]}th-order Butterworth low-pass on y{" and u" if pre.inputs else ""}, exact per
+ * interval for signals linear between samples (adaptid's observer/prefilter.py, CausalButterworth) */
+#define PF_N {N}
+#define PF_C {f.channels}
+#define PF_A (PF_N + 2)
+#define PF_TERMS {PF_TERMS}
+/* (F, G) balanced by S = diag(PF_S) (powers of two): PF_FB = S^-1 F S, PF_GB = S^-1 G; H, D */
+{_array("double", "PF_FB", FB)}{_array("double", "PF_GB", GB)}{_array("double", "PF_S", dscale)}{_array("real", "PF_H", f.H)}#define PF_D ((real){_num(f.D)})
+{_array("double", "PF_Z0", Z0)}
+/* the discretization of the nominal interval PF_H0 ({"none known" if h0 < 0 else _num(h0) + " s"}), computed as the stream computes it */
+#define PF_H0 {_num(h0)}
+{_array("real", "PF_PHI0", Phi0)}{_array("real", "PF_G10", G10)}{_array("real", "PF_G20", G20)}
+static real pf_z[PF_N * PF_C], pf_v[PF_C], pf_Phi[PF_N * PF_N], pf_G1[PF_N], pf_G2[PF_N];
+static real pf_X[PF_A * PF_A], pf_T[PF_A * PF_A], pf_S[PF_A * PF_A]; /* in adaptid_real: float on a float target */
+static double pf_t, pf_h = -1;
+static int pf_started;
+
+static void pf_product(const real *a, const real *b, real *c) {{
+    int i, j, k;
+    for (i = 0; i < PF_A; ++i)
+        for (j = 0; j < PF_A; ++j) {{
+            real s = 0;
+            for (k = 0; k < PF_A; ++k) s += a[i * PF_A + k] * b[k * PF_A + j];
+            c[i * PF_A + j] = s;
+        }}
+}}
+
+/* Phi, G1, G2 of the interval h: the blocks of expm(M h), M = [[F, G, 0], [0, 0, 1/h], [0, 0, 0]],
+ * computed balanced (S^-1 M S) by scaling to a norm <= 1/2, PF_TERMS Taylor terms and squaring */
+static void pf_discretize(double h) {{
+    real norm = 0, scale = 1;
+    int i, j, k, s = 0;
+    memset(pf_X, 0, sizeof pf_X);
+    for (i = 0; i < PF_N; ++i) {{
+        for (j = 0; j < PF_N; ++j) pf_X[i * PF_A + j] = (real)(PF_FB[i * PF_N + j] * h);
+        pf_X[i * PF_A + PF_N] = (real)(PF_GB[i] * h);
+    }}
+    pf_X[PF_N * PF_A + PF_N + 1] = (real)((1.0 / h) * h);
+    for (j = 0; j < PF_A; ++j) {{
+        real c = 0;
+        for (i = 0; i < PF_A; ++i) c += pf_X[i * PF_A + j] < 0 ? -pf_X[i * PF_A + j] : pf_X[i * PF_A + j];
+        norm = c > norm ? c : norm;
+    }}
+    while (norm * scale > 0.5) scale *= 0.5, ++s;
+    for (i = 0; i < PF_A * PF_A; ++i) pf_X[i] *= scale;
+    memset(pf_T, 0, sizeof pf_T);
+    for (i = 0; i < PF_A; ++i) pf_T[i * PF_A + i] = 1;
+    for (k = PF_TERMS; k >= 1; --k) {{ /* T = I + X T / k */
+        pf_product(pf_X, pf_T, pf_S);
+        for (i = 0; i < PF_A * PF_A; ++i) pf_T[i] = pf_S[i] / (real)k;
+        for (i = 0; i < PF_A; ++i) pf_T[i * PF_A + i] += 1;
+    }}
+    for (; s > 0; --s) {{
+        pf_product(pf_T, pf_T, pf_S);
+        memcpy(pf_T, pf_S, sizeof pf_T);
+    }}
+    for (i = 0; i < PF_N; ++i) {{
+        for (j = 0; j < PF_N; ++j) pf_Phi[i * PF_N + j] = pf_T[i * PF_A + j] * (real)(PF_S[i] / PF_S[j]); /* S E S^-1 */
+        pf_G1[i] = pf_T[i * PF_A + PF_N] * (real)PF_S[i];
+        pf_G2[i] = pf_T[i * PF_A + PF_N + 1] * (real)PF_S[i];
+    }}
+    pf_h = h;
+}}
+
+/* Double arithmetic by its bits where a float target would need soft-float calls. */
+static uint64_t pf_bits(double x) {{
+    uint64_t b;
+    memcpy(&b, &x, sizeof b);
+    return b;
+}}
+
+static int pf_same(double a, double b) {{ return pf_bits(a) == pf_bits(b); }}
+
+/* an interval h > 0 rounded to 30 bits of mantissa, half to even (the stream's rounding: the
+ * jitter of decimal time stamps does not give every interval its own discretization) */
+static double pf_round(double h) {{
+    uint64_t b = pf_bits(h);
+    const uint64_t low = b & 0x7FFFFFu, half = 0x400000u;
+    if (((b >> 52) & 0x7FFu) == 0) {{ /* subnormal */
+        int e;
+        const double mant = frexp(h, &e);
+        return ldexp(nearbyint(mant * 1073741824.0) / 1073741824.0, e);
+    }}
+    b &= ~(uint64_t)0x7FFFFFu;
+    if (low > half || (low == half && ((b >> 23) & 1u))) b += (uint64_t)1 << 23; /* a carry moves the exponent, as it should */
+    memcpy(&h, &b, sizeof h);
+    return h;
+}}
+
+/* the filtered v at t into out, the filter's next state into z (committed by the caller) */
+static void pf_filter(double t, const real *v, real *z, real *out) {{
+    int i, j, c;
+    if (!pf_started) {{
+        for (i = 0; i < PF_N; ++i)
+            for (c = 0; c < PF_C; ++c) z[i * PF_C + c] = (real)(PF_Z0[i] * (double)v[c]);
+    }} else {{
+        const double h = pf_round(t - pf_t);
+        const int nominal = pf_same(h, PF_H0);
+        const real *Phi = nominal ? PF_PHI0 : pf_Phi, *G1 = nominal ? PF_G10 : pf_G1, *G2 = nominal ? PF_G20 : pf_G2;
+        if (!nominal && !pf_same(h, pf_h)) pf_discretize(h);
+        for (c = 0; c < PF_C; ++c)
+            for (i = 0; i < PF_N; ++i) {{
+                real acc = G1[i] * pf_v[c] + G2[i] * (v[c] - pf_v[c]);
+                for (j = 0; j < PF_N; ++j) acc += Phi[i * PF_N + j] * pf_z[j * PF_C + c];
+                z[i * PF_C + c] = acc;
+            }}
+    }}
+    for (c = 0; c < PF_C; ++c) {{
+        real acc = PF_D * v[c];
+        for (i = 0; i < PF_N; ++i) acc += PF_H[i] * z[i * PF_C + c];
+        out[c] = acc;
+    }}
+}}
+"""
+
+
+def _step_code(name: str, U: str, mdl, pre) -> str:
+    """The body of NAME_step: the bias column's 1 appended, the prefilter (if any), the core."""
+    lines = []
+    u = "u"
+    if mdl.bias:
+        lines += [f"    real uu[{U}_M];", f"    memcpy(uu, u, sizeof(real) * {U}_INPUTS);", f"    uu[{U}_M - 1] = 1;"]
+        u = "uu"
+    if pre is None:
+        lines.append(f"    return adaptid_step(&observer, t, y, NULL, {u}, flags);")
+        return "\n".join(lines)
+    lines += [
+        "    real v[PF_C], z[PF_N * PF_C], out[PF_C];",
+        "    int k, rc;",
+        "    /* checked before the filter moves, as the stream does; the core checks them again */",
+        "    if (((pf_bits(t) >> 52) & 0x7FFu) == 0x7FFu) return ADAPTID_ERR_NONFINITE_INPUT; /* t not finite */",
+        f"    for (k = 0; k < {U}_P; ++k) v[k] = y[k];",
+    ]
+    if pre.inputs:
+        lines.append(f"    for (k = 0; k < {U}_M; ++k) v[{U}_P + k] = {u}[k];")
+    lines += [
+        "    for (k = 0; k < PF_C; ++k)",
+        "        if (!isfinite(v[k])) return ADAPTID_ERR_NONFINITE_INPUT;",
+        "    if (pf_started) {",
+        "        const uint64_t dt = pf_bits(t - pf_t);",
+        "        if (dt >> 63 || dt == 0) return ADAPTID_ERR_TIME; /* t <= pf_t */",
+        "    }",
+        "    pf_filter(t, v, z, out);",
+        f"    rc = adaptid_step(&observer, t, y, out, {('out + ' + U + '_P') if pre.inputs else u}, flags);",
+        "    if (rc != ADAPTID_OK) return rc; /* the filter keeps its state too */",
+        "    memcpy(pf_z, z, sizeof pf_z);",
+        "    memcpy(pf_v, v, sizeof pf_v);",
+        "    pf_t = t;",
+        "    pf_started = 1;",
+        "    return ADAPTID_OK;",
+    ]
+    return "\n".join(lines)
 
 
 def generate(config: Config, out: Path, estimates: str | None = None, name: str = NAME) -> list[str]:
@@ -125,7 +323,7 @@ def generate(config: Config, out: Path, estimates: str | None = None, name: str 
 
     if not name.isidentifier() or not name.isascii():
         raise ConfigError(f"codegen: --name must be a C identifier, got {name!r}")
-    spec, theta_start, source = _spec_of(config, estimates)
+    spec, theta_start, source, pre = _spec_of(config, estimates)
     mdl = spec.model
     n, m, p, q = mdl.n, mdl.m, mdl.p, mdl.q
     scalars, arrays = config_arrays(spec)
@@ -192,11 +390,20 @@ extern const char *const {name}_column_names[{U}_Q];
 
 #endif
 """
+    if np.any(theta_start != 0):  # a fit's start: theta (the deviation from THETA0) set in the state
+        reset_body = (f"    double state[2 + {U}_N + {U}_Q + 2 * {U}_P + {U}_M];\n    int k;\n    adaptid_reset(&observer);\n"
+                      f"    adaptid_get_state(&observer, state);\n    for (k = 0; k < {U}_Q; ++k) state[2 + {U}_N + k] = THETA_START[k];\n"
+                      "    (void)adaptid_set_state(&observer, state);\n")
+    else:  # the configuration's start: theta = 0
+        reset_body = "    adaptid_reset(&observer);\n"
+    if pre is not None:
+        reset_body += "    pf_started = 0;\n"
     quoted = ", ".join(f'"{s}"' for s in names)
     cquoted = ", ".join(f'"{s}"' for s in cnames)
     body = f"""/* {name}: generated by `adaptid codegen` from {config.source} ({source}). See {name}.h. */
 #include "{name}.h"
 
+#include <math.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -213,7 +420,7 @@ typedef adaptid_real real;
 /* x^(0); P~ and Q of the Lyapunov equation (3)/(18), for init's check of Theorem 2.6 */
 {_array("real", "X0_HAT", x0)}{_array("real", "P_TILDE", Pt)}{_array("real", "Q_LYAP", Q)}
 /* the unknown entries' initial values (theta = 0 in the core) and the start of theta */
-{_array("double", "THETA0", spec.theta0)}{_array("double", "THETA_START", theta_start)}
+{_array("double", "THETA0", spec.theta0)}{_array("double", "THETA_START", theta_start) if np.any(theta_start != 0) else ""}
 #ifdef ADAPTID_FLOAT
 #define LIMIT {_num(limit if limit < 3e38 else 0.0)} /* beyond float's range: only non-finite values count */
 #else
@@ -248,7 +455,7 @@ static adaptid_observer observer;
 
 const char *const {name}_parameter_names[{U}_Q] = {{{quoted}}};
 const char *const {name}_column_names[{U}_Q] = {{{cquoted}}};
-
+{"" if pre is None else _prefilter_code(pre, U, nominal_interval(config, estimates))}
 int {name}_init(void) {{
     int rc;
     if (adaptid_workspace_size(&CONFIG) != sizeof workspace) return ADAPTID_ERR_WORKSPACE;
@@ -258,16 +465,10 @@ int {name}_init(void) {{
 }}
 
 void {name}_reset(void) {{
-    double state[2 + {U}_N + {U}_Q + 2 * {U}_P + {U}_M];
-    int k;
-    adaptid_reset(&observer);
-    adaptid_get_state(&observer, state);
-    for (k = 0; k < {U}_Q; ++k) state[2 + {U}_N + k] = THETA_START[k];
-    (void)adaptid_set_state(&observer, state);
-}}
+{reset_body}}}
 
 int {name}_step(double t, const real *y, const real *u, unsigned *flags) {{
-{"    real uu[" + U + "_M];" + chr(10) + "    memcpy(uu, u, sizeof(real) * " + U + "_INPUTS);" + chr(10) + "    uu[" + U + "_M - 1] = 1;" + chr(10) + "    return adaptid_step(&observer, t, y, NULL, uu, flags);" if mdl.bias else "    return adaptid_step(&observer, t, y, NULL, u, flags);"}
+{_step_code(name, U, mdl, pre)}
 }}
 
 size_t {name}_workspace_bytes(void) {{ return sizeof workspace; }}
@@ -423,7 +624,7 @@ unknown entries {", ".join(names)}. C99, no allocation, no I/O in the observer.
 
 Build on a PC: `make` (or `make FLOAT=1`), or `cmake -S . -B build && cmake --build build`; then
 `./{name} record.csv`. The samples must be at increasing times; the observer integrates between
-them (no prefilter: y^_f = y). A refused sample (not finite, time not increasing, an estimate
+them{" (no prefilter: y^_f = y)" if pre is None else ", the prefilter too"}. A refused sample (not finite, time not increasing, an estimate
 that would diverge) returns a code and leaves the state unchanged.
 """
     files = {f"{name}.h": header, f"{name}.c": body, "samples.h": samples, "main.c": main,
