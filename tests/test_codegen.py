@@ -172,3 +172,30 @@ def test_the_target_example_runs_on_the_cortex_m4f(tmp_path, prefilter):
                    check=True, capture_output=True, text=True)
     run = subprocess.run([str(emb / "qemu-run"), str(elf)], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stdout + run.stderr
+
+
+@pytest.mark.parametrize("prefilter", ['method = "none"', CAUSAL])
+def test_a_gap_is_held_as_the_stream_holds_it(tmp_path, prefilter):
+    """Two seconds missing from the record (longer than the integrator's stable step): the
+    generated observer holds its estimates across the gap and restarts the prefilter, as
+    `adaptid stream` does; compared with the stream's own output (12 significant digits)."""
+    import sys
+
+    path = _config(tmp_path, "full_state.toml", prefilter=prefilter)
+    record = tmp_path / "rec.csv"
+    assert main(["simulate", path, "--out", str(record)]) == 0
+    lines = record.read_text().splitlines()
+    d = np.genfromtxt(record, delimiter=",", names=True)
+    keep = [lines[0]] + [ln for ln, t in zip(lines[1:], d["t"]) if not 10.0 < t < 12.0]
+    (tmp_path / "gap.csv").write_text("\n".join(keep) + "\n")
+    with open(tmp_path / "gap.csv") as f:
+        stream = subprocess.run([sys.executable, "-m", "adaptid", "stream", path], stdin=f, capture_output=True, text=True)
+    assert stream.returncode == 0, stream.stderr
+    assert "a gap of 2 s" in stream.stderr
+    ref = np.loadtxt(stream.stdout.splitlines(), delimiter=",", skiprows=1)
+    project = tmp_path / "c"
+    assert main(["codegen", path, "--out", str(project)]) == 0
+    got = _build_and_run(project, tmp_path / "gap.csv", False)
+    assert _rel(got, ref) <= 1e-11  # the stream's 12 digits
+    after = np.searchsorted(got[:, 0], 12.0)
+    assert np.array_equal(got[after, 3:], got[after - 1, 3:])  # held across the gap

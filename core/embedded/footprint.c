@@ -1,5 +1,6 @@
 /* Footprint of a generated observer on the Cortex-M4F (benchmarks/embedded.py): paints the stack,
- * runs adaptid_model_init and K samples (argv[1], default 100) from samples.h, and writes through
+ * runs adaptid_model_init, K samples (argv[1], default 100) from samples.h and a read of x^ and the
+ * estimates, and writes through
  * semihosting "workspace=<bytes> stack=<bytes> refused=<count>": the workspace adaptid asks for and
  * the deepest stack that init, reset and step reached below main's frame. Instructions per sample
  * come from two runs of different K under QEMU's instruction trace. */
@@ -46,6 +47,12 @@ int main(int argc, char **argv) {
         const unsigned long j = k % ADAPTID_MODEL_SAMPLES;
         refused += adaptid_model_step(t, adaptid_model_samples_y + j * ADAPTID_MODEL_P,
                                       adaptid_model_samples_u + j * ADAPTID_MODEL_INPUTS, 0) != ADAPTID_OK;
+    }
+    {
+        adaptid_real x[ADAPTID_MODEL_N], th[ADAPTID_MODEL_Q]; /* what a firmware reads: x^ and the estimates */
+        adaptid_model_x_hat(x);
+        adaptid_model_estimates(th);
+        refused += !(x[0] == x[0]) + !(th[0] == th[0]); /* used, and NaN would count */
     }
     for (w = top - PAINT_BYTES / 4; w < top && *w == PAINT; ++w) {
     }

@@ -298,7 +298,7 @@ int adaptid_init(adaptid_observer *obs, const adaptid_config *cfg, void *work, s
     if (!finite_array(cfg->K, given_gain_length(cfg)) || !finite_array(cfg->A_H, (size_t)n * n) ||
         !finite_array(cfg->L, (size_t)n * p) || !finite_array(cfg->B_bar, (size_t)n * m) ||
         !finite_array(cfg->P, (size_t)p * p) || !finite_array(cfg->G_u2, (size_t)n * p) ||
-        !finite_array(cfg->x0_hat, (size_t)n) || !isfinite(cfg->kappa) || cfg->kappa < 0 ||
+        !finite_array(cfg->x0_hat, (size_t)n) || !isfinite(cfg->kappa) || cfg->kappa < 0 || !isfinite(cfg->h_max) ||
         (cfg->projection && (!isfinite(cfg->theta_max) || !isfinite(cfg->epsilon))))
         return ADAPTID_ERR_ARGUMENT;
     memset(work, 0, need);
@@ -362,6 +362,7 @@ int adaptid_init(adaptid_observer *obs, const adaptid_config *cfg, void *work, s
     obs->theta_max2 = cfg->theta_max * cfg->theta_max;
     obs->epsilon = cfg->epsilon;
     obs->limit = (cfg->limit > 0 && cfg->limit < REAL_MAX) ? cfg->limit : REAL_MAX;
+    obs->h_max = cfg->h_max > 0 ? cfg->h_max : REAL_MAX;
     obs->gain_len = kb;
     obs->kernel = kernel_for(n, p, m);
     obs->work = (unsigned char *)work;
@@ -583,6 +584,12 @@ KERNEL_INLINE int step_body(adaptid_observer *obs, ws_t *w, const int n, const i
         int act;
         if (!(h > 0)) return ADAPTID_ERR_TIME; /* t - tprev > 0 exactly when t > tprev; a step below the
                                                   smallest float rounds to 0 and is refused too */
+        if (h > obs->h_max) { /* a gap: held, as adaptid_hold */
+            pack_sample(obs->measured, p, m, w->sig, y, y_f, u);
+            w->tprev[0] = t;
+            *flags = ADAPTID_FLAG_GAP;
+            return ADAPTID_OK;
+        }
         pack_sample(obs->measured, p, m, b, y, y_f, u);
         memcpy(w->xsave, w->x, (size_t)n * sizeof(real));
         memcpy(w->Tsave, w->T, (size_t)pr * sizeof(real));
@@ -792,6 +799,20 @@ int adaptid_set_state(adaptid_observer *obs, const double *s) {
         w->sig[p + i] = (real)s[2 + n + q + 2 * p + i];
         w->sig[r + p + i] = (real)s[2 + n + q + 2 * p + i];
     }
+    return ADAPTID_OK;
+}
+
+int adaptid_hold(adaptid_observer *obs, double t, const adaptid_real *y, const adaptid_real *y_f, const adaptid_real *u) {
+    ws_t *w;
+    if (!obs || !obs->work || !y || !u) return ADAPTID_ERR_ARGUMENT;
+    w = W(obs);
+    if (!y_f) y_f = y;
+    if (!time_finite(t) || !all_finite(y, obs->p) || !all_finite(y_f, obs->p) || !all_finite(u, obs->m))
+        return ADAPTID_ERR_NONFINITE_INPUT;
+    if (w->started[0] != 0 && !((real)(t - w->tprev[0]) > 0)) return ADAPTID_ERR_TIME;
+    pack_sample(obs->measured, obs->p, obs->m, w->sig, y, y_f, u);
+    w->tprev[0] = t;
+    w->started[0] = 1;
     return ADAPTID_OK;
 }
 

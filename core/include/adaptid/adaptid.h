@@ -76,6 +76,7 @@ typedef double adaptid_real;
 /* bits of the step flags */
 #define ADAPTID_FLAG_PROJECTION 1u /* the projection was active during the interval */
 #define ADAPTID_FLAG_CLIPPED 2u    /* theta was scaled back onto the set at the end */
+#define ADAPTID_FLAG_GAP 4u        /* the interval was longer than h_max: held, not integrated */
 
 typedef struct {
     int n; /* states, >= 1 */
@@ -102,12 +103,14 @@ typedef struct {
     const adaptid_real *x0_hat;  /* n: initial state estimate */
     const adaptid_real *P_tilde; /* n x n or NULL: with Q, A_H is checked against Eq. (3)/(18) */
     const adaptid_real *Q;       /* n x n or NULL */
+    adaptid_real h_max;          /* an interval longer than this is not integrated across: x^ and theta are
+                                    held and the next interval starts at the sample (ADAPTID_FLAG_GAP); <= 0: none */
 } adaptid_config;
 
 /* The observer. Its fields are private: they point into the workspace. */
 typedef struct {
     int n, m, p, q, integrator, u2, measured, projection, gain_kind;
-    adaptid_real kappa, theta_max2, epsilon, normL2, limit;
+    adaptid_real kappa, theta_max2, epsilon, normL2, limit, h_max;
     size_t gain_len;
     int kernel;
     unsigned char *work;
@@ -132,6 +135,12 @@ void adaptid_reset(adaptid_observer *obs);
  * On an error the state is unchanged. */
 int adaptid_step(adaptid_observer *obs, double t, const adaptid_real *y, const adaptid_real *y_f,
                  const adaptid_real *u, unsigned *flags);
+
+/* Move to the sample at t without integrating (a gap in the data): x^ and theta are kept and the
+ * next interval starts at this sample. The same checks and codes as adaptid_step; on an error the
+ * state is unchanged. */
+int adaptid_hold(adaptid_observer *obs, double t, const adaptid_real *y, const adaptid_real *y_f,
+                 const adaptid_real *u);
 
 /* Feed N samples: t (N), y (N x p), y_f (N x p, or NULL for y_f = y), u (N x m). Writes, for each
  * sample, x^ (N x n), theta (N x q), e = s - C x^ (N x p) and flags (N); any

@@ -18,9 +18,9 @@ The observer's sizes are fixed at generation (``-DADAPTID_FIXED_N/P/M``): the co
 the kernel of those sizes. The stream's causal prefilter (a Butterworth on y, and u when so
 configured), when there is one, is generated too: the step filters each sample, with the stream's
 own discretization of the nominal interval (the fit's record's, or 1 / [simulation] rate_hz) and
-a balanced matrix exponential for any other interval. Not generated: the stream's handling of
-gaps (a gap longer than the stable step is integrated across) and the state filter of
-``stream --filtered``.
+a balanced matrix exponential for any other interval. A gap longer than the integrator's stable
+step is held as the stream holds it (Observer.hold). Not generated: the state filter of
+``stream --filtered``, and the stream's dropping of corrupted time stamps (a CSV matter).
 """
 
 from __future__ import annotations
@@ -252,9 +252,9 @@ static double pf_round(double h) {{
 }}
 
 /* the filtered v at t into out, the filter's next state into z (committed by the caller) */
-static void pf_filter(double t, const real *v, real *z, real *out) {{
+static void pf_filter(double t, const real *v, real *z, real *out, int restart) {{
     int i, j, c;
-    if (!pf_started) {{
+    if (!pf_started || restart) {{ /* the first sample, or after a gap: the steady state of v */
         for (i = 0; i < PF_N; ++i)
             for (c = 0; c < PF_C; ++c) z[i * PF_C + c] = (real)(PF_Z0[i] * (double)v[c]);
     }} else {{
@@ -279,7 +279,9 @@ static void pf_filter(double t, const real *v, real *z, real *out) {{
 
 
 def _step_code(name: str, U: str, mdl, pre) -> str:
-    """The body of NAME_step: the bias column's 1 appended, the prefilter (if any), the core."""
+    """NAME_step: the bias column's 1 appended; the prefilter (if any), restarted after a gap; the
+    core, which holds a gap longer than the integrator's stable step itself (config.h_max: the
+    estimates kept, the interval starting at the sample, as Observer.hold does in the stream)."""
     lines = []
     u = "u"
     if mdl.bias:
@@ -287,33 +289,34 @@ def _step_code(name: str, U: str, mdl, pre) -> str:
         u = "uu"
     if pre is None:
         lines.append(f"    return adaptid_step(&observer, t, y, NULL, {u}, flags);")
-        return "\n".join(lines)
-    lines += [
-        "    real v[PF_C], z[PF_N * PF_C], out[PF_C];",
-        "    int k, rc;",
-        "    /* checked before the filter moves, as the stream does; the core checks them again */",
-        "    if (((pf_bits(t) >> 52) & 0x7FFu) == 0x7FFu) return ADAPTID_ERR_NONFINITE_INPUT; /* t not finite */",
-        f"    for (k = 0; k < {U}_P; ++k) v[k] = y[k];",
-    ]
-    if pre.inputs:
-        lines.append(f"    for (k = 0; k < {U}_M; ++k) v[{U}_P + k] = {u}[k];")
-    lines += [
-        "    for (k = 0; k < PF_C; ++k)",
-        "        if (!isfinite(v[k])) return ADAPTID_ERR_NONFINITE_INPUT;",
-        "    if (pf_started) {",
-        "        const uint64_t dt = pf_bits(t - pf_t);",
-        "        if (dt >> 63 || dt == 0) return ADAPTID_ERR_TIME; /* t <= pf_t */",
-        "    }",
-        "    pf_filter(t, v, z, out);",
-        f"    rc = adaptid_step(&observer, t, y, out, {('out + ' + U + '_P') if pre.inputs else u}, flags);",
-        "    if (rc != ADAPTID_OK) return rc; /* the filter keeps its state too */",
-        "    memcpy(pf_z, z, sizeof pf_z);",
-        "    memcpy(pf_v, v, sizeof pf_v);",
-        "    pf_t = t;",
-        "    pf_started = 1;",
-        "    return ADAPTID_OK;",
-    ]
-    return "\n".join(lines)
+    else:
+        lines += [
+            "    real v[PF_C], z[PF_N * PF_C], out[PF_C];",
+            "    int k, rc, gap = 0;",
+            "    /* checked before the filter moves, as the stream does; the core checks them again */",
+            "    if (!isfinite(t)) return ADAPTID_ERR_NONFINITE_INPUT;",
+            f"    for (k = 0; k < {U}_P; ++k) v[k] = y[k];",
+        ]
+        if pre.inputs:
+            lines.append(f"    for (k = 0; k < {U}_M; ++k) v[{U}_P + k] = {u}[k];")
+        lines += [
+            "    for (k = 0; k < PF_C; ++k)",
+            "        if (!isfinite(v[k])) return ADAPTID_ERR_NONFINITE_INPUT;",
+            "    if (pf_started) {",
+            "        const real h = (real)(t - pf_t); /* the core's own test of the interval */",
+            "        if (!(h > 0)) return ADAPTID_ERR_TIME;",
+            "        gap = h > (real)H_MAX;",
+            "    }",
+            "    pf_filter(t, v, z, out, gap);",
+            f"    rc = adaptid_step(&observer, t, y, out, {('out + ' + U + '_P') if pre.inputs else u}, flags);",
+            "    if (rc != ADAPTID_OK) return rc; /* the filter keeps its state too */",
+            "    memcpy(pf_z, z, sizeof pf_z);",
+            "    memcpy(pf_v, v, sizeof pf_v);",
+            "    pf_t = t;",
+            "    pf_started = 1;",
+            "    return ADAPTID_OK;",
+        ]
+    return "int " + name + "_step(double t, const real *y, const real *u, unsigned *flags) {\n" + "\n".join(lines) + "\n}"
 
 
 def generate(config: Config, out: Path, estimates: str | None = None, name: str = NAME) -> list[str]:
@@ -323,7 +326,10 @@ def generate(config: Config, out: Path, estimates: str | None = None, name: str 
 
     if not name.isidentifier() or not name.isascii():
         raise ConfigError(f"codegen: --name must be a C identifier, got {name!r}")
+    from ..identify.configure import longest_stable_step
+
     spec, theta_start, source, pre = _spec_of(config, estimates)
+    h_max = float(longest_stable_step(spec))
     mdl = spec.model
     n, m, p, q = mdl.n, mdl.m, mdl.p, mdl.q
     scalars, arrays = config_arrays(spec)
@@ -372,7 +378,9 @@ void {name}_reset(void);
 
 /* One sample at time t (seconds, increasing): y ({U}_P measured states), u ({U}_INPUTS inputs).
  * ADAPTID_OK, or a code (ADAPTID_ERR_NONFINITE_INPUT, ADAPTID_ERR_TIME, ADAPTID_ERR_NONFINITE_STATE)
- * with the state unchanged. flags (may be NULL) receives ADAPTID_FLAG_* bits. */
+ * with the state unchanged. flags (may be NULL) receives ADAPTID_FLAG_* bits: ADAPTID_FLAG_GAP when
+ * the interval was longer than the integrator's stable step, the estimates held across it and
+ * the observer going on from this sample, as adaptid stream does. */
 int {name}_step(double t, const adaptid_real *y, const adaptid_real *u, unsigned *flags);
 
 /* The current state estimate x^ ({U}_N values). */
@@ -420,17 +428,20 @@ typedef adaptid_real real;
 /* x^(0); P~ and Q of the Lyapunov equation (3)/(18), for init's check of Theorem 2.6 */
 {_array("real", "X0_HAT", x0)}{_array("real", "P_TILDE", Pt)}{_array("real", "Q_LYAP", Q)}
 /* the unknown entries' initial values (theta = 0 in the core) and the start of theta */
-{_array("double", "THETA0", spec.theta0)}{_array("double", "THETA_START", theta_start) if np.any(theta_start != 0) else ""}
+{_array("real", "THETA0", spec.theta0)}{_array("double", "THETA_START", theta_start) if np.any(theta_start != 0) else ""}
 #ifdef ADAPTID_FLOAT
 #define LIMIT {_num(limit if limit < 3e38 else 0.0)} /* beyond float's range: only non-finite values count */
 #else
 #define LIMIT {_num(limit)}
 #endif
 
+/* a longer interval is not integrated across (RK4: 2.78, Euler: 2, over the observer's fastest mode) */
+#define H_MAX {_num(h_max)}
+
 static const adaptid_config CONFIG = {{
     {n}, {m}, {p}, {q}, {integ}, {u2}, {scalars[6]}, {scalars[7]}, {gk},
     (real){_num(scalars[9])}, (real){_num(scalars[10])}, (real){_num(scalars[11])}, (real)LIMIT,
-    A_H, L_GAIN, B_BAR, P_C, G_U2, K_GAIN, ROW, COL, X0_HAT, P_TILDE, Q_LYAP,
+    A_H, L_GAIN, B_BAR, P_C, G_U2, K_GAIN, ROW, COL, X0_HAT, P_TILDE, Q_LYAP, (real)H_MAX,
 }};
 
 /* the exact size adaptid_workspace_size(&CONFIG) returns (init checks it) */
@@ -457,19 +468,18 @@ const char *const {name}_parameter_names[{U}_Q] = {{{quoted}}};
 const char *const {name}_column_names[{U}_Q] = {{{cquoted}}};
 {"" if pre is None else _prefilter_code(pre, U, nominal_interval(config, estimates))}
 int {name}_init(void) {{
-    int rc;
-    if (adaptid_workspace_size(&CONFIG) != sizeof workspace) return ADAPTID_ERR_WORKSPACE;
-    rc = adaptid_init(&observer, &CONFIG, workspace, sizeof workspace);
-    if (rc == ADAPTID_OK) {name}_reset();
-    return rc;
+    int rc = adaptid_init(&observer, &CONFIG, workspace, sizeof workspace);
+    if (rc != ADAPTID_OK) return rc;
+    /* the workspace is exactly what the core takes (its own record of it, kept by adaptid_init) */
+    if (observer.work_size != sizeof workspace) return ADAPTID_ERR_WORKSPACE;
+    {name}_reset();
+    return ADAPTID_OK;
 }}
 
 void {name}_reset(void) {{
 {reset_body}}}
 
-int {name}_step(double t, const real *y, const real *u, unsigned *flags) {{
 {_step_code(name, U, mdl, pre)}
-}}
 
 size_t {name}_workspace_bytes(void) {{ return sizeof workspace; }}
 
@@ -478,7 +488,7 @@ void {name}_x_hat(real *x_hat) {{ memcpy(x_hat, adaptid_x_hat(&observer), sizeof
 void {name}_estimates(real *theta) {{
     int k;
     adaptid_theta(&observer, theta);
-    for (k = 0; k < {U}_Q; ++k) theta[k] = (real)(THETA0[k] + (double)theta[k]);
+    for (k = 0; k < {U}_Q; ++k) theta[k] = THETA0[k] + theta[k];
 }}
 """
     h = 0.01
@@ -624,7 +634,8 @@ unknown entries {", ".join(names)}. C99, no allocation, no I/O in the observer.
 
 Build on a PC: `make` (or `make FLOAT=1`), or `cmake -S . -B build && cmake --build build`; then
 `./{name} record.csv`. The samples must be at increasing times; the observer integrates between
-them{" (no prefilter: y^_f = y)" if pre is None else ", the prefilter too"}. A refused sample (not finite, time not increasing, an estimate
+them{" (no prefilter: y^_f = y)" if pre is None else ", the prefilter too"}, and holds its estimates across a gap longer
+than {_num(h_max)} s (the integrator's stable step), as adaptid stream does. A refused sample (not finite, time not increasing, an estimate
 that would diverge) returns a code and leaves the state unchanged.
 """
     files = {f"{name}.h": header, f"{name}.c": body, "samples.h": samples, "main.c": main,
