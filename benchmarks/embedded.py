@@ -2,9 +2,9 @@
 
     python benchmarks/embedded.py [--write docs/embedded.md]
 
-For each configuration (RK4, u2 on, all entries of [A B] unknown for the full-state ones; the
-paper's Section IV.2 for the partial-state one; prefilter "none" but in the one row that has the
-stream's causal Butterworth) it runs ``adaptid codegen``,
+For each configuration (RK4, u2 on; all entries of [A B] unknown for the full-state ones; the
+paper's Section IV.2, and n / 2 copies of its structure, for the partial-state ones; prefilter
+"none" but in the one row that has the stream's causal Butterworth) it runs ``adaptid codegen``,
 cross-builds the project in float with core/embedded/footprint.c, and measures:
 
 * flash: the observer's code and constants (the symbols of adaptid.c and the generated
@@ -54,10 +54,31 @@ def full_config(n: int) -> str:
     return text
 
 
-def partial_config() -> str:
+def partial_config(n: int) -> str:
+    """The paper's Section IV.2 for n = 2; for larger n, n / 2 copies of its structure side by side:
+    the first p = n / 2 states measured, their rows of A and B unknown over the measured states
+    and the input, A = [[A1, I], [-4 I, -2 I]], B = [B1; 2]."""
     text = (files("adaptid") / "examples" / "partial_state.toml").read_text()
     text = re.sub(r"\[prefilter\].*?\n\n", '[prefilter]\nmethod = "none"\n\n', text, flags=re.S)
-    return text.split("[truth]")[0]
+    text = text.split("[truth]")[0]
+    if n == 2:
+        return text
+    p = n // 2
+    A = [[0.0] * n for _ in range(n)]
+    for i in range(p):
+        A[i][p + i] = 1.0
+        A[p + i][i] = -4.0
+        A[p + i][p + i] = -2.0
+    mat = lambda rows: "[" + ", ".join("[" + ", ".join(repr(v) for v in r) + "]" for r in rows) + "]"
+    text = re.sub(r"^n = 2", f"n = {n}", text, flags=re.M)
+    text = re.sub(r"^p = 1", f"p = {p}", text, flags=re.M)
+    text = re.sub(r"^A = .*$", f"A = {mat(A)}", text, flags=re.M)
+    text = re.sub(r"^B = .*$", "B = " + mat([[0.0]] * p + [[2.0]] * p), text, flags=re.M)
+    text = re.sub(r"^unknown_A = .*$", "unknown_A = " + mat([[1] * p + [0] * p] * p + [[0] * n] * p), text, flags=re.M)
+    text = re.sub(r"^unknown_B = .*$", "unknown_B = " + mat([[1]] * p + [[0]] * p), text, flags=re.M)
+    text = re.sub(r"^x0_hat = .*$", "x0_hat = [" + ", ".join(["0.0"] * n) + "]", text, flags=re.M)
+    text = re.sub(r"^outputs = .*$", "outputs = [" + ", ".join(f'"x{i + 1}"' for i in range(p)) + "]", text, flags=re.M)
+    return text
 
 
 def sh(cmd: list[str], **kw) -> subprocess.CompletedProcess:
@@ -138,8 +159,11 @@ def main() -> int:
     for tool in ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-nm", "qemu-system-arm"):
         if shutil.which(tool) is None:
             raise SystemExit(f"embedded.py: {tool} not found (apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)")
-    configs = [(f"full state, n = {n} (q = {n * (n + 1)})", full_config(n)) for n in (2, 4, 8)]
-    configs.insert(1, ("partial state, n = 2, p = 1 (paper IV.2)", partial_config()))
+    configs = []
+    for n in (2, 4, 8):
+        configs.append((f"full state, n = {n} (q = {n * (n + 1)})", full_config(n)))
+        configs.append((f"partial state, n = {n}, p = {n // 2} (q = {(n // 2) * (n // 2 + 1)}" + (", paper IV.2)" if n == 2 else ")"),
+                        partial_config(n)))
     configs.insert(1, ("full state, n = 2, causal prefilter (4th order, y and u)",
                        full_config(2).replace('[prefilter]\nmethod = "none"', '[prefilter]\nmethod = "causal-butterworth"\ncutoff_hz = 2.0\norder = 4')))
     with tempfile.TemporaryDirectory() as d:
