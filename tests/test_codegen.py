@@ -126,8 +126,11 @@ def test_the_generated_prefilter_is_the_streams(tmp_path, jitter):
     assert _rel(_build_and_run(tmp_path / "c", record, True), ref) <= FLOAT_TOL
 
 
-def test_a_fit_with_the_zero_phase_prefilter_streams_with_its_causal_one(tmp_path):
-    path = _config(tmp_path, "partial_state.toml", prefilter=None)  # the example's zero-phase Butterworth
+@pytest.mark.parametrize("example", ["partial_state.toml", "defaults.toml"])
+def test_a_fit_with_the_zero_phase_prefilter_streams_with_its_causal_one(tmp_path, example):
+    """The paper's partial-state example and the default pipeline (every choice made from the
+    data: prefilter, gains as row blocks, A_H, Q): the fit's observer in C."""
+    path = _config(tmp_path, example, prefilter=None)  # the example's zero-phase Butterworth, or the data's choice
     record = tmp_path / "rec.csv"
     assert main(["simulate", path, "--out", str(record)]) == 0
     assert main(["fit", path, "--data", str(record), "--out", str(tmp_path / "fit"), "--no-plots"]) in (0, 1)
@@ -148,6 +151,12 @@ def test_codegen_refuses_what_it_cannot_generate_in_one_line(tmp_path, capsys):
     assert "C identifier" in capsys.readouterr().err
     assert main(["codegen", path, "--out", str(tmp_path / "c"), "--estimates", str(tmp_path / "nowhere")]) == 2
     assert "no such fit" in capsys.readouterr().err
+    from importlib.resources import files
+
+    assert main(["codegen", str(files("adaptid") / "examples" / "defaults.toml"), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "give --estimates DIR" in err and "observer.A_H" in err
+    assert not (tmp_path / "c").exists()
 
 
 @pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None or shutil.which("qemu-system-arm") is None,

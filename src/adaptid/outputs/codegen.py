@@ -108,6 +108,13 @@ def _spec_of(config: Config, estimates: str | None):
         obs = from_fit(config, estimates)[0].observer
         source = f"the fit {estimates}, started at its estimates"
     else:
+        from ..identify.configure import left_to_data
+
+        keys = left_to_data(config)
+        if keys:
+            raise ConfigError(f"{config.source}: codegen: observer.{', observer.'.join(keys)} "
+                              f"{'is' if len(keys) == 1 else 'are'} chosen from the data; give --estimates DIR "
+                              "(a fit's folder: its observer, started at its estimates) or set them in the configuration")
         obs = make_observer(config)
         source = "the configuration's initial values"
     theta_start = np.asarray(obs.get_state().theta, dtype=float)
