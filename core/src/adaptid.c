@@ -584,7 +584,7 @@ KERNEL_INLINE int step_body(adaptid_observer *obs, ws_t *w, const int n, const i
         int act;
         if (!(h > 0)) return ADAPTID_ERR_TIME; /* t - tprev > 0 exactly when t > tprev; a step below the
                                                   smallest float rounds to 0 and is refused too */
-        if (h > obs->h_max) { /* a gap: held, as adaptid_hold */
+        if (h > obs->h_max) { /* a gap: x^ and theta held, the next interval starts at this sample */
             pack_sample(obs->measured, p, m, w->sig, y, y_f, u);
             w->tprev[0] = t;
             *flags = ADAPTID_FLAG_GAP;
@@ -799,20 +799,6 @@ int adaptid_set_state(adaptid_observer *obs, const double *s) {
         w->sig[p + i] = (real)s[2 + n + q + 2 * p + i];
         w->sig[r + p + i] = (real)s[2 + n + q + 2 * p + i];
     }
-    return ADAPTID_OK;
-}
-
-int adaptid_hold(adaptid_observer *obs, double t, const adaptid_real *y, const adaptid_real *y_f, const adaptid_real *u) {
-    ws_t *w;
-    if (!obs || !obs->work || !y || !u) return ADAPTID_ERR_ARGUMENT;
-    w = W(obs);
-    if (!y_f) y_f = y;
-    if (!time_finite(t) || !all_finite(y, obs->p) || !all_finite(y_f, obs->p) || !all_finite(u, obs->m))
-        return ADAPTID_ERR_NONFINITE_INPUT;
-    if (w->started[0] != 0 && !((real)(t - w->tprev[0]) > 0)) return ADAPTID_ERR_TIME;
-    pack_sample(obs->measured, obs->p, obs->m, w->sig, y, y_f, u);
-    w->tprev[0] = t;
-    w->started[0] = 1;
     return ADAPTID_OK;
 }
 

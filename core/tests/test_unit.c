@@ -266,43 +266,29 @@ static void test_faults_keep_the_state(void) {
     CHECK(after[1] == t);
 }
 
-/* adaptid_hold: a gap is not integrated across; x^ and theta stay, the interval restarts */
-static void test_hold(void) {
+/* h_max: a step across a longer interval holds instead of integrating: x^ and theta kept, the
+ * sample's y_f, s and u taken, the next interval starting there */
+static void test_gap_is_held(void) {
     adaptid_config c = paper_config();
     adaptid_observer o;
     double before[16], after[16], t = 0;
-    real y[2] = {1, 5}, u[1] = {1}, y2[2] = {2, -3}, u2[1] = {0.5f}, nan_y[2] = {(real)NAN, 0};
+    real y[2] = {1, 5}, u[1] = {1}, y2[2] = {2, -3}, u2[1] = {0.5f};
+    unsigned fl = 0;
     int k;
+    c.h_max = 1;
     CHECK(adaptid_init(&o, &c, work_a, sizeof work_a) == ADAPTID_OK);
-    for (k = 0; k < 20; ++k, t += 0.02) CHECK(adaptid_step(&o, t, y, NULL, u, NULL) == ADAPTID_OK);
+    for (k = 0; k < 20; ++k, t += 0.02) CHECK(adaptid_step(&o, t, y, NULL, u, &fl) == ADAPTID_OK && fl != ADAPTID_FLAG_GAP);
     adaptid_get_state(&o, before);
-    CHECK(adaptid_hold(&o, t - 0.02, y2, NULL, u2) == ADAPTID_ERR_TIME);
-    CHECK(adaptid_hold(&o, t + 5, nan_y, NULL, u2) == ADAPTID_ERR_NONFINITE_INPUT);
-    adaptid_get_state(&o, after);
-    CHECK(memcmp(before, after, sizeof(double) * adaptid_state_size(&o)) == 0);
-    CHECK(adaptid_hold(&o, t + 5, y2, NULL, u2) == ADAPTID_OK);
+    CHECK(adaptid_step(&o, t + 5, y2, NULL, u2, &fl) == ADAPTID_OK && fl == ADAPTID_FLAG_GAP);
     adaptid_get_state(&o, after);
     CHECK(after[0] == 1 && after[1] == t + 5);
     for (k = 2; k < 2 + 2 + 6; ++k) CHECK(after[k] == before[k]); /* x^ and theta kept */
     CHECK(after[10] == 2 && after[11] == -3 && after[12] == 2 && after[13] == -3 && after[14] == 0.5); /* y_f, s, u */
-    CHECK(adaptid_step(&o, t + 5.02, y2, NULL, u2, NULL) == ADAPTID_OK);
-    { /* the same through h_max: a step across a longer interval holds instead of integrating */
-        adaptid_observer o2;
-        double st2[16];
-        unsigned fl = 0;
-        c.h_max = 1;
-        CHECK(adaptid_init(&o2, &c, work_b, sizeof work_b) == ADAPTID_OK);
-        for (k = 0, t = 0; k < 20; ++k, t += 0.02) CHECK(adaptid_step(&o2, t, y, NULL, u, &fl) == ADAPTID_OK && fl != ADAPTID_FLAG_GAP);
-        CHECK(adaptid_step(&o2, t + 5, y2, NULL, u2, &fl) == ADAPTID_OK && fl == ADAPTID_FLAG_GAP);
-        adaptid_get_state(&o2, st2);
-        adaptid_init(&o, &c, work_a, sizeof work_a);
-        for (k = 0, t = 0; k < 20; ++k, t += 0.02) CHECK(adaptid_step(&o, t, y, NULL, u, NULL) == ADAPTID_OK);
-        CHECK(adaptid_hold(&o, t + 5, y2, NULL, u2) == ADAPTID_OK);
-        adaptid_get_state(&o, after);
-        CHECK(memcmp(st2, after, sizeof(double) * adaptid_state_size(&o)) == 0);
-        c.h_max = (real)NAN;
-        CHECK(adaptid_init(&o2, &c, work_b, sizeof work_b) == ADAPTID_ERR_ARGUMENT);
-    }
+    CHECK(adaptid_step(&o, t + 5.02, y2, NULL, u2, &fl) == ADAPTID_OK && fl != ADAPTID_FLAG_GAP);
+    adaptid_get_state(&o, after);
+    CHECK(after[2] != before[2]); /* integrated again */
+    c.h_max = (real)NAN;
+    CHECK(adaptid_init(&o, &c, work_a, sizeof work_a) == ADAPTID_ERR_ARGUMENT);
 }
 
 /* time is double in either build: a run that starts after days of uptime keeps its steps */
@@ -355,7 +341,7 @@ int main(void) {
     test_projection_and_copy();
     test_divergence_is_caught();
     test_faults_keep_the_state();
-    test_hold();
+    test_gap_is_held();
     if (failures) {
         fprintf(stderr, "%d check(s) failed\n", failures);
         return 1;

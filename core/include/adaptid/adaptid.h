@@ -136,12 +136,6 @@ void adaptid_reset(adaptid_observer *obs);
 int adaptid_step(adaptid_observer *obs, double t, const adaptid_real *y, const adaptid_real *y_f,
                  const adaptid_real *u, unsigned *flags);
 
-/* Move to the sample at t without integrating (a gap in the data): x^ and theta are kept and the
- * next interval starts at this sample. The same checks and codes as adaptid_step; on an error the
- * state is unchanged. */
-int adaptid_hold(adaptid_observer *obs, double t, const adaptid_real *y, const adaptid_real *y_f,
-                 const adaptid_real *u);
-
 /* Feed N samples: t (N), y (N x p), y_f (N x p, or NULL for y_f = y), u (N x m). Writes, for each
  * sample, x^ (N x n), theta (N x q), e = s - C x^ (N x p) and flags (N); any
  * output pointer may be NULL. *done (may be NULL) receives the number of

@@ -252,6 +252,11 @@ class Observer:
         extra = data.get("extra", {})
         return extra if isinstance(extra, dict) else {}
 
+    @property
+    def prefilter(self) -> StreamPrefilter | None:
+        """The observer's own causal prefilter, or None (y_f = y)."""
+        return self._prefilter
+
     def _prefilter_text(self) -> str:
         """What shapes the prefilter's state, in words: part of the state file's fingerprint."""
         if self._prefilter is None:

@@ -235,6 +235,13 @@ def check_cutoff(spec: PrefilterSpec, t: np.ndarray) -> None:
         raise ConfigError(f"prefilter.cutoff_hz = {fc:g} Hz must be below the Nyquist frequency {nyq:.6g} Hz of the data")
 
 
+def round_intervals(h):
+    """Intervals rounded to 30 bits of mantissa (1e-9 relative, half to even), as the causal
+    prefilter discretizes them (CausalButterworth.block; the generated C, outputs/codegen.py)."""
+    mant, ex = np.frexp(h)
+    return np.ldexp(np.round(mant * 2.0**30) / 2.0**30, ex)
+
+
 class CausalButterworth:
     """Continuous-time Butterworth low-pass, exact per interval with first-order hold.
 
@@ -297,8 +304,7 @@ class CausalButterworth:
         # each interval rounded to 30 bits of mantissa (1e-9 relative): the jitter of decimal time
         # stamps (1e-15) would give every interval its own discretization; 1e-9 of an interval
         # changes nothing here
-        mant, ex = np.frexp(np.diff(np.concatenate([[self.t], t[k:]])))
-        steps = np.ldexp(np.round(mant * 2.0**30) / 2.0**30, ex)
+        steps = round_intervals(np.diff(np.concatenate([[self.t], t[k:]])))
         starts = np.flatnonzero(np.concatenate([[True], steps[1:] != steps[:-1]]))
         N = self.F.shape[0]
         for a, b in zip(starts, np.append(starts[1:], len(steps))):

@@ -19,7 +19,7 @@ the kernel of those sizes. The stream's causal prefilter (a Butterworth on y, an
 configured), when there is one, is generated too: the step filters each sample, with the stream's
 own discretization of the nominal interval (the fit's record's, or 1 / [simulation] rate_hz) and
 a balanced matrix exponential for any other interval. A gap longer than the integrator's stable
-step is held as the stream holds it (Observer.hold). Not generated: the state filter of
+step is held as the stream holds it (Observer.hold; the core's h_max). Not generated: the state filter of
 ``stream --filtered``, and the stream's dropping of corrupted time stamps (a CSV matter).
 """
 
@@ -32,6 +32,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..inputs.config import Config
+from ..observer.prefilter import round_intervals
 from ..observer.spec import EngineSpec
 
 NAME = "adaptid_model"
@@ -118,16 +119,10 @@ def _spec_of(config: Config, estimates: str | None):
         obs = make_observer(config)
         source = "the configuration's initial values"
     theta_start = np.asarray(obs.get_state().theta, dtype=float)
-    return obs.spec, theta_start, source, obs._prefilter
+    return obs.spec, theta_start, source, obs.prefilter
 
 
 PF_TERMS = 18  # Taylor terms of the prefilter's matrix exponential, after scaling to a norm <= 1/2
-
-
-def _rounded_interval(h: float) -> float:
-    """An interval as the causal prefilter rounds it (30 bits of mantissa)."""
-    mant, ex = np.frexp(h)
-    return float(np.ldexp(np.round(mant * 2.0**30) / 2.0**30, ex))
 
 
 def nominal_interval(config: Config, estimates: str | None) -> float | None:
@@ -141,11 +136,11 @@ def nominal_interval(config: Config, estimates: str | None) -> float | None:
         try:
             n, d = int(doc.get("samples")), float(doc.get("duration"))
             if n > 1 and np.isfinite(d) and d > 0:
-                return _rounded_interval(d / (n - 1))
+                return float(round_intervals(d / (n - 1)))
         except (TypeError, ValueError):
             pass
     if config.simulation is not None:
-        return _rounded_interval(1.0 / config.simulation.rate_hz)
+        return float(round_intervals(1.0 / config.simulation.rate_hz))
     return None
 
 
