@@ -12,7 +12,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "adaptid"
 
 # bottom first; a module may import its own layer and the layers below it
 LAYERS = ("model", "observer", "simulation", "inputs", "identify", "outputs", "apps")
-BASE = {"adaptid", "adaptid.errors", "adaptid.limits"}  # importable from every layer
+BASE = {"adaptid", "adaptid.errors", "adaptid.limits", "adaptid.threads"}  # importable from every layer
 
 
 def module_name(path: Path) -> str:

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, DataError
+from ..threads import one_blas_thread
 from ..inputs.config import Config, load, parse
 from ..inputs.readers import from_table, read_recording
 from ..inputs.recording import Recording
@@ -95,8 +96,9 @@ def fit(
                               f"sigma_A, x_true, backend, method, progress, refine_output_error, and the tables {', '.join(TABLES)})")
         config, rec = from_arrays(first, second, third, n=n, A=A, B=B, unknown_A=unknown_A, unknown_B=unknown_B,
                                   bias=bias, sigma_A=sigma_A, tables=tables)
-    return pipeline.fit(config, rec, x_true=x_true, backend=backend, method=method, progress=progress,
-                        refine_output_error=refine_output_error)
+    with one_blas_thread():  # small matrices: a BLAS thread pool only slows them (threads.py)
+        return pipeline.fit(config, rec, x_true=x_true, backend=backend, method=method, progress=progress,
+                            refine_output_error=refine_output_error)
 
 
 def _given(**kw) -> list[str]:
