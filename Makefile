@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml CMakeLists.txt core/CMakeLists.txt core/src/adaptid.c c
 	$(PYTHON) -c 'import sys; sys.exit("adaptid needs Python >= 3.11, found " + sys.version.split()[0]) if sys.version_info < (3, 11) else None'
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e '.[test,fleet]'
 	touch $(STAMP)
 
 demo: $(STAMP)

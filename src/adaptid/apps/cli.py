@@ -117,40 +117,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None, every: int = 1) -> None:
-    """estimates.json, trajectories.csv (every ``every``-th sample; none for 0), model.mat and
-    model.json, figures and report.html of a fit, all or nothing."""
-    from ..inputs.recording import write_csv
-    from ..outputs.files import OutputDir, estimates_dict, trajectory_table, write_json, write_model
-
-    cfg = fr.config
-    with OutputDir(out) as tmp:
-        if every > 0:
-            header, cols = trajectory_table(fr)
-            write_csv(tmp / "trajectories.csv", header, [c[::every] for c in cols])  # strided views: nothing copied
-        write_model(tmp, fr)  # the model for MATLAB and other tools
-        if plots:
-            from ..outputs.plots import plot_diagnostics, plot_kalman_states, plot_parameters, plot_states, plot_validation
-            from ..outputs.report import render
-
-            res = fr.result
-            y = fr.prefiltered.y[: res.samples]
-            plot_states(tmp / "states.png", res.t, res.x_hat, y, reference_label="measured", title="measured (solid) and estimated (dotted) states")
-            truth = cfg.model.theta_of(cfg.truth_A, cfg.truth_B) if cfg.has_truth else None
-            plot_parameters(tmp / "parameters.png", res.t, res.theta, cfg.model.parameter_names(), truth=truth, average_from=fr.average_from)
-            if res.samples >= 2:
-                plot_diagnostics(tmp / "diagnostics.png", res.t, res.error, res.V, fr.excitation())
-            st = fr.states
-            if st is not None:
-                plot_kalman_states(tmp / "kalman_states.png", st.t, st.x_smoothed, st.sd_smoothed, st.x_filtered, fr.recording.y[fr.prefiltered.keep][: len(st.t)],
-                                   cfg.state_labels(fr.recording.names, fr.recording.units), title="states from the returned model: Kalman filter and RTS smoother")
-            v = fr.validation
-            if v is not None and v.simulation.stable:
-                plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}", names=cfg.output_labels(fr.recording.names, fr.recording.units))
-            (tmp / "report.html").write_text(render(fr, data, tmp, list(warnings)), encoding="utf-8")
-        write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data, **(extra or {})}))
-
-
 def _say_ignored(cfg, what: str) -> None:
     """A note for the [data] keys that apply to recorded files only."""
     d = cfg.data
@@ -162,12 +128,13 @@ def _say_ignored(cfg, what: str) -> None:
 
 
 def _write_fit_held(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None, every: int = 1) -> bool:
-    """_write_fit; False when a Ctrl-C came while the result was swapped in (it is whole). A
+    """write_fit; False when a Ctrl-C came while the result was swapped in (it is whole). A
     Ctrl-C before that leaves the folder as it was (KeyboardInterrupt)."""
     from ..outputs.files import InterruptedAfterWrite
+    from .fitfiles import write_fit
 
     try:
-        _write_fit(out, fr, data, plots, warnings, extra, every)
+        write_fit(out, fr, data, plots, warnings, extra, every)
     except InterruptedAfterWrite:
         return False
     return True
@@ -216,9 +183,12 @@ VERDICT_EXIT = 4  # fit --strict: the verdict is not good
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
+    from ..threads import one_blas_thread
+
     progress = _Progress("fit") if sys.stderr.isatty() else None
     try:
-        return _fit(args, progress)
+        with one_blas_thread():  # the fit, its verdict and its files: small matrices (threads.py)
+            return _fit(args, progress)
     finally:  # an error's line is not written over a bar
         if progress:
             progress.done()
@@ -226,56 +196,20 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
 def _fit(args: argparse.Namespace, progress: _Progress | None) -> int:
     from ..inputs.config import load
-    from ..errors import ConfigError, DivergenceError, RunStopped
+    from ..errors import DivergenceError, RunStopped
     from ..identify.auto import describe
-    from ..identify.pipeline import fit_segments
-    from ..identify.plan import with_bias_input
-    from ..inputs.readers import detrend, read_recording, split
-    from ..identify.validation import validate
-
-    from ..errors import brief
+    from .fitfiles import fit_prepared, fit_warnings, read_for_fit
     from ..outputs.files import check_inputs_kept, holds_result
 
     check_inputs_kept(args.out, [args.config, *args.data] + ([args.validate] if args.validate is not None else []))
     cfg = load(args.config)
-    if cfg.data is None:
-        raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs columns)")
-    segments, val = [], None
-    notes: list[str] = []  # said once the fit has run (an error is one line)
-    dropped: dict[str, int] = {}
-    read_warnings: list[str] = []  # what the readers found suspicious (a time column in milliseconds)
-    for key, _ in cfg.data.file_segments:  # data.segments as a table: each key one of the files
-        if not any(cfg.data.file_key(str(p)) == key for p in args.data):
-            raise ConfigError(f"{args.config}: data.segments names the file {brief(key)}, which is not among the data files ({', '.join(map(str, args.data))})")
+    data = read_for_fit(cfg, args.data, args.validate, str(args.config), progress)
+    notes, read_warnings, dropped, data_name = data.notes, data.read_warnings, data.dropped, data.data_name  # notes: said once the fit has run
     say = progress.say if progress else (lambda line: print(line, file=sys.stderr))
-    for path in args.data:  # several files: their segments in the order given
-        if progress:
-            progress(f"reading {path}", 0.0)
-        rec = read_recording(path, cfg.data)
-        read_warnings += rec.warnings
-        if rec.dropped:
-            notes.append(f"{path}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")")
-            dropped[str(path)] = rec.dropped
-        segs, v = split(rec, cfg.data, str(path))
-        segments += segs
-        if v is not None:
-            if val is not None:
-                raise ConfigError(f"{args.config}: data.validation selects a range in each of the {len(args.data)} files; give one file, or --validate FILE")
-            val = v
-    data_name = ", ".join(map(str, args.data))
-    if args.validate is not None:
-        if val is not None:
-            raise ConfigError(f"{args.config}: data.validation and --validate both name validation data; give one")
-        vrec = read_recording(args.validate, cfg.data)
-        read_warnings += vrec.warnings
-        if vrec.dropped:
-            notes.append(f"{args.validate}: {vrec.dropped} data rows with missing values left out (data.missing = \"drop\")")
-            dropped[str(args.validate)] = vrec.dropped
-        val = detrend(vrec, cfg.data.detrend)
     for w in read_warnings:  # said before the fit: its own messages may follow from it (a time in milliseconds)
         say(f"adaptid: warning: {w}")
     try:
-        fr = fit_segments(cfg, segments, method=args.method, progress=progress)
+        fr = fit_prepared(cfg, data, method=args.method, progress=progress)
     except RunStopped as e:
         if progress:
             progress.done()
@@ -290,18 +224,7 @@ def _fit(args: argparse.Namespace, progress: _Progress | None) -> int:
             message += "; nothing was written (it stopped before two samples were processed)"
         print(f"adaptid: error: {message}", file=sys.stderr)
         return 3 if isinstance(e, DivergenceError) else 130
-    if val is not None:
-        from dataclasses import replace
-
-        vr = with_bias_input(cfg, val)
-        fr = replace(fr, validation=validate(fr.A_est, fr.B_est, vr.t, vr.u, vr.y, source=val.source))
-    warnings = []
-    for c in fr.design.conditions if fr.design is not None else ():
-        if not c.holds and not c.required:  # advisory conditions that fail: say so, the fit still ran
-            warnings.append(f"{c.name} does not hold: {c.text()}")
-    exc_warning = fr.excitation().warning()
-    if exc_warning:
-        warnings.append(exc_warning)
+    warnings = fit_warnings(fr)
     if progress:
         progress(f"writing {args.out}/", 0.0)
     written = _write_fit_held(args.out, fr, data_name, not args.no_plots, notes + read_warnings + warnings, {"dropped_rows": dropped},
@@ -526,6 +449,115 @@ def _montecarlo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fleet(args: argparse.Namespace) -> int:
+    from ..inputs.config import load
+    from .fleet import FleetInterrupted, config_digest, expand, run_fleet
+
+    if not args.data and not args.files_from:
+        raise AdaptidError("no recordings given: --data PATTERN ... or --files-from LIST")
+    out = Path(args.out)
+    if out.suffix.lower() not in (".parquet", ".csv"):
+        raise AdaptidError(f"--out {args.out}: the table is written as .parquet or .csv; name it so")
+    if out.is_dir():
+        raise AdaptidError(f"--out {args.out}: is a folder; give the table's file name")
+    try:
+        text = Path(args.config).read_bytes()
+    except OSError as e:
+        raise AdaptidError(f"{args.config}: cannot read ({e.strerror})") from None
+    cfg = load(args.config)
+    if cfg.data is None:
+        raise AdaptidError(f"{args.config}: no [data] table (time, inputs, outputs columns)")
+    files = expand(args.data or [], args.files_from or [])
+    bar = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(files), desc="fleet", unit="rec", file=sys.stderr, dynamic_ncols=True, leave=False, mininterval=0.2)
+
+    def progress(done: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+
+    try:
+        run = run_fleet(cfg, files, out=out, config_hash=config_digest(None, text), engine=args.engine, scheduler=args.scheduler,
+                        workers=args.workers, each_segment=args.each_segment, method=args.method,
+                        per_record_out=args.per_record_out, plots=args.plots, config_name=str(args.config), progress=progress)
+    except FleetInterrupted as e:
+        if bar is not None:
+            bar.close()
+        kept = f"kept in {e.journal}" if e.journal is not None and e.journal.exists() else "nothing kept"
+        print(f"adaptid: error: interrupted; {e.done} of {e.total} recordings done, {kept}; run the same command again to go on "
+              f"(the done ones are not fitted again); {args.out} was not written", file=sys.stderr)
+        return 130
+    finally:
+        if bar is not None:
+            bar.close()
+    c = run.counts
+    verdicts: dict[str, int] = {}
+    for r in run.rows:
+        if r["status"] == "ok":
+            verdicts[r["verdict"]] = verdicts.get(r["verdict"], 0) + 1
+    rate = run.fitted / run.seconds if run.seconds > 0 else float("nan")
+    where = {"dask": f"Dask, {counted(run.workers, 'worker')}" + (f" at {args.scheduler}" if args.scheduler else " (a local cluster)"),
+             "processes": f"{counted(run.workers, 'local process', 'local processes')}", "serial": "this process"}[run.engine]
+    did = f"{run.fitted} fitted on {where} in {run.seconds:.2f} s ({rate:.3g} recordings/s)" if run.fitted else f"nothing to fit ({run.seconds:.2f} s)"
+    print(f"fleet: {counted(len(run.rows), 'recording')} in {args.out}: {did}" + (f", {run.skipped} already done" if run.skipped else ""))
+    print("  " + ", ".join(f"{v} {k}" for k, v in sorted(c.items())) + (" (verdicts: " + ", ".join(f"{v} {k}" for k, v in sorted(verdicts.items())) + ")" if verdicts else ""))
+    bad = [r for r in run.rows if r["status"] != "ok"]
+    for r in bad[:10]:
+        where = f"{r['file']}{' segment ' + r['segment'] if r['segment'] else ''}"
+        print(f"  {r['status']}: " + (r["error"] if r["error"].startswith(r["file"]) and not r["segment"] else f"{where}: {r['error']}"))
+    if len(bad) > 10:
+        print(f"  ... and {len(bad) - 10} more (the error column of the table)")
+    return 0
+
+
+def cmd_fleet_report(args: argparse.Namespace) -> int:
+    from ..outputs.fleetreport import render_fleet
+    from ..outputs.files import OutputDir
+    from .fleet import read_rows
+
+    table = Path(args.table)
+    if not table.exists():
+        raise AdaptidError(f"{args.table}: no such file")
+    rows = read_rows(table)
+    if not rows:
+        raise AdaptidError(f"{args.table}: the table has no rows")
+    if args.meta is not None:
+        rows = join_meta(rows, args.meta)
+    if args.by is not None and args.by not in rows[0]:
+        raise AdaptidError(f"--by {args.by}: no such column (there are: {', '.join(rows[0])})")
+    with OutputDir(args.out) as tmp:
+        summary = render_fleet(rows, tmp, by=args.by, source=str(args.table), figure_format=args.figure_format, dpi=args.dpi)
+    print(f"fleet report of {counted(len(rows), 'recording')} in {args.out}/fleet.html: {summary}")
+    return 0
+
+
+def join_meta(rows: list[dict], path: str) -> list[dict]:
+    """The rows with the columns of a CSV of metadata (a ``file`` column: the recording's path or
+    name; others: tail number, date ...) joined on the file."""
+    import csv
+
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            meta = list(csv.DictReader(f))
+    except OSError as e:
+        raise AdaptidError(f"--meta {path}: cannot read ({e.strerror})") from None
+    if not meta or "file" not in meta[0]:
+        raise AdaptidError(f"--meta {path}: needs a header with a 'file' column")
+    by_name = {}
+    for m in meta:
+        by_name[m["file"]] = m
+        by_name.setdefault(Path(m["file"]).name, m)
+    out = []
+    for r in rows:
+        m = by_name.get(r["file"]) or by_name.get(Path(r["file"]).name) or {}
+        out.append({**r, **{k: v for k, v in m.items() if k != "file" and k not in r}})
+    return out
+
+
 def cmd_stream(args: argparse.Namespace) -> int:
     import signal
 
@@ -690,6 +722,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.add_argument("--out", required=True, help="output folder (montecarlo.json, runs.csv)")
     p.set_defaults(func=cmd_montecarlo)
+
+    p = sub.add_parser("fleet", help="fit many recordings (one row each) into one table, on Dask or local processes")
+    p.add_argument("config", help="configuration file (TOML) with [data] columns")
+    p.add_argument("--data", nargs="+", default=None, metavar="PATTERN",
+                   help="recordings: files or glob patterns (quoted: 'flights/*.parquet', ** for sub-folders)")
+    p.add_argument("--files-from", action="append", default=None, metavar="LIST", help="a file listing recordings, one path a line (# comments)")
+    p.add_argument("--out", required=True, help="the table to write (.parquet or .csv); an existing one is resumed: rows done are kept")
+    p.add_argument("--per-record-out", default=None, metavar="DIR", help="also write each recording's fit folder (as adaptid fit) under DIR")
+    p.add_argument("--plots", action="store_true", help="with --per-record-out: figures and report.html in each folder (default: none)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on the Dask cluster of this scheduler (tcp://host:8786)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes of the local cluster or pool (default: one per core)")
+    p.add_argument("--engine", choices=["auto", "dask", "processes", "serial"], default="auto",
+                   help="auto (default): Dask when installed, else local processes")
+    p.add_argument("--each-segment", action="store_true", help="a row per data.segments range of each file, each fitted alone")
+    p.add_argument("--method", choices=["adaptive", "ls", "rls", "ukf"], default="adaptive", help="the observer (default) or a baseline")
+    p.set_defaults(func=cmd_fleet)
+
+    p = sub.add_parser("fleet-report", help="a page of a fleet table: parameter distributions, parameters against a column, outliers")
+    p.add_argument("table", help="the table of adaptid fleet (.parquet or .csv)")
+    p.add_argument("--out", required=True, help="output folder (fleet.html and its figures)")
+    p.add_argument("--by", default=None, metavar="COLUMN", help="plot the parameters against this column (a date, a tail number; default t_start)")
+    p.add_argument("--meta", default=None, metavar="CSV", help="join these columns on the recording (a 'file' column, then tail, date ...)")
+    p.add_argument("--figure-format", choices=["png", "svg", "pdf"], default="png", help="format of the figures (default png)")
+    p.add_argument("--dpi", type=_positive_float, default=110, help="resolution of png figures (default 110)")
+    p.set_defaults(func=cmd_fleet_report)
 
     p = sub.add_parser("stream", help="estimate from CSV samples on standard input, line by line")
     p.add_argument("config", help="configuration file (TOML) with [data]; prefilter none, causal-butterworth or auto; "
