@@ -71,3 +71,41 @@ def test_montecarlo_command(tmp_path, capsys):
     assert 0.0 < np.median(errs) < 3.0
     code = main(["montecarlo", str(cfg), "--runs", "0", "--out", str(tmp_path / "mc0")])
     assert code == 2 and "--runs must be between 1 and" in capsys.readouterr().err
+
+
+def test_montecarlo_on_dask_gives_the_seeds_estimates_of_local_threads(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    from test_cli import small_config, write_config
+
+    d = small_config(duration=30.0, noise=0.1)
+    d["observer"]["robust"] = True
+    cfg = write_config(tmp_path / "mc.toml", d)
+    assert main(["montecarlo", str(cfg), "--runs", "6", "--seed", "2", "--out", str(tmp_path / "local")]) == 0
+    assert main(["montecarlo", str(cfg), "--runs", "6", "--seed", "2", "--out", str(tmp_path / "dask"), "--engine", "dask", "--workers", "2"]) == 0
+    assert "on Dask" in capsys.readouterr().out
+    assert (tmp_path / "local" / "runs.csv").read_text() == (tmp_path / "dask" / "runs.csv").read_text()
+
+
+def test_a_gain_sweep_is_a_study_per_value(tmp_path, capsys):
+    from test_cli import small_config, write_config
+
+    d = small_config(duration=30.0, noise=0.1)
+    d["observer"]["robust"] = True
+    cfg = write_config(tmp_path / "mc.toml", d)
+    assert main(["montecarlo", str(cfg), "--runs", "3", "--out", str(tmp_path / "sw"), "--sweep", "observer.gamma_A=5,50"]) == 0
+    out = capsys.readouterr().out
+    assert "at each of 2 points" in out and "observer.gamma_A = 5:" in out and "observer.gamma_A = 50:" in out
+    doc = json.loads((tmp_path / "sw" / "montecarlo.json").read_text())
+    assert doc["sweep"] == {"observer.gamma_A": [5, 50]} and [p["values"] for p in doc["points"]] == [{"observer.gamma_A": 5}, {"observer.gamma_A": 50}]
+    runs = np.loadtxt(tmp_path / "sw" / "runs.csv", delimiter=",", skiprows=1)
+    assert runs.shape[0] == 6 and runs[:3, 0].tolist() == [5, 5, 5] and runs[3:, 0].tolist() == [50, 50, 50]
+    one = tmp_path / "one"
+    assert main(["montecarlo", str(write_config(tmp_path / "g5.toml", d | {"observer": d["observer"] | {"gamma_A": 5.0}})), "--runs", "3", "--out", str(one)]) == 0
+    ref = np.loadtxt(one / "runs.csv", delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(runs[:3, 1:], ref)  # a point of the sweep is the study of that configuration
+    for bad, word in ((["--sweep", "observer.gamma_A"], "give KEY=V1,V2"), (["--sweep", "observer.gamma_A=-1"], "gamma_A"),
+                      (["--sweep", "model.n.x=1"], "model.n is not a table")):
+        assert main(["montecarlo", str(cfg), "--runs", "2", "--out", str(tmp_path / "bad")] + bad) == 2
+        err = capsys.readouterr().err
+        assert word in err and err.count("\n") == 1, err
+    assert not (tmp_path / "bad").exists()

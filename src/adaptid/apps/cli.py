@@ -417,6 +417,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 def _montecarlo(args: argparse.Namespace) -> int:
+    import itertools
     import time
 
     from ..inputs.config import load
@@ -424,29 +425,101 @@ def _montecarlo(args: argparse.Namespace) -> int:
     from .montecarlo import montecarlo
     from ..outputs.files import OutputDir, to_jsonable, write_json
 
-    cfg = load(args.config)
+    keys, grids = _sweeps(args.sweep or [])
+    points = [dict(zip(keys, vals)) for vals in itertools.product(*grids)] if keys else [{}]
+    cfgs = [load(args.config, p or None) for p in points]  # every point checked before the study runs
+    cfg = cfgs[0]
     _say_ignored(cfg, "a Monte Carlo study (each seed is one simulated record)")
+    engine = "dask" if args.scheduler is not None else args.engine
     t0 = time.perf_counter()
     from ..errors import DivergenceError, RunStopped
 
+    client = closing = None
     with OutputDir(args.out) as tmp:  # an --out that cannot be written is found before the study runs
         try:
-            mc = montecarlo(cfg, args.runs, seed0=args.seed, workers=args.workers)
+            if engine == "dask":  # one cluster for every point of a sweep
+                from .engine import dask_client
+
+                client, closing = dask_client(args.scheduler, args.workers)
+            studies = [montecarlo(c, args.runs, seed0=args.seed, workers=args.workers, engine=engine, client=client) for c in cfgs]
         except RunStopped as e:
             print(f"adaptid: error: {e}; nothing was written", file=sys.stderr)
             raise _Stop(3 if isinstance(e, DivergenceError) else 130) from None
+        finally:
+            if client is not None:
+                client.close()
+            if closing is not None:
+                closing.close()
         elapsed = time.perf_counter() - t0
-        summ = mc.summary()
         names = cfg.model.column_names()  # mc.names as CSV columns
-        header = ["seed"] + [f"{n}_final" for n in names] + [f"{n}_avg" for n in names] + ["max_abs_error_final", "max_abs_error_avg"]
-        cols = np.column_stack([mc.seeds, mc.theta_final, mc.theta_avg, mc.error_final, mc.error_avg])
-        write_csv(tmp / "runs.csv", header, cols, integers={0: mc.seeds})
-        write_json(tmp / "montecarlo.json", to_jsonable({"adaptid_version": __version__, "config": str(args.config), "seconds": elapsed, **summ}))
-    ef, ea = summ["max_abs_error_final"], summ["max_abs_error_average"]
-    print(f"{args.runs} runs (seeds {args.seed} .. {args.seed + args.runs - 1}) in {elapsed:.2f} s; results in {args.out}/")
-    print(f"  max abs error, final:    median {ef['median']:.3g}  [p05 {ef['p05']:.3g}, p95 {ef['p95']:.3g}]")
-    print(f"  max abs error, averaged: median {ea['median']:.3g}  [p05 {ea['p05']:.3g}, p95 {ea['p95']:.3g}]")
+        header = [k for k in keys] + ["seed"] + [f"{n}_final" for n in names] + [f"{n}_avg" for n in names] + ["max_abs_error_final", "max_abs_error_avg"]
+        lines = []
+        for point, mc in zip(points, studies):
+            swept = [np.full(len(mc.seeds), float(point[k]) if _is_number(point[k]) else np.nan) for k in keys]
+            lines.append(np.column_stack(swept + [mc.seeds, mc.theta_final, mc.theta_avg, mc.error_final, mc.error_avg]))
+        integers = {len(keys): np.concatenate([mc.seeds for mc in studies])}
+        write_csv(tmp / "runs.csv", header, np.vstack(lines), integers=integers)
+        doc = {"adaptid_version": __version__, "config": str(args.config), "seconds": elapsed, "engine": engine}
+        if keys:
+            doc["sweep"] = {k: list(g) for k, g in zip(keys, grids)}
+            doc["points"] = [{"values": p, **mc.summary()} for p, mc in zip(points, studies)]
+        else:
+            doc.update(studies[0].summary())
+        write_json(tmp / "montecarlo.json", to_jsonable(doc))
+    print(f"{args.runs} runs (seeds {args.seed} .. {args.seed + args.runs - 1})" + (f" at each of {len(points)} points" if keys else "")
+          + f" in {elapsed:.2f} s on {'Dask' if engine == 'dask' else 'local threads'}; results in {args.out}/")
+    for p, mc in zip(points, studies):
+        summ = mc.summary()
+        ef, ea = summ["max_abs_error_final"], summ["max_abs_error_average"]
+        if keys:
+            print("  " + ", ".join(f"{k} = {v}" for k, v in p.items()) + ":")
+        print(f"  max abs error, final:    median {ef['median']:.3g}  [p05 {ef['p05']:.3g}, p95 {ef['p95']:.3g}]")
+        print(f"  max abs error, averaged: median {ea['median']:.3g}  [p05 {ea['p05']:.3g}, p95 {ea['p95']:.3g}]")
     return 0
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _sweeps(items: list[str]) -> tuple[list[str], list[list]]:
+    """--sweep KEY=V1,V2,...: the dotted keys and their values (TOML literals: 10, 1e-3, "auto",
+    [1, 2]; commas inside brackets or quotes belong to the value)."""
+    import tomllib
+
+    keys, grids = [], []
+    for item in items:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        if not eq or not key or not text.strip():
+            raise AdaptidError(f"--sweep {item!r}: give KEY=V1,V2,... (observer.gamma_A=1,10,100)")
+        if key in keys:
+            raise AdaptidError(f"--sweep {key}: given twice")
+        parts, depth, quote, cur = [], 0, None, ""
+        for ch in text:
+            if quote:
+                quote = None if ch == quote else quote
+            elif ch in "\"'":
+                quote = ch
+            elif ch in "[{":
+                depth += 1
+            elif ch in "]}":
+                depth -= 1
+            elif ch == "," and depth == 0:
+                parts.append(cur)
+                cur = ""
+                continue
+            cur += ch
+        parts.append(cur)
+        values = []
+        for part in parts:
+            try:
+                values.append(tomllib.loads(f"v = {part.strip()}")["v"])
+            except tomllib.TOMLDecodeError:
+                values.append(part.strip())  # a bare word: a string
+        keys.append(key)
+        grids.append(values)
+    return keys, grids
 
 
 def cmd_fleet(args: argparse.Namespace) -> int:
@@ -719,8 +792,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", help="configuration file (TOML) with [truth] and [simulation]")
     p.add_argument("--runs", type=int, required=True, help="number of seeds")
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
-    p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    p.add_argument("--workers", type=int, default=None, help="threads, or Dask worker processes (default: all cores)")
     p.add_argument("--out", required=True, help="output folder (montecarlo.json, runs.csv)")
+    p.add_argument("--engine", choices=["threads", "dask"], default="threads",
+                   help="threads (default): the cores of this machine; dask: a local Dask cluster (or --scheduler's)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on the Dask cluster of this scheduler (tcp://host:8786)")
+    p.add_argument("--sweep", action="append", default=None, metavar="KEY=V1,V2,...",
+                   help="a gain sweep: the study at each value of a configuration key (observer.gamma_A=1,10,100); several make a grid")
     p.set_defaults(func=cmd_montecarlo)
 
     p = sub.add_parser("fleet", help="fit many recordings (one row each) into one table, on Dask or local processes")

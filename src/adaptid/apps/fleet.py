@@ -43,6 +43,7 @@ from .. import __version__
 from ..errors import AdaptidError, ConfigError, DataError
 from ..inputs.config import Config
 from ..threads import one_blas_thread
+from .engine import INSTALL, dask_client, have_dask, worker_count
 
 ENGINES = ("auto", "dask", "processes", "serial")
 DONE = ("ok", "error")  # rows a later run keeps; "lost" ones it fits again
@@ -271,33 +272,6 @@ def _run_dask(config, tasks, done, client):
         client.cancel(list(futures))
 
 
-def dask_client(scheduler: str | None, workers: int | None):
-    """(client, cluster): a Client of the scheduler at ``scheduler``, or of a new LocalCluster of
-    ``workers`` (default: the cores) single-threaded worker processes (cluster then to close)."""
-    import logging
-
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise ConfigError("--scheduler needs Dask: pip install 'adaptid[fleet]' (dask[distributed])") from None
-    if scheduler is not None:
-        try:
-            return Client(scheduler, timeout="10s"), None
-        except (OSError, TimeoutError) as e:
-            raise ConfigError(f"--scheduler {scheduler}: cannot connect ({e})") from None
-    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
-    return Client(cluster), cluster
-
-
-def have_dask() -> bool:
-    try:
-        import distributed  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 # -- the table --------------------------------------------------------------------------------------------
 
 def read_rows(path: Path) -> list[dict]:
@@ -501,13 +475,13 @@ def run_fleet(config: Config, files: Sequence[str], *, out: str | Path | None = 
             own = None
             if client is None:
                 if not have_dask():
-                    raise ConfigError("engine dask needs Dask: pip install 'adaptid[fleet]' (dask[distributed])")
+                    raise ConfigError(f"engine dask needs Dask: {INSTALL}")
                 client, own = dask_client(scheduler, workers)
                 closing = client
             else:
                 closing = None
             try:
-                n_workers = max(len(client.scheduler_info().get("workers", {})), 1)
+                n_workers = worker_count(client)
                 _run_dask(config, todo, done, client)
             finally:
                 if closing is not None:
@@ -572,7 +546,7 @@ def fit_fleet(paths: str | Sequence[str], config: Any, client: Any = None, *, ou
     try:
         import pandas as pd
     except ImportError:
-        raise ConfigError("fit_fleet returns a pandas DataFrame: pip install 'adaptid[fleet]' (or pandas)") from None
+        raise ConfigError(f"fit_fleet returns a pandas DataFrame: {INSTALL}, or pandas alone") from None
     cfg, digest, name = read_config(config)
     files = expand([paths] if isinstance(paths, (str, Path)) else [str(p) for p in paths])
     run = run_fleet(cfg, files, out=out, config_hash=digest, engine=engine, client=client, workers=workers,

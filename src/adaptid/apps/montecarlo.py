@@ -82,8 +82,13 @@ def _short(v) -> str:
     return text if len(text) <= 24 else text[:20] + "…"
 
 
-def montecarlo(config: Config, runs: int, *, seed0: int = 0, workers: int | None = None, backend: str = "c") -> MonteCarloResult:
-    """Simulate and fit ``runs`` seeds, seed0 .. seed0 + runs - 1."""
+def montecarlo(config: Config, runs: int, *, seed0: int = 0, workers: int | None = None, backend: str = "c",
+               engine: str = "threads", client=None, scheduler: str | None = None) -> MonteCarloResult:
+    """Simulate and fit ``runs`` seeds, seed0 .. seed0 + runs - 1. ``engine``: "threads" (the
+    cores of this machine, fit_many) or "dask" (the seeds in chunks, each simulated and fitted by
+    a Dask worker: a LocalCluster of ``workers`` processes, the cluster of ``scheduler`` or
+    ``client``; only seeds go out and estimates come back). Each seed's estimates are the same
+    on either engine."""
     if config.simulation is None or not config.has_truth:
         raise ConfigError("a Monte Carlo study needs [truth] and [simulation] in the configuration")
     if not 1 <= runs <= MAX_RUNS:
@@ -92,31 +97,73 @@ def montecarlo(config: Config, runs: int, *, seed0: int = 0, workers: int | None
         raise ConfigError(f"--seed must be between 0 and {MAX_SEED - runs + 1} (the last seed at most 2^63 - 1), got {_short(seed0)}")
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if engine not in ("threads", "dask"):
+        raise ConfigError(f"engine must be threads or dask, got {engine!r}")
+    if engine != "dask" and (client is not None or scheduler is not None):
+        raise ConfigError("a Dask scheduler or client needs engine dask")
     mdl = config.model
     seeds = np.arange(seed0, seed0 + runs)
+    size = chunk_size(config)
+    if engine == "dask":
+        final, avg = _on_dask(config, seeds, size, backend, client, scheduler, workers)
+    else:
+        final, avg = [], []
+        for chunk in np.array_split(seeds, -(-runs // size)):  # bounded memory: only the estimates are kept
+            f, a = study_chunk(config, chunk, backend, workers)
+            final.append(f)
+            avg.append(a)
+    return MonteCarloResult(
+        names=mdl.parameter_names(),
+        truth=mdl.theta_of(config.truth_A, config.truth_B),
+        seeds=seeds,
+        theta_final=np.vstack(final),
+        theta_avg=np.vstack(avg),
+    )
+
+
+def study_chunk(config: Config, seeds: np.ndarray, backend: str = "c", workers: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(final, time-averaged) estimates (len(seeds), q) of the seeds: each simulated (measurement
+    and process noise of its own) and fitted by the observer, the runs over ``workers`` threads."""
+    mdl = config.model
     sim_spec = config.simulation
     clean = None
     if not np.any(np.asarray(sim_spec.process_noise, dtype=float)):
         # without process noise the states are the same for every seed: simulate them
         # once and add each seed's measurement noise (the same numbers simulate draws)
         clean = run_simulation(replace(sim_spec, measurement_noise=0.0), config.truth_A, config.truth_B, mdl.p, bias=mdl.bias)
-    theta_final, theta_avg = [], []
-    size = chunk_size(config)
-    for chunk in np.array_split(seeds, -(-runs // size)):  # bounded memory: only the estimates are kept
-        recs = []
-        for s in chunk:
-            if clean is not None:
-                sim = measurement_noise_only(clean, sim_spec.measurement_noise, int(s))
-            else:
-                sim = run_simulation(sim_spec, config.truth_A, config.truth_B, mdl.p, seed=int(s), bias=mdl.bias)
-            recs.append(Recording(sim.t, sim.u, sim.y, source=f"simulation seed {s}"))
-        for f in fit_many(config, recs, workers=workers, backend=backend, refine_output_error=False):
-            theta_final.append(mdl.theta_of(f.A_hat, f.B_hat))
-            theta_avg.append(mdl.theta_of(f.A_hat_avg, f.B_hat_avg))
-    return MonteCarloResult(
-        names=mdl.parameter_names(),
-        truth=mdl.theta_of(config.truth_A, config.truth_B),
-        seeds=seeds,
-        theta_final=np.array(theta_final),
-        theta_avg=np.array(theta_avg),
-    )
+    recs = []
+    for s in seeds:
+        if clean is not None:
+            sim = measurement_noise_only(clean, sim_spec.measurement_noise, int(s))
+        else:
+            sim = run_simulation(sim_spec, config.truth_A, config.truth_B, mdl.p, seed=int(s), bias=mdl.bias)
+        recs.append(Recording(sim.t, sim.u, sim.y, source=f"simulation seed {s}"))
+    fits = fit_many(config, recs, workers=workers, backend=backend, refine_output_error=False)
+    return (np.array([mdl.theta_of(f.A_hat, f.B_hat) for f in fits]).reshape(len(seeds), mdl.q),
+            np.array([mdl.theta_of(f.A_hat_avg, f.B_hat_avg) for f in fits]).reshape(len(seeds), mdl.q))
+
+
+def _on_dask(config, seeds, size, backend, client, scheduler, workers):
+    """study_chunk over the seeds on Dask: chunks of at most ``size`` seeds, about four per
+    worker so that the workers finish together; the estimates in the seeds' order."""
+    from .engine import dask_client, worker_count
+
+    own = closing = None
+    if client is None:
+        client, own = dask_client(scheduler, workers)
+        closing = client
+    try:
+        per = max(1, min(size, -(-len(seeds) // (4 * worker_count(client)))))
+        chunks = np.array_split(seeds, -(-len(seeds) // per))
+        cfg = client.scatter(config, broadcast=True)
+        futures = [client.submit(study_chunk, cfg, c, backend, 1, pure=False) for c in chunks]
+        try:
+            done = client.gather(futures)
+        finally:
+            client.cancel(futures)
+    finally:
+        if closing is not None:
+            closing.close()
+        if own is not None:
+            own.close()
+    return [f for f, _ in done], [a for _, a in done]

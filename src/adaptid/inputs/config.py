@@ -441,8 +441,10 @@ def _prefix(path: str, err: AdaptidError) -> ConfigError:
     return ConfigError(f"{path}: {err}")
 
 
-def load(path: str | Path) -> Config:
-    """Read and validate a configuration file."""
+def load(path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
+    """Read and validate a configuration file. ``overrides``: dotted keys and values that take
+    the place of the file's (``{"observer.gamma_A": 10.0}``; a gain sweep), validated as if
+    they were written in the file."""
     p = Path(path)
     name = str(path)
     if p.is_dir():
@@ -461,6 +463,16 @@ def load(path: str | Path) -> Config:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{name}: invalid TOML: {e}") from None
+    for key, value in (overrides or {}).items():
+        *tables, last = key.split(".")
+        where = data
+        for k, t in enumerate(tables):
+            where = where.setdefault(t, {})
+            if not isinstance(where, dict):
+                raise ConfigError(f"{name}: {'.'.join(tables[: k + 1])} is not a table, so {key} cannot be set")
+        where[last] = value
+    if overrides:
+        name += " with " + ", ".join(f"{k} = {v!r}" for k, v in overrides.items())
     try:
         return parse(data, source=name)
     except AdaptidError as e:

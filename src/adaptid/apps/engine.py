@@ -1,0 +1,52 @@
+"""The distributed engine of fleets and studies: dask.distributed when installed.
+
+``dask_client`` gives a Client of an existing cluster (a scheduler's address) or of a new
+LocalCluster: one worker process per core, one thread each (the fits are single-threaded C
+and NumPy; the workers' nannies also set OPENBLAS_NUM_THREADS=1). Dask is the optional extra
+``adaptid[fleet]``; without it fleets run on local processes and studies on local threads.
+"""
+
+from __future__ import annotations
+
+import os
+
+from ..errors import ConfigError
+
+INSTALL = "pip install 'adaptid[fleet]' (dask[distributed])"
+
+
+def have_dask() -> bool:
+    """dask.distributed can be imported."""
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def dask_client(scheduler: str | None, workers: int | None):
+    """(client, cluster): a Client of the scheduler at ``scheduler``, or of a new LocalCluster of
+    ``workers`` (default: the cores) single-threaded worker processes; cluster is None for an
+    existing one. Close both when done (client first)."""
+    import logging
+
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise ConfigError(f"the Dask engine needs Dask: {INSTALL}") from None
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError) as e:
+            raise ConfigError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def worker_count(client) -> int:
+    """Workers the client's scheduler has now (at least 1)."""
+    return max(len(client.scheduler_info().get("workers", {})), 1)
+
+
+__all__ = ["INSTALL", "dask_client", "have_dask", "worker_count"]
