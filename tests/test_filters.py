@@ -1,6 +1,7 @@
 """observer/filters.py computes what scipy.signal computes, without its second of import time:
-the analog Butterworth in state space, Welch's density and the Savitzky-Golay filter, checked
-against scipy.signal on the arguments adaptid uses and beyond."""
+the analog Butterworth in state space, the digital one in sections and its zero-phase
+application, Welch's density and the Savitzky-Golay filter, checked against scipy.signal on the
+arguments adaptid uses and beyond."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from adaptid.observer.filters import butterworth_lowpass, savgol_filter, welch
+from adaptid.observer.filters import butter_sos, butterworth_lowpass, savgol_filter, sosfiltfilt, welch
 
 
 @pytest.mark.parametrize("order", [1, 2, 3, 4, 5, 8])
@@ -22,6 +23,26 @@ def test_butterworth_is_scipys(order, wc):
     F, G, H, D = ours
     assert np.all(np.linalg.eigvals(F).real < 0)
     assert float((-H @ np.linalg.solve(F, G))[0, 0]) == pytest.approx(1.0, rel=1e-10)  # unit gain at DC
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 4, 5, 6, 8])
+@pytest.mark.parametrize(("fc", "fs"), [(2.0, 50.0), (20.0, 50.0), (0.05, 50.0), (0.2, 1000.0), (120.0, 1000.0)])
+def test_zero_phase_butterworth_is_scipys(order, fc, fs):
+    ours, ref = butter_sos(order, fc, fs), scipy.signal.butter(order, fc, fs=fs, output="sos")
+    assert ours.shape == ref.shape
+    # the same sections up to their order: the same poles, zeros and gain
+    np.testing.assert_allclose(np.sort_complex(np.concatenate([np.roots(s[3:]) for s in ours])),
+                               np.sort_complex(np.concatenate([np.roots(s[3:]) for s in ref])), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.prod(ours[:, :3].sum(axis=1) / ours[:, 3:].sum(axis=1)), 1.0, rtol=1e-12)
+    rng = np.random.default_rng(order)
+    x = np.cumsum(rng.standard_normal((3000, 2)), axis=0) + np.sin(0.01 * np.arange(3000))[:, None]
+    got, want = sosfiltfilt(ours, x, axis=0), scipy.signal.sosfiltfilt(ref, x, axis=0)
+    # to rounding: 1e-13 of the signal for cutoffs of a few % of the sample rate; the filter's own
+    # conditioning (poles within 1e-3 of z = 1) allows 1e-9 at a cutoff of 2e-4 of it
+    tol = 1e-13 if fc / fs > 0.01 else 1e-9
+    assert np.abs(got - want).max() <= tol * np.abs(want).max()
+    with pytest.raises(ValueError, match="longer than padlen"):
+        sosfiltfilt(ours, x[:5], axis=0)
 
 
 @pytest.mark.parametrize(("N", "nper"), [(2000, 250), (2001, 250), (999, 64), (64, 64), (5000, 333)])

@@ -41,7 +41,7 @@ class Residuals:
 
 def residual_statistics(e: np.ndarray, lags: int = WHITENESS_LAGS) -> Residuals:
     """Bias, spread and whiteness of a residual sequence e (N,)."""
-    from scipy.stats import chi2
+    from scipy.special import chdtrc  # chi2.sf without scipy.stats' 0.3 s of import
 
     e = np.asarray(e, dtype=float)
     N = len(e)
@@ -52,7 +52,7 @@ def residual_statistics(e: np.ndarray, lags: int = WHITENESS_LAGS) -> Residuals:
         return Residuals(float(e.mean()), 0.0, 0.0, 1.0)
     r = np.array([float(d[:-k] @ d[k:]) / c0 for k in range(1, L + 1)])
     Q = N * (N + 2) * float(np.sum(r**2 / (N - np.arange(1, L + 1))))
-    return Residuals(float(e.mean()), float(d.std()), float(np.mean(np.abs(r) > 1.96 / np.sqrt(N))), float(chi2.sf(Q, L)))
+    return Residuals(float(e.mean()), float(d.std()), float(np.mean(np.abs(r) > 1.96 / np.sqrt(N))), float(chdtrc(L, Q)))
 
 
 @dataclass(frozen=True, eq=False)

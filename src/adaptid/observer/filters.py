@@ -1,13 +1,14 @@
-"""The three filters that a stream's start-up needs, in NumPy: the analog Butterworth low-pass
-in state space (the causal prefilter), Welch's power spectral density (the outputs' band) and
-the Savitzky-Golay filter (the equation-error estimate of the plant's speed, the smoothing
-prefilter).
+"""The filters that a fit and a stream's start-up need, in NumPy: the analog Butterworth low-pass
+in state space (the causal prefilter), the digital Butterworth in second-order sections and its
+forward-backward (zero-phase) application (a fit's prefilter), Welch's power spectral density
+(the outputs' band) and the Savitzky-Golay filter (the equation-error estimate of the plant's
+speed, the smoothing prefilter).
 
 Why not scipy.signal: importing it takes about 0.7 s (it loads scipy.stats and parses
 docstrings), a sixth of the time a million-sample `adaptid stream` takes with the choices left to
-the data. Each function here computes what scipy.signal's function of the same name computes
-with the arguments used in adaptid (tests/test_filters.py checks them against scipy.signal to
-1e-12); scipy.signal is still used, on use, by the zero-phase Butterworth of a fit.
+the data, and a third of a one-recording `adaptid fit`'s wall time (each worker of a fleet pays
+it too). Each function here computes what scipy.signal's function of the same name computes
+with the arguments used in adaptid (tests/test_filters.py checks them against scipy.signal).
 """
 
 from __future__ import annotations
@@ -36,6 +37,68 @@ def butterworth_lowpass(order: int, cutoff_rad_s: float) -> tuple[np.ndarray, np
     H = np.zeros((1, N))
     H[0, -1] = k / den[0]
     return F, G, H, 0.0
+
+
+def butter_sos(order: int, cutoff_hz: float, fs: float) -> np.ndarray:
+    """(sections, 6) [b0 b1 b2 1 a1 a2] of the digital Butterworth low-pass of ``order`` with cutoff
+    ``cutoff_hz`` at the sample rate ``fs``, as scipy.signal.butter(order, cutoff_hz, fs=fs,
+    output="sos") gives it up to the order of the sections: the analog poles at the
+    pre-warped cutoff 2 fs tan(pi fc / fs) mapped by the bilinear transform, every zero at
+    z = -1, a conjugate pair of poles per section (the real pole of an odd order alone), unit
+    gain at DC, the gain in the first section."""
+    N = int(order)
+    m = np.arange(-N + 1, N, 2)
+    warped = 2.0 * fs * np.tan(np.pi * cutoff_hz / fs)
+    s = -np.exp(1j * np.pi * m / (2 * N)) * warped  # the analog poles (scipy.signal.buttap, lp2lp)
+    z = (2.0 * fs + s) / (2.0 * fs - s)  # the bilinear transform of each pole
+    upper = sorted((p for p in z if p.imag > 1e-14 * abs(p)), key=lambda p: abs(p))
+    real = [p.real for p in z if abs(p.imag) <= 1e-14 * abs(p)]
+    sections = [[1.0, 2.0, 1.0, 1.0, -2.0 * p.real, abs(p) ** 2] for p in upper]
+    sections += [[1.0, 1.0, 0.0, 1.0, -p, 0.0] for p in real]
+    sos = np.array(sections, dtype=float)
+    # unit gain at DC: each section's gain there is sum(b) / sum(a)
+    sos[0, :3] *= np.prod(sos[:, 3:].sum(axis=1) / sos[:, :3].sum(axis=1))
+    return sos
+
+
+def _sections_run(sos: np.ndarray, x: np.ndarray, scale: float) -> np.ndarray:
+    """The sections one after the other over x (N,), each in the transposed direct form II whose
+    two delays are its states (as scipy.signal.sosfilt keeps them): y = z1 + b0 u,
+    z1+ = -a1 z1 + z2 + (b1 - a1 b0) u, z2+ = -a2 z1 + (b2 - a2 b0) u, run through the C core's
+    linear recursion; each started from its steady state for the constant input ``scale`` times
+    the DC gain of the sections before it (scipy.signal.sosfilt_zi)."""
+    from .compiled import linear_recursion
+
+    for b0, b1, b2, _, a1, a2 in sos:
+        F = np.array([[-a1, 1.0], [-a2, 0.0]])
+        G = np.array([b1 - a1 * b0, b2 - a2 * b0])
+        z0 = np.linalg.solve(np.eye(2) - F, G) * scale  # the states' steady state for this input
+        z = linear_recursion(F, np.outer(x[:-1], G), z0)
+        x = z[:, 0] + b0 * x
+        scale *= (b0 + b1 + b2) / (1.0 + a1 + a2)
+    return x
+
+
+def sosfiltfilt(sos: np.ndarray, x: np.ndarray, axis: int = 0) -> np.ndarray:
+    """The sections applied forward and backward along ``axis`` (zero phase), as
+    scipy.signal.sosfiltfilt(sos, x, axis) with its defaults: the record extended at each end by
+    its odd reflection of padlen samples, each pass started from the sections' steady state for
+    the first sample it sees (sosfilt_zi), the extension cut off (the same arithmetic up to
+    rounding)."""
+    x = np.moveaxis(np.asarray(x, dtype=float), axis, 0)
+    N = x.shape[0]
+    padlen = 3 * (2 * len(sos) + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum())))
+    if N <= padlen:
+        raise ValueError(f"the input must be longer than padlen = {padlen}")
+    flat = x.reshape(N, -1)
+    out = np.empty_like(flat)
+    for c in range(flat.shape[1]):
+        v = flat[:, c]
+        ext = np.concatenate([2 * v[0] - v[padlen:0:-1], v, 2 * v[-1] - v[-2 : -padlen - 2 : -1]])
+        fwd = _sections_run(sos, ext, ext[0])
+        back = _sections_run(sos, fwd[::-1].copy(), fwd[-1])[::-1]
+        out[:, c] = back[padlen:-padlen]
+    return np.moveaxis(out.reshape(x.shape), 0, axis)
 
 
 def welch(x: np.ndarray, fs: float, nperseg: int) -> tuple[np.ndarray, np.ndarray]:

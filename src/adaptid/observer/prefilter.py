@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError, DataError, brief
-from .filters import butterworth_lowpass, savgol_filter
+from .filters import butter_sos, butterworth_lowpass, savgol_filter, sosfiltfilt
 
 METHODS = ("auto", "none", "butterworth", "savgol", "causal-butterworth")
 CUTOFF_HZ_RANGE = (1e-9, 1e9)  # a Butterworth cutoff beyond it under- or overflows the analog filter's
@@ -189,20 +189,18 @@ def apply(spec: PrefilterSpec, t: np.ndarray, y: np.ndarray) -> np.ndarray:
         tu = t[0] + h * np.arange(int(np.floor((t[-1] - t[0]) / h + 1e-9)) + 1)
         yu = np.column_stack([np.interp(tu, t, y[:, i]) for i in range(y.shape[1])])
     if spec.method == "butterworth":
-        import scipy.signal  # imported on use: it takes about 0.7 s (observer/filters.py)
-
         nyq = 0.5 / h
         if spec.cutoff_hz >= nyq:
             raise ConfigError(
                 f"prefilter.cutoff_hz = {spec.cutoff_hz:g} must be below the Nyquist frequency {nyq:.6g} Hz of the data"
             )
-        sos = scipy.signal.butter(spec.order, spec.cutoff_hz, btype="low", fs=1.0 / h, output="sos")
+        sos = butter_sos(spec.order, spec.cutoff_hz, 1.0 / h)  # as scipy.signal's (observer/filters.py)
         padlen = 3 * (2 * len(sos) + 1)
         if len(tu) <= padlen:
             raise DataError(f"the record has {len(tu)} samples; the zero-phase Butterworth needs more than {padlen}")
         check_cutoff(spec, t)
         try:
-            yf = scipy.signal.sosfiltfilt(sos, yu, axis=0)
+            yf = sosfiltfilt(sos, yu, axis=0)
         except (np.linalg.LinAlgError, ValueError):  # poles that round to 1: a cutoff far below the sample rate
             raise ConfigError(
                 f"prefilter.cutoff_hz = {spec.cutoff_hz:g} Hz is too far below the sample rate {1.0 / h:.6g} Hz for a "
