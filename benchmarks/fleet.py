@@ -148,16 +148,22 @@ def breakdown(cfg_path: Path, path: Path, repeats: int) -> dict:
 
 
 def cold_start(cfg_path: Path, path: Path) -> dict:
-    """Seconds of `import adaptid` and of the first fit in a new interpreter (medians of 3)."""
+    """Seconds of `import adaptid` and of the first fit in a new interpreter, and of a whole
+    `adaptid fit --no-plots` (medians of 3)."""
     code = ("import time; t0 = time.perf_counter(); import adaptid, adaptid.apps.fleet as f; t1 = time.perf_counter(); "
             f"cfg = adaptid.load_config({str(cfg_path)!r}); r = f.fit_record(cfg, f.Task(0, {str(path)!r}, None, 'k')); t2 = time.perf_counter(); "
             "print(t1 - t0, t2 - t1)")
-    imports, first = [], []
-    for _ in range(3):
-        out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout.split()
-        imports.append(float(out[0]))
-        first.append(float(out[1]))
-    return {"import": statistics.median(imports), "first fit": statistics.median(first)}
+    imports, first, cli = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(3):
+            out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout.split()
+            imports.append(float(out[0]))
+            first.append(float(out[1]))
+            t0 = time.perf_counter()
+            subprocess.run([str(BIN / "adaptid"), "fit", str(cfg_path), "--data", str(path), "--out", str(Path(tmp) / "fit"), "--no-plots"],
+                           check=True, capture_output=True)
+            cli.append(time.perf_counter() - t0)
+    return {"import": statistics.median(imports), "first fit": statistics.median(first), "cli": statistics.median(cli)}
 
 
 # -- 2. recordings per second -------------------------------------------------------------------------------
@@ -246,25 +252,31 @@ def main() -> None:
         order = ["read", "plan", "passes", "refinement", "fit", "verdict", "row", "row total", "folder"]
         say("| record | " + " | ".join(order) + " |")
         say("|---|" + "---:|" * len(order))
+        fits = []
         for name, c, p in cases:
             b = breakdown(c, p, repeats)
             say(f"| {name} | " + " | ".join(f"{1e3 * b.get(k, 0.0):.1f} ms" for k in order) + " |")
+            if "bias" in name:
+                fits.append(b["fit"])
         cold = cold_start(fcfg, fseg)
         say()
         say(f"Cold start of a worker (new interpreter, flight-test segment): `import adaptid` and the fleet module {1e3 * cold['import']:.0f} ms, "
-            f"the first fit {1e3 * cold['first fit']:.0f} ms (scipy's and the pipeline's modules load on first use).")
+            f"the first fit {1e3 * cold['first fit']:.0f} ms (scipy's and the pipeline's modules load on first use); a whole "
+            f"`adaptid fit --no-plots` of the segment {cold['cli']:.2f} s of wall time.")
         say()
         say(f"## Recordings per second ({count} recordings of each kind, Parquet)")
         say()
         say("| recordings | engine | 1 worker | 2 workers | efficiency |")
         say("|---|---|---:|---:|---:|")
         per_record = {}
+        efficiency = []
         for label, c, files in ((f"{count} x 1,251 samples with bias", bcfg, bias), (f"{count} x 10,001 samples", lcfg, long)):
             for engine, name in (("processes", "local processes"), ("dask", "Dask LocalCluster")):
                 r1, t1, counts = rate(c, files, tmp / "t.parquet", engine=engine, workers=1)
                 r2, t2, _ = rate(c, files, tmp / "t.parquet", engine=engine, workers=2)
                 assert counts.get("ok") == len(files), counts
                 say(f"| {label} | {name} | {r1:.1f} /s ({t1:.1f} s) | {r2:.1f} /s ({t2:.1f} s) | {r2 / (2 * r1):.2f} |")
+                efficiency.append((f"{label}, {name}", r2 / (2 * r1)))
                 per_record[label] = 1.0 / r1
             cl = Cluster(tmp, 2)
             try:
@@ -293,8 +305,16 @@ def main() -> None:
                 f"{cores / cost:,.0f} recordings/s from the workers, capped by the scheduler at {1 / over:,.0f}/s, so about "
                 f"{min(cores / cost, 1 / over):,.0f} recordings/s" + (" (scheduler-bound: batch several recordings per task)" if cores / cost > 1 / over else "")
                 + f"; {count:,} recordings in {count / min(cores / cost, 1 / over):.1f} s.")
+    say()
+    say("## Targets")
+    say()
+    say("| target | measured | |")
+    say("|---|---|---|")
+    worst = max(fits)
+    say(f"| <= 50 ms for one default fit of a 1,250-sample 2-state record with bias, in-process | {1e3 * worst:.0f} ms | {'met' if worst <= 0.05 else 'NOT MET'} |")
+    for what, e in efficiency:
+        say(f"| scaling efficiency >= 0.8 from 1 to 2 workers: {what} | {e:.2f} | {'met' if e >= 0.8 else 'NOT MET'} |")
     if args.write:
-        import re
 
         head = (f"# Fleets\n\nMeasured by `python benchmarks/fleet.py --write docs/fleet.md` on {platform.platform()}, "
                 f"{os.cpu_count()} cores, Python {platform.python_version()}, adaptid {adaptid.__version__}, "

@@ -280,6 +280,33 @@ def main() -> int:
     causal = stream_throughput(Ns, 1, causal=True)
     out(f"| causal Butterworth (order 4, on y and u; filtered block by block in the C recursion) | every sample | {causal / 1e3:.0f} k |")
     out()
+    out("## One default fit, stage by stage (in-process)")
+    out()
+    import fleet  # benchmarks/fleet.py: the same measurement, with the fleet's throughput
+
+    with tempfile.TemporaryDirectory() as tmp:
+        fcfg, fseg = fleet.flight_segment(Path(tmp) / "flight")
+        bcfg, (brec,) = fleet.write_records(Path(tmp) / "bias", "bias", 1)
+        reps = 5 if args.quick else 20
+        order = ["read", "plan", "passes", "refinement", "fit", "verdict", "row", "row total", "folder"]
+        out(f"Warm (the modules loaded, one fit before), one BLAS thread, median of {reps}. `fit` = read + plan (checks, choices "
+            "from the data, prefilter, design) + passes + output-error refinement: `adaptid.fit(config, path)`; a fleet's row adds "
+            "the verdict and the fit % of the returned model; `folder`: the fit folder without figures. `python benchmarks/fleet.py` "
+            "measures the same with the fleet's recordings per second ([fleet.md](fleet.md)).")
+        out()
+        out("| record | " + " | ".join(order) + " |")
+        out("|---|" + "---:|" * len(order))
+        stages = {}
+        for name, c, rec in (("flight-test segment, 1,250 samples, bias", fcfg, fseg), ("trim_bias.toml, 1,251 samples, bias", bcfg, brec)):
+            stages[name] = fleet.breakdown(c, rec, reps)
+            out(f"| {name} | " + " | ".join(f"{1e3 * stages[name].get(k, 0.0):.1f} ms" for k in order) + " |")
+        cold = fleet.cold_start(fcfg, fseg)
+        out()
+        out(f"A new interpreter (a worker's start, one `adaptid fit`): `import adaptid` {1e3 * cold['import']:.0f} ms, its first fit "
+            f"{1e3 * cold['first fit']:.0f} ms (the modules of the pipeline load on first use); `adaptid fit --no-plots` of the flight-test "
+            f"segment {cold['cli']:.2f} s of wall time, the interpreter's start included.")
+        out()
+    fit_ms = 1e3 * max(v["fit"] for v in stages.values())
     out(f"Machine: {machine()}.")
     out()
     targets = [
@@ -292,6 +319,7 @@ def main() -> int:
         (">= 200,000 samples/s through a pipe with --filtered, every estimate written", f"{filtered / 1e3:.0f} k/s", filtered >= 200e3),
         (">= 200,000 samples/s through a pipe, the observer chosen from the stream", f"{chosen / 1e3:.0f} k/s", chosen >= 200e3),
         (">= 200,000 samples/s through a pipe, the observer chosen and the alarms on", f"{alarmed / 1e3:.0f} k/s", alarmed >= 200e3),
+        ("<= 50 ms for one default fit of a 1,250-sample 2-state record with bias, in-process, one core", f"{fit_ms:.0f} ms", fit_ms <= 50.0),
     ]
     out("## Targets")
     out()

@@ -10,8 +10,8 @@ does (fitfiles.py: the same reading, segments, validation and fit), one row per 
 - ``status`` "ok" (fitted; ``verdict`` says whether to trust it), "error" (the recording could
   not be fitted: ``error`` says why in one line) or "lost" (the task was lost: its worker died
   each time it ran it; a later run tries again). A recording that fails never stops the others.
-- ``key`` is a SHA-256 of the configuration, the file's content, the segment, the method and
-  adaptid's version. A run over an existing table (and over the journal of an interrupted run,
+- ``key`` is a SHA-256 of the configuration, the file's path and content, the segment, the
+  method and adaptid's version. A run over an existing table (and over the journal of an interrupted run,
   ``<out>.partial.jsonl``, one row a line, written as rows arrive) skips the rows whose key it
   already holds with status ok or error; a changed configuration or file is fitted again.
 - The rows come in the order of the files (patterns expanded and sorted, then the list's
@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 from .. import __version__
-from ..errors import AdaptidError, ConfigError, DataError
+from ..errors import AdaptidError, ConfigError, DataError, DivergenceError, RunStopped
 from ..inputs.config import Config
 from ..threads import one_blas_thread
 from .engine import INSTALL, dask_client, have_dask, worker_count
@@ -83,9 +83,10 @@ def config_digest(config: Any, text: bytes | None = None) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def task_key(config_hash: str, content_hash: str, segment: int | None, method: str) -> str:
+def task_key(config_hash: str, path: str, content_hash: str, segment: int | None, method: str) -> str:
+    """The row's key: two copies of one file are two rows; a file moved is fitted again."""
     h = hashlib.sha256(KEY_VERSION)
-    for part in (__version__, config_hash, content_hash, "" if segment is None else str(segment), method):
+    for part in (__version__, config_hash, path, content_hash, "" if segment is None else str(segment), method):
         h.update(b"\0" + part.encode())
     return h.hexdigest()
 
@@ -177,6 +178,11 @@ def fit_record(config: Config, task: Task) -> dict:
 
                 write_fit(task.out, fr, task.file, task.plots, warnings, {"dropped_rows": data.dropped})
         row["status"] = "ok"
+    except RunStopped as e:
+        if not isinstance(e, DivergenceError):  # a Ctrl-C inside the fit (this process's engine): the fleet's, not the row's
+            raise KeyboardInterrupt from None
+        row = empty_row(config, task)
+        row.update(status="error", error=str(e))
     except AdaptidError as e:
         row = empty_row(config, task)
         row.update(status="error", error=str(e))
@@ -388,7 +394,7 @@ def plan_tasks(config: Config, files: Sequence[str], config_hash: str, *, each_s
         try:
             content = file_digest(f)
         except OSError as e:
-            key = task_key(config_hash, "unreadable:" + f, None, method)
+            key = task_key(config_hash, f, "unreadable", None, method)
             t = Task(len(tasks) + len(unreadable), f, None, key)
             row = empty_row(config, t)
             row.update(status="error", error=f"{f}: cannot read ({e.strerror})")
@@ -396,7 +402,7 @@ def plan_tasks(config: Config, files: Sequence[str], config_hash: str, *, each_s
             continue
         segments = range(segment_count(config, f)) if each_segment else [None]
         for s in segments:
-            key = task_key(config_hash, content, s, method)
+            key = task_key(config_hash, f, content, s, method)
             out = None
             if per_record_out is not None:
                 name = Path(f).stem + ("" if s is None else f"-segment{s + 1}")
