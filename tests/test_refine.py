@@ -230,12 +230,18 @@ def test_time_budget_skips_or_stops_the_search(monkeypatch):
     sim = paper_simulation(duration=60.0, noise=0.05, seed=2)
     rec = Recording(sim.t, sim.u, sim.y)
     fr = fit(parse_config({**DEFAULTS, "refine": {"seconds": 1e-9}}), rec)
-    assert fr.estimate_kind == "average" and fr.refinement.message.startswith("skipped: one Jacobian (7 simulations")
+    assert fr.estimate_kind == "average" and fr.refinement.message.startswith("skipped: one Jacobian (about 7 simulations")
     assert fr.std_errors is None
 
     clock = iter(range(10**6))  # a clock that advances one second per reading
     refine_module = importlib.import_module("adaptid.identify.refine")
     monkeypatch.setattr(refine_module.time, "perf_counter", lambda: float(next(clock)))
+    # from a far start (the exact Jacobian's search from the observer's estimate ends within 12 readings)
+    mdl = parse_config(DEFAULTS).model
+    ref = refine(mdl, [(sim.t, sim.u, sim.y)], mdl.theta_of(np.zeros((2, 2)), B_PAPER), RefineSpec(seconds=12))
+    assert ref.message.startswith("stopped at refine.seconds = 12; output error") and ref.accepted
+    assert ref.cost < ref.start_cost and ref.evaluations < 14 and ref.std_errors is None
+    monkeypatch.setattr(refine_module, "EXACT_JACOBIAN_STATES", 0)  # and with forward differences, through the fit
     fr = fit(parse_config({**DEFAULTS, "refine": {"seconds": 12}}), rec)
     ref = fr.refinement
     assert ref.message.startswith("stopped at refine.seconds = 12; output error") and ref.accepted
@@ -306,3 +312,169 @@ def test_segments_result_keeps_the_configured_refinement():
     segs = [Recording(a.t[:1000], a.u[:1000], a.y[:1000]), Recording(a.t[1000:], a.u[1000:], a.y[1000:])]
     fr = fit_segments(parse_config(DEFAULTS), segs)
     assert fr.config.refine.output_error and fr.estimate_kind == "refined"
+
+
+# -- the exact Jacobian of the search (refine._jacobian, simulation.lti.simulate_sensitivities) ----------
+
+
+def _jacobian_case(name: str):
+    """(model, records at the truth without noise, the same with noise, holds, truth) of one case:
+    the paper system over 10 s at 50 Hz under each hold, on an uneven grid, measuring one state
+    of two, with a bias column, and as two records."""
+    from adaptid.model.structure import ModelStructure
+
+    rng = np.random.default_rng(7)
+    t = np.arange(501) / 50.0
+    A, B, x0 = A_PAPER, B_PAPER, np.array([1.0, -0.5])
+    mdl = ModelStructure(2, 1, 2, np.zeros((2, 2)), np.zeros((2, 1)), "all", "all")
+    hold, p, times = {"zoh": "zoh", "cubic": "cubic"}.get(name, "linear"), 2, [t]
+    if name == "uneven":
+        times = [np.concatenate([[0.0], np.cumsum(rng.uniform(0.01, 0.03, 400))])]
+    elif name == "partial":
+        d = partial_state_config()["model"]
+        mdl, p = ModelStructure(2, 1, 1, d["A"], d["B"], d["unknown_A"], d["unknown_B"]), 1
+    elif name == "bias":
+        mdl, B = mdl.with_bias(), np.hstack([B_PAPER, [[0.5], [-1.0]]])
+    elif name == "two records":
+        times = [t, 3.0 + np.arange(301) / 40.0]
+    clean, noisy = [], []
+    for tt in times:
+        u = mdl.with_one((np.sin(tt) + np.sin(5 * tt)) if name != "zoh" else np.sign(np.sin(2 * tt)), record=True).reshape(len(tt), -1)
+        y = simulate_model(A, B, tt, u, x0=x0, hold=hold).y[:, :p]
+        clean.append((tt, u, y))
+        noisy.append((tt, u, y + 0.05 * rng.standard_normal(y.shape)))
+    return mdl, clean, noisy, [hold] * len(times), mdl.theta_of(A, B)
+
+
+def _central(f, theta, step=1e-5):
+    """Central differences of f at theta, step relative to each entry (at least absolute)."""
+    cols = []
+    for j in range(theta.size):
+        h = step * max(abs(theta[j]), 1.0)
+        e = np.zeros_like(theta)
+        e[j] = h
+        cols.append((f(theta + e) - f(theta - e)) / (2 * h))
+    return np.stack(cols, axis=-1)
+
+
+JACOBIAN_CASES = ["zoh", "linear", "cubic", "uneven", "partial", "bias", "two records"]
+
+
+@pytest.mark.parametrize("name", JACOBIAN_CASES)
+def test_exact_jacobian_matches_central_differences(name):
+    """Away from the optimum (the truth moved by 5 %, a noisy record): the forward sensitivities
+    at a fixed initial state equal central differences of the weighted residual with that state
+    held; and central differences of the search's residual (the initial state eliminated,
+    variable projection) equal Kaufman's Jacobian plus the term it leaves out,
+    -(Psi^+)^T dPsi_j^T r (Psi the weighted free response), to ~1e-6."""
+    from adaptid.identify.refine import _jacobian, _residuals
+    from adaptid.simulation.lti import simulate_sensitivities
+
+    mdl, _, recs, holds, truth = _jacobian_case(name)
+    theta = truth * (1.0 + 0.05 * np.where(np.arange(mdl.q) % 2, 1.0, -1.0)) + 0.02
+    w = 1.0 / np.array([0.05, 0.08])[: recs[0][2].shape[1]]
+
+    def sens(th, rec, hold, x0=None):
+        return simulate_sensitivities(*mdl.matrices_of(th), *rec, mdl.rows, mdl.cols, hold, w, x0)
+
+    x0s = [sens(theta, rec, h)[2] for rec, h in zip(recs, holds)]
+    fixed = np.vstack([-(sens(theta, rec, h)[1] * w[:, None]).reshape(-1, mdl.q) for rec, h in zip(recs, holds)])
+
+    def held(th):  # the weighted residual from each record's initial state at theta, held fixed
+        A, B = mdl.matrices_of(th)
+        return np.concatenate([((y - simulate_model(A, B, t, u, x0=x0, hold=h).y[:, : y.shape[1]]) * w).ravel()
+                               for (t, u, y), h, x0 in zip(recs, holds, x0s)])
+
+    scale = np.abs(fixed).max()
+    np.testing.assert_allclose(fixed, _central(held, theta), rtol=0, atol=1e-6 * scale)
+
+    def vp(th):  # the search's residual (refine.fun)
+        return (_residuals(mdl, recs, th, holds, w) * w).ravel()
+
+    r = vp(theta)
+    J = _jacobian(mdl, recs, theta, holds, w)
+    left_out, at = [], 0
+    for rec, h in zip(recs, holds):
+        Psi = lambda th: (sens(th, rec, h)[3] * w[:, None]).reshape(-1, mdl.n)  # noqa: E731
+        dPsi = _central(Psi, theta)  # (N p, n, q)
+        rk = r[at : at + len(Psi(theta))]
+        at += len(rk)
+        left_out.append(-np.linalg.pinv(Psi(theta)).T @ np.einsum("kiq,k->iq", dPsi, rk))
+    full = _central(vp, theta)
+    np.testing.assert_allclose(J + np.vstack(left_out), full, rtol=0, atol=1e-6 * scale)
+    assert np.abs(np.vstack(left_out)).max() > 1e-4 * scale  # the term is there: Kaufman's J is not the full one here
+
+
+@pytest.mark.parametrize("name", JACOBIAN_CASES)
+def test_kaufman_jacobian_is_the_variable_projection_one_up_to_the_residual(name):
+    """On a record without noise at the truth moved by 1e-3: Kaufman's Jacobian equals central
+    differences of the search's residual within what the left-out term can be, column by column
+    |dPsi_j^T r| / sigma_min(Psi) per record (it is proportional to the residual), plus 1e-6."""
+    from adaptid.identify.refine import _jacobian, _residuals
+    from adaptid.simulation.lti import simulate_sensitivities
+
+    mdl, recs, _, holds, truth = _jacobian_case(name)
+    theta = truth * (1.0 + 1e-3 * np.where(np.arange(mdl.q) % 2, 1.0, -1.0)) + 1e-3
+    w = 1.0 / np.array([0.05, 0.08])[: recs[0][2].shape[1]]
+    vp = lambda th: (_residuals(mdl, recs, th, holds, w) * w).ravel()  # noqa: E731
+    r = vp(theta)
+    J = _jacobian(mdl, recs, theta, holds, w)
+    full = _central(vp, theta)
+    bound = np.zeros(mdl.q)
+    at = 0
+    for rec, h in zip(recs, holds):
+        Psi = lambda th: (simulate_sensitivities(*mdl.matrices_of(th), *rec, mdl.rows, mdl.cols, h, w)[3] * w[:, None]).reshape(-1, mdl.n)  # noqa: E731
+        P = Psi(theta)
+        rk = r[at : at + len(P)]
+        at += len(P)
+        bound += np.linalg.norm(np.einsum("kiq,k->iq", _central(Psi, theta), rk), axis=0) / np.linalg.svd(P, compute_uv=False)[-1]
+    err = np.linalg.norm(J - full, axis=0)
+    assert np.all(err <= bound + 1e-6 * np.linalg.norm(J, axis=0)), (err, bound)
+    assert np.all(bound < 1e-2 * np.linalg.norm(J, axis=0))  # a small residual: Kaufman's J is nearly the full one
+
+
+def _aircraft_record():
+    """(config dict, record) of examples/flight_test: the short period with its trim term (bias),
+    the first doublet (1,250 samples), in radians as examples/flight_test.toml reads it."""
+    import importlib.util
+    import tomllib
+    from pathlib import Path
+
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    spec = importlib.util.spec_from_file_location("flight_test", examples / "flight_test.py")
+    ft = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ft)
+    log = ft.simulate()
+    keep = log["time"] < 1225.0
+    d = tomllib.loads((examples / "flight_test.toml").read_text())
+    d["data"] = {"time": "t", "inputs": ["de"], "outputs": ["alpha", "q"]}
+    y = np.radians(np.column_stack([log["alpha_deg"], log["q_dps"]])[keep])
+    return d, (log["time"][keep], np.radians(log["de_deg"][keep])[:, None], y)
+
+
+@pytest.mark.parametrize("system", ["paper", "aircraft"])
+def test_the_exact_jacobian_reaches_the_same_estimate_in_fewer_simulations(system, monkeypatch):
+    """On a noisy record, from the observer's averaged estimate: the search with the exact
+    Jacobian ends where the one with forward differences does (to the search's tolerance, far
+    inside a standard error) and simulates the record fewer times."""
+    refine_module = importlib.import_module("adaptid.identify.refine")
+    if system == "paper":
+        sim = paper_simulation(duration=100.0, noise=0.1, seed=3)
+        d, (t, u, y) = DEFAULTS, (sim.t, sim.u, sim.y)
+    else:
+        d, (t, u, y) = _aircraft_record()
+    cfg = parse_config(d)
+    mdl = cfg.model
+    assert mdl.n * (mdl.q + 1) <= refine_module.EXACT_JACOBIAN_STATES
+    fr = fit(parse_config({**d, "refine": {"output_error": False}}), Recording(t, u, y))
+    start = mdl.theta_of(fr.A_hat_avg, fr.B_hat_avg)
+    rec = (t, mdl.with_one(u, record=True), y)
+    exact = refine(mdl, [rec], start)
+    monkeypatch.setattr(refine_module, "EXACT_JACOBIAN_STATES", 0)  # forward differences
+    fd = refine(mdl, [rec], start)
+    assert exact.accepted and fd.accepted and exact.std_errors is not None
+    gap = np.abs(exact.theta - fd.theta) / exact.std_errors
+    assert np.all(gap <= 1e-4), gap
+    assert exact.cost == pytest.approx(fd.cost, rel=1e-8)
+    np.testing.assert_allclose(exact.std_errors, fd.std_errors, rtol=1e-3)  # Kaufman's J against differences of the full one
+    assert exact.evaluations < fd.evaluations / 2, (exact.evaluations, fd.evaluations)

@@ -14,7 +14,12 @@ least squares (eliminated from the search: variable projection), σ_i the
 standard deviation of output i's residual at the start. The criterion is not
 convex and its search needs a start close to θ*; the observer supplies it. The
 search is Levenberg–Marquardt (scipy's MINPACK) on the unknown entries of the
-grey-box masks only, from θ̄, with forward-difference Jacobians.
+grey-box masks only, from θ̄. Its Jacobian is exact (_jacobian): the forward
+sensitivities of the discretized model (simulation.lti.simulate_sensitivities),
+one simulation of a model of n (q + 1) states, with the initial state's
+directions projected out (Kaufman's Jacobian of the variable projection); for a
+larger augmented model or plant (EXACT_JACOBIAN_STATES, EXACT_JACOBIAN_N) forward differences,
+q + 1 simulations.
 
 An unstable start's simulation over a long record grows beyond what the
 samples pin down; then the search runs over the records cut into pieces, each
@@ -25,7 +30,8 @@ The refined estimate is kept only when its simulation is finite and fits better
 than the start's; otherwise the fit returns the observer's estimate and says
 why. Its covariance and standard errors are those of the output-error method,
 s² (JᵀJ)⁻¹ (J the Jacobian of the weighted residuals at θ*, s² their mean square
-per degree of freedom), right for white residuals; when the residuals are
+per degree of freedom; with the exact Jacobian the marginal covariance, the
+initial states eliminated), right for white residuals; when the residuals are
 coloured (process noise, a model too simple) the sandwich correction for
 coloured residuals (covariance). Both assume an exact input. theory.md §15
 gives the measurements and why this is not in the paper.
@@ -41,11 +47,18 @@ import numpy as np
 
 from ..inputs.config import RefineSpec
 from ..model.structure import ModelStructure
-from ..simulation.lti import effective_hold, piece_bounds, shooting_pieces, simulate_model
+from ..simulation.lti import effective_hold, piece_bounds, shooting_pieces, simulate_model, simulate_sensitivities
 
 PENALTY = 1e3  # residual scale (in sigmas) of a model whose simulation blows up: pushes the search back
 MIN_GAIN = 1e-8  # a search stopped by its budget keeps its best model only when it lowered the output error
 # by more than this share (the probes of a finite-difference Jacobian move it by less)
+EXACT_JACOBIAN_STATES = 48  # the exact Jacobian (_jacobian) when its augmented model has at most this many
+EXACT_JACOBIAN_N = 3  # states, n (q + 1), and the plant at most this many: its matrix exponential grows like
+# (n q)^3 and its recursion like (n q)^2 per sample, against q + 1 simulations of n states for forward
+# differences (q + 1 times fewer operations, each simulation with its own overhead). Measured (one core,
+# whole searches): n = 2 or 3 up to 48 states, the exact search faster on 1,250 and 10,000 samples (8 against
+# 36 simulations on the flight-test segment); n = 4, q = 15 faster on 1,250 samples and 1.3x slower on
+# 10,000; n = 8, q = 3 or 7 break-even on 1,250 and up to 2x slower on 10,000
 
 
 class _Stop(Exception):
@@ -97,6 +110,29 @@ def _residuals(mdl: ModelStructure, records: Sequence[Record], theta: np.ndarray
     return np.vstack(out)
 
 
+def _jacobian(mdl: ModelStructure, records: Sequence[Record], theta: np.ndarray, holds: Sequence[str], weights: np.ndarray):
+    """(N_total p, q) Jacobian of the weighted residuals ((y - ŷ(theta)) weights, raveled row by
+    row, as the search's) with each record's initial state eliminated, Kaufman's: per record
+    P⊥ J_x0, J_x0 = -weights dŷ/dtheta at that record's least-squares initial state held fixed (the
+    forward sensitivities, simulate_sensitivities), P⊥ the projection off the weighted free
+    response (weights C F^k), the directions the initial state absorbs. It leaves out the
+    term of the full variable-projection Jacobian proportional to the residual (the
+    initial state's own change with theta). None when a simulation is unstable."""
+    A, B = mdl.matrices_of(theta)
+    out = []
+    for (t, u, y), hold in zip(records, holds):
+        s = simulate_sensitivities(A, B, t, u, y, mdl.rows, mdl.cols, hold, weights)
+        if s is None:
+            return None
+        _, dy, _, Phi = s
+        J = -(dy * weights[:, None]).reshape(-1, mdl.q)
+        Psi = (Phi * weights[:, None]).reshape(-1, mdl.n)
+        # P⊥ J = J - Psi (PsiᵀPsi)⁺ PsiᵀJ through the normal equations, as the initial state is fitted (the
+        # same directions left out), and faster than an SVD of the tall Psi
+        out.append(J - Psi @ np.linalg.lstsq(Psi.T @ Psi, Psi.T @ J, rcond=None)[0])
+    return np.vstack(out)
+
+
 def _likelihood(r: np.ndarray | None) -> float:
     """-2 log L / N of white Gaussian residuals with unknown per-output variances: sum_i log mean(r_i^2)."""
     if r is None:
@@ -119,6 +155,22 @@ def refine(
     simulation fits the records better (_likelihood). ``began``: the perf_counter time from which
     spec.seconds counts (several searches in one budget); now when None. ``tick``, when given, is
     told after each simulation the share of the search's budget used (simulations or seconds)."""
+    return _with_errors(*_search(mdl, records, theta0, spec, alternative, began, tick))
+
+
+def _with_errors(r: Refinement, jr: tuple[np.ndarray, np.ndarray] | None) -> Refinement:
+    """r with the covariance and standard errors (covariance) of jr = (J, weighted residuals), when given."""
+    if jr is None:
+        return r
+    cov, se, kind = covariance(*jr, r.theta.size)
+    return _replace(r, std_errors=se, covariance=cov, std_error_kind=kind)
+
+
+def _search(mdl: ModelStructure, records: Sequence[Record], theta0: np.ndarray, spec: RefineSpec, alternative: np.ndarray | None,
+            began: float | None, tick: Callable[[float], None] | None) -> tuple[Refinement, tuple[np.ndarray, np.ndarray] | None]:
+    """refine without the covariance: (its Refinement, (J, weighted residuals (N, p)) at the
+    estimate of an accepted complete search, else None), so that refine_starts forms the
+    covariance of the winning search only."""
     from scipy.optimize import least_squares
 
     here = time.perf_counter()
@@ -135,8 +187,8 @@ def refine(
             theta0, r0, start_kind = alternative, r1, "final"
     A0, B0 = mdl.matrices_of(theta0)
 
-    def keep(message: str, start_cost: float = float("nan"), evaluations: int = 1) -> Refinement:
-        return Refinement(theta0, A0, B0, start_cost, start_cost, False, hold, evaluations, message, start=start_kind)
+    def keep(message: str, start_cost: float = float("nan"), evaluations: int = 1) -> tuple[Refinement, None]:
+        return Refinement(theta0, A0, B0, start_cost, start_cost, False, hold, evaluations, message, start=start_kind), None
 
     if mdl.q == 0:
         return keep("no unknown entries")
@@ -152,15 +204,17 @@ def refine(
     one = (time.perf_counter() - here) / (2 if alternative is not None else 1)  # about one simulation
     r0 = _residuals(mdl, records, theta0, holds, 1.0 / sigma)  # the initial state in the criterion's weights
     start = cost(r0 / sigma) if r0 is not None else float("inf")
+    # one Jacobian: q + 1 simulations by forward differences; the exact one's simulation of n (q + 1) states
+    # costs about as much (measured: 1.7 to 5 simulations for n = 2, 11 to 16 at 64 states)
     if (mdl.q + 1) * one > spec.seconds:
-        return keep(f"skipped: one Jacobian ({mdl.q + 1} simulations of the record) would take about {(mdl.q + 1) * one:.3g} s, "
+        return keep(f"skipped: one Jacobian (about {mdl.q + 1} simulations of the record) would take about {(mdl.q + 1) * one:.3g} s, "
                     f"more than refine.seconds = {spec.seconds:g}", start)
-    budget = spec.iterations * (mdl.q + 1)
+    budget = spec.iterations * (mdl.q + 1)  # simulations, an exact Jacobian counting as one
     evaluations = 0
     best = [start, theta0]  # the lowest output error seen: the result of a search stopped early
     y_scale = np.vstack([y for _, _, y in records]) / sigma
 
-    def fun(theta):
+    def count():
         nonlocal evaluations
         spent = time.perf_counter() - began  # one reading of the clock per simulation
         if evaluations >= budget or spent > spec.seconds:
@@ -168,6 +222,9 @@ def refine(
         evaluations += 1
         if tick is not None:
             tick(min(1.0, max(evaluations / budget, spent / spec.seconds)))
+
+    def fun(theta):
+        count()
         r = _residuals(mdl, records, theta, holds, 1.0 / sigma)
         if r is None:  # an unstable model: a large residual, so that the search backs off
             return PENALTY * (1.0 + np.abs(y_scale)).ravel()
@@ -177,16 +234,23 @@ def refine(
             best[:] = [c, np.array(theta, dtype=float)]
         return r
 
+    def jac(theta):
+        count()  # one simulation (of the augmented model) counts as one, as a residual's does
+        J = _jacobian(mdl, records, theta, holds, 1.0 / sigma)
+        # unstable where the residual was not (only at GROWTH_LIMIT itself): no direction, the search stops there
+        return J if J is not None else np.zeros((y_scale.size, mdl.q))
+
+    exact = mdl.n <= EXACT_JACOBIAN_N and mdl.n * (mdl.q + 1) <= EXACT_JACOBIAN_STATES
     source = "" if start_kind == "average" else " (from the final estimate, which fits better than the averaged one)"
     try:
-        sol = least_squares(fun, theta0, method="lm", x_scale="jac", max_nfev=budget)
+        sol = least_squares(fun, theta0, jac=jac if exact else "2-point", method="lm", x_scale="jac", max_nfev=budget)
     except _Stop:
         why = f"refine.seconds = {spec.seconds:g}" if evaluations < budget else f"refine.iterations = {spec.iterations} ({budget} simulations)"
         if not best[0] < start * (1.0 - MIN_GAIN):
             return keep(f"stopped at {why} before it found a better fit than the observer's", start, evaluations)
         A, B = mdl.matrices_of(best[1])
         message = f"stopped at {why}; output error {100 * (1 - best[0] / start):.3g} % lower{source}"
-        return Refinement(best[1], A, B, start, best[0], True, hold, evaluations, message, start=start_kind)
+        return Refinement(best[1], A, B, start, best[0], True, hold, evaluations, message, start=start_kind), None
     except (ValueError, np.linalg.LinAlgError) as e:
         return keep(f"the output-error search failed ({e})", start, evaluations)
     r = _residuals(mdl, records, sol.x, holds, 1.0 / sigma)
@@ -197,8 +261,7 @@ def refine(
         return keep("the output-error search found no better fit than the observer's", start, evaluations)
     A, B = mdl.matrices_of(sol.x)
     message = f"output error {100 * (1 - end / start):.3g} % lower{source}"
-    cov, se, kind = covariance(sol.jac, r / sigma, mdl.q)
-    return Refinement(sol.x, A, B, start, end, True, hold, evaluations, message, se, cov, kind, start_kind)
+    return Refinement(sol.x, A, B, start, end, True, hold, evaluations, message, start=start_kind), (sol.jac, r / sigma)
 
 
 MAX_SEARCHES = 2  # searches run from the best distinct stable starts
@@ -237,12 +300,13 @@ def refine_starts(mdl: ModelStructure, records: Sequence[Record], starts: dict[s
         if done and time.perf_counter() - began > spec.seconds:
             break
         share = None if tick is None else (lambda f, i=i: tick((i + f) / len(chosen)))  # of all the searches
-        r = refine(mdl, records, starts[k], spec, began=began, tick=share)
+        r, jr = _search(mdl, records, starts[k], spec, None, began, share)
         r = _replace(r, start=k)
-        done[k] = (r, _likelihood(_residuals(mdl, records, r.theta, holds)) if r.accepted else liks[k])
+        done[k] = (r, _likelihood(_residuals(mdl, records, r.theta, holds)) if r.accepted else liks[k], jr)
     summary = tuple((k, liks[k] if np.isfinite(liks[k]) else None, (done[k][1] if k in done else None)) for k in names)
     best = min(done, key=lambda k: done[k][1])
-    r, lik = done[best]
+    r, lik, jr = done[best]
+    r = _with_errors(r, jr)  # the covariance of the search kept only
     base = liks[fallback]
     others = [f"{k} {'unstable' if not np.isfinite(liks[k]) else 'not searched'}" for k in names if k not in done]
     note = f"from the {best} estimate" + (f" ({', '.join(others)})" if others and best != fallback else "")

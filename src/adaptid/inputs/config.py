@@ -103,7 +103,8 @@ class RefineSpec:
     run it; ``hold``: u between samples in its simulations, "auto" (from the record,
     validate.choose_hold: held for piecewise-constant inputs, cubic for a smooth
     input on a uniform grid, else linear), "linear", "cubic" or "zoh"; ``iterations``: the search stops after iterations x (q + 1)
-    simulations of the record (about as many Jacobians, q unknowns);
+    simulations of the record (q unknowns; an exact Jacobian counts as one simulation, forward
+    differences as q + 1);
     ``seconds``: its time budget (skipped when one Jacobian would take longer,
     else stopped there with the best model found)."""
 

@@ -16,7 +16,9 @@
   samples can pin down (a mode of e^(lambda T)); ``pieces`` splits the record
   into consecutive pieces, each simulated from its own initial state (multiple
   shooting), and :func:`shooting_pieces` says how many a model needs: so few
-  that its fastest-growing mode grows by at most PIECE_GROWTH within one.
+  that its fastest-growing mode grows by at most PIECE_GROWTH within one;
+- :func:`simulate_sensitivities`: the same simulation with its derivatives in
+  the unknown entries of A and B (the output-error refinement's Jacobian).
 
 The truth simulator (truth.py, noise and exact inputs), the validation
 (identify/validation.py), the passes of a fit and the output-error refinement
@@ -326,6 +328,81 @@ def simulate_model(
     return ModelSimulation(t, x[:, :p], x, starts[0], True, None if pieces == 1 else np.array(starts))
 
 
+def simulate_sensitivities(
+    A: np.ndarray,
+    B: np.ndarray,
+    t: np.ndarray,
+    u: np.ndarray,
+    y: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    hold: str = "linear",
+    weights: np.ndarray | None = None,
+    x0: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The model over a record (simulate_model, one piece) with its derivatives in the entries
+    (rows[j], cols[j]) of [A B] (cols[j] < n: A[:, cols[j]], else B[:, cols[j] - n]):
+    (y_sim (N, p), dy_sim / dtheta (N, p, q) at a fixed initial state, x0 (n,), the free
+    response C F^k (N, p, n)); None when a mode grows beyond GROWTH_LIMIT over the record.
+
+    These are the forward sensitivity equations of the discretized model: with S_j = dx/dtheta_j,
+    S_j' = A S_j + E_j x (entry (r, c) of A, E_j = e_r e_c^T) or + D_j u (of B, D_j = e_r e_(c-n)^T), S_j(0) = 0.
+    The augmented system z = [x; S_1; ...; S_q] (block lower-triangular, input matrix [B; D]) is
+    discretized exactly with u between samples as ``hold`` says, as the simulation is (discretize,
+    uniform_forcing, varying_forcing), so its S_j are the exact derivatives of the simulated
+    samples, not an approximation of the continuous model's. It runs from z0 = [x0; 0]: ``x0``
+    when given, else the least-squares initial state of this simulation (weights as
+    simulate_model's). The initial state's own directions are the free response: the refinement
+    projects them out (variable projection)."""
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    t = np.asarray(t, dtype=float)
+    N, (n, m), q = len(t), B.shape, len(rows)
+    u = np.asarray(u, dtype=float).reshape(N, -1)
+    y = np.asarray(y, dtype=float).reshape(N, -1)
+    p = y.shape[1]
+    if not (np.isfinite(A).all() and np.isfinite(B).all()):
+        return None
+    if N < 2:  # one sample: its state is the measurement (simulate_model)
+        one = np.concatenate([y[0], np.zeros(n - p)]) if x0 is None else np.asarray(x0, dtype=float)
+        return one[None, :p], np.zeros((1, p, q)), one, np.eye(n)[None, :p]
+    Az = np.kron(np.eye(q + 1), A)
+    Bz = np.vstack([B, np.zeros((n * q, m))])
+    for j, (r, c) in enumerate(zip(rows, cols)):
+        if c < n:
+            Az[n * (j + 1) + r, c] = 1.0
+        else:
+            Bz[n * (j + 1) + r, c - n] = 1.0
+    hold = effective_hold(t, u, hold)
+    with np.errstate(all="ignore"):
+        uniform = uniform_grid(t)
+        if uniform:
+            F, w = uniform_forcing(Az, Bz, t, u, hold)
+            Fs, which = F[None], np.zeros(N - 1, dtype=np.intp)
+        else:
+            Fs, which, w, _ = varying_forcing(Az, Bz, t, u, hold)
+        if not np.isfinite(Fs).all() or not np.isfinite(w).all():
+            return None
+        Fx = Fs[:, :n, :n]
+        # unstable as _simulate says: by the eigenvalues of F on a uniform grid, by the free response on another
+        if uniform and np.any(np.abs(np.linalg.eigvals(Fx[0])) ** (N - 1) > GROWTH_LIMIT):
+            return None
+        free = [recursion_varying(Fx, which, np.zeros((N - 1, n)), e) for e in np.eye(n)]  # F^k e_i
+        if not all(np.isfinite(f).all() for f in free) or (not uniform and max(np.abs(f).max() for f in free) > GROWTH_LIMIT):
+            return None
+        Phi = np.stack([f[:, :p] for f in free], axis=2)  # C F^k
+        if x0 is None:  # min sum_k |W (y_k - forced_k - C F^k x0)|^2 through its normal equations, as _simulate
+            W = output_weights(y) if weights is None else np.asarray(weights, dtype=float)
+            forced = recursion_varying(Fx, which, w[:, :n], np.zeros(n))[:, :p]
+            Psi = (Phi * W[:, None]).reshape(N * p, n)
+            x0 = np.linalg.lstsq(Psi.T @ Psi, Psi.T @ ((y - forced) * W).ravel(), rcond=None)[0]
+        x0 = np.asarray(x0, dtype=float)
+        z = recursion_varying(Fs, which, w, np.concatenate([x0, np.zeros(n * q)]))
+    if not np.isfinite(z).all():
+        return None
+    return z[:, :p], z[:, n:].reshape(N, q, n)[:, :, :p].transpose(0, 2, 1), x0, Phi
+
+
 def piece_bounds(N: int, pieces: int) -> list[tuple[int, int]]:
     """[start, stop) of ``pieces`` consecutive pieces of N samples, as equal as they can be."""
     edges = np.linspace(0, N, max(int(pieces), 1) + 1).round().astype(int)
@@ -348,4 +425,4 @@ def shooting_pieces(A: np.ndarray, t: np.ndarray) -> int:
     return int(min(np.ceil(growth / np.log(PIECE_GROWTH)), most))
 
 
-__all__ = ["HOLDS", "ModelSimulation", "choose_hold", "discretize", "effective_hold", "fit_percent", "piece_bounds", "recursion", "recursion_varying", "shooting_pieces", "simulate_model"]
+__all__ = ["HOLDS", "ModelSimulation", "choose_hold", "discretize", "effective_hold", "fit_percent", "piece_bounds", "recursion", "recursion_varying", "shooting_pieces", "simulate_model", "simulate_sensitivities"]
