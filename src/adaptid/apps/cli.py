@@ -183,12 +183,9 @@ VERDICT_EXIT = 4  # fit --strict: the verdict is not good
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    from ..threads import one_blas_thread
-
     progress = _Progress("fit") if sys.stderr.isatty() else None
     try:
-        with one_blas_thread():  # the fit, its verdict and its files: small matrices (threads.py)
-            return _fit(args, progress)
+        return _fit(args, progress)
     finally:  # an error's line is not written over a bar
         if progress:
             progress.done()
@@ -864,8 +861,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         # floating-point trouble is caught where it matters (non-finite checks with
-        # messages); numpy's own warnings would only add lines to stderr
-        with np.errstate(all="ignore"):
+        # messages); numpy's own warnings would only add lines to stderr. One BLAS thread: every
+        # command's matrices are small, and a thread pool only slows them (threads.py)
+        from ..threads import one_blas_thread
+
+        with np.errstate(all="ignore"), one_blas_thread():
             return args.func(args)
     except AdaptidError as e:
         print(f"adaptid: error: {e}", file=sys.stderr)

@@ -111,7 +111,16 @@ def _cubic_terms(u: np.ndarray) -> list[np.ndarray]:
 
 
 def uniform_grid(t: np.ndarray) -> bool:
+    """Every interval within 1e-9 of the median interval. Decided from the shortest and longest
+    interval when they settle it (the median lies between them), the median taken otherwise."""
     dt = np.diff(np.asarray(t, dtype=float))
+    if dt.size == 0:
+        return True
+    lo, hi = float(dt.min()), float(dt.max())
+    if lo > 0 and hi - lo <= 1e-9 * lo:
+        return True
+    if hi - lo > 2e-9 * max(abs(hi), 1e-300):
+        return False
     h = float(np.median(dt))
     return bool(np.all(np.abs(dt - h) <= 1e-9 * max(h, 1e-300)))
 
@@ -199,13 +208,14 @@ def uniform_forcing(A, B, t, u, hold):
     h = float(np.median(np.diff(t)))
     if hold == "cubic":
         F, *G = discretize(A, B, h, order=3)
-        # the forcing of each interval (N-1, n); einsum, not BLAS: these tall products woke BLAS threads
-        # that then competed with the rest of the simulation (2.5 times slower on 2 cores)
-        return F, sum(np.einsum("kj,ij->ki", c, Gj) for c, Gj in zip(_cubic_terms(u), G))
+        # the forcing of each interval (N-1, n); a matrix product, five times as fast as einsum here.
+        # These tall products woke BLAS threads that competed with the rest of the simulation (2.5
+        # times slower on 2 cores): a fit and the command line hold BLAS to one thread (threads.py)
+        return F, sum(c @ Gj.T for c, Gj in zip(_cubic_terms(u), G))
     F, G0, G1 = discretize(A, B, h)
-    w = np.einsum("kj,ij->ki", u[:-1], G0)
+    w = u[:-1] @ G0.T
     if hold == "linear":
-        w += np.einsum("kj,ij->ki", np.diff(u, axis=0), G1)
+        w += np.diff(u, axis=0) @ G1.T
     return F, w
 
 
