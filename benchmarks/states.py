@@ -97,7 +97,7 @@ def write_block(path: Path, title: str, section: list[str]) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--quick", action="store_true", help="2 seeds, 5 % noise only")
+    ap.add_argument("--quick", action="store_true", help="2 seeds, 5 %% noise only")
     ap.add_argument("--process", type=float, default=0.0, help="process noise, F of the docstring (0: none)")
     ap.add_argument("--write", type=Path, help="put the table into this Markdown file's section for it")
     args = ap.parse_args()

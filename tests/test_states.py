@@ -51,12 +51,163 @@ def test_the_steady_gain_gives_the_sample_by_sample_filter_and_smoother(monkeypa
     args = (A_PAPER, B_PAPER, np.diag([0.05, 0.2]), R, t, u, y, np.zeros(2), 30 * np.eye(2))
     fast = km.kalman(*args)
     assert fast.settled_at < 1000
-    monkeypatch.setattr(km, "SETTLED", -1.0)  # never steady: every sample by the loop
+    monkeypatch.setattr(km, "SETTLED", -1.0)  # never steady: every sample by the covariance recursion
+    monkeypatch.setattr(km, "_transient", lambda *a: None)  # ... sample by sample, not the closed form
     slow = km.kalman(*args)
     assert slow.settled_at == len(t)
     for a, b in ((fast.x_filtered, slow.x_filtered), (fast.x_smoothed, slow.x_smoothed), (fast.innovations, slow.innovations)):
         assert np.abs(a - b).max() <= 1e-11 * np.abs(b).max()
     assert np.allclose(fast.P_smoothed, slow.P_smoothed, rtol=1e-10, atol=0)
+    assert np.abs(fast.nis - slow.nis).max() <= 1e-10 * slow.nis.max() and abs(fast.neg2_loglik - slow.neg2_loglik) <= 1e-10 * abs(slow.neg2_loglik)
+
+
+def textbook_kalman(A, B, Qc, R, t, u, y, x0, P0):
+    """The Kalman filter and RTS smoother as the textbook writes them, every sample by itself
+    (the forcing and Q_d of kalman.py, linear hold): x_(k|k), its variances, x_(k|N), its
+    variances, the innovations and the NIS."""
+    N, n, p = len(t), A.shape[0], y.shape[1]
+    C = np.eye(n)[:p]
+    F, w, h = km._forcing(A, B, t, u, "linear")
+    if h is None:
+        Fs, which, lengths = F
+        F_of, Q_of = (lambda k: Fs[which[k]]), (lambda k: km.process_noise(A, Qc, lengths[which[k]]))
+    else:
+        Qd = km.process_noise(A, Qc, h)
+        F_of, Q_of = (lambda k: F), (lambda k: Qd)
+    xf, Pf, xp, Pp, nu, nis = [], [], [], [], [], []
+    x, P = x0, P0
+    for k in range(N):
+        if k:
+            x = F_of(k - 1) @ xf[-1] + w[k - 1]
+            P = F_of(k - 1) @ Pf[-1] @ F_of(k - 1).T + Q_of(k - 1)
+        S = C @ P @ C.T + R
+        K = P @ C.T @ np.linalg.inv(S)
+        xp.append(x), Pp.append(P), nu.append(y[k] - C @ x), nis.append(nu[-1] @ np.linalg.inv(S) @ nu[-1])
+        xf.append(x + K @ nu[-1]), Pf.append((np.eye(n) - K @ C) @ P)
+    xs, Ps = [xf[-1]], [Pf[-1]]
+    for k in range(N - 2, -1, -1):
+        J = Pf[k] @ F_of(k).T @ np.linalg.inv(Pp[k + 1])
+        xs.insert(0, xf[k] + J @ (xs[0] - xp[k + 1]))
+        Ps.insert(0, Pf[k] + J @ (Ps[0] - Pp[k + 1]) @ J.T)
+    diag = lambda Ms: np.array([np.diag(M) for M in Ms])  # noqa: E731
+    return np.array(xf), diag(Pf), np.array(xs), diag(Ps), np.array(nu), np.array(nis)
+
+
+@pytest.mark.parametrize("case", ["measured", "x1 measured", "unstable", "three states", "non-uniform", "never steady"])
+def test_the_filter_and_smoother_are_the_textbook_ones(monkeypatch, case):
+    """The closed-form covariances and the steady gain's recursion give the textbook filter and
+    smoother, sample by sample, to 1e-9 (each state's largest value)."""
+    rng = np.random.default_rng(3)
+    A, B, p, N = A_PAPER, B_PAPER, 2, 400
+    t = np.arange(N) * H
+    if case == "unstable":
+        A = np.array([[0.1, 1.0], [-4.0, 0.05]])
+    if case == "three states":
+        A, B = np.diag([-0.05, -3.0, -20.0]) + 0.3 * rng.standard_normal((3, 3)), rng.standard_normal((3, 1))
+    if case == "non-uniform":
+        t = np.sort(rng.choice(np.arange(2 * N) * H / 2, N, replace=False))
+    if case == "never steady":
+        monkeypatch.setattr(km, "SETTLED", -1.0)  # the closed form over the whole record
+    n = A.shape[0]
+    p = 1 if case in ("x1 measured", "unstable") else 2
+    u = np.sin(t)[:, None] + np.sin(5 * t)[:, None]
+    y = np.cumsum(rng.standard_normal((N, p)), axis=0) * 0.05
+    args = (A, B, np.diag(np.geomspace(0.01, 0.2, n)), np.diag([0.03, 0.05][:p]) ** 2, t, u, y, np.zeros(n), 4 * np.eye(n))
+    run = km.kalman(*args, hold="linear")
+    assert (run.settled_at < N) == (case not in ("non-uniform", "never steady"))
+    for got, want in zip((run.x_filtered, run.P_filtered, run.x_smoothed, run.P_smoothed, run.innovations, run.nis), textbook_kalman(*args)):
+        assert np.all(np.abs(got - want) <= 1e-9 * np.abs(want).max(axis=0)), np.abs(got - want).max(axis=0) / np.abs(want).max(axis=0)
+    states = km.kalman(*args, hold="linear", variances=False)
+    assert states.P_smoothed is None and np.array_equal(states.x_smoothed, run.x_smoothed)
+    later = km.smoothed(km.kalman(*args, hold="linear", smooth=False))
+    assert np.array_equal(later.x_smoothed, run.x_smoothed) and np.array_equal(later.P_smoothed, run.P_smoothed)
+
+
+def test_the_gain_settles_on_tiny_measurement_noise(monkeypatch):
+    """Measurement noise of 1e-10 of the states' (a noise-free record's estimate): the filtered
+    covariance, a difference of nearly equal matrices sample by sample, changes by its rounding
+    and never settled; from the steady solution it settles within a few samples, and the
+    states are the loop's."""
+    t, u, x, y = plant(N=2000, Qc=np.diag([1e-10, 1e-10]), sd_v=(1e-10, 1e-10))
+    args = (A_PAPER, B_PAPER, np.diag([1e-10, 3e-10]), np.diag([1e-20, 3e-20]), t, u, y, np.zeros(2), np.diag([0.3, 0.2]))
+    fast = km.kalman(*args)
+    monkeypatch.setattr(km, "_transient", lambda *a: None)
+    slow = km.kalman(*args)
+    assert fast.settled_at < 20 and slow.settled_at == len(t)
+    for a, b in ((fast.x_filtered, slow.x_filtered), (fast.x_smoothed, slow.x_smoothed)):
+        assert np.abs(a - b).max() <= 1e-9 * np.abs(b).max()
+
+
+@pytest.mark.parametrize("q", [1e-4, 1e-2, 1.0])
+def test_the_riccati_solutions_are_scipys(q):
+    """The doubling algorithm, and Newton's method from the solution of a nearby equation (the
+    likelihood search's), give scipy's solution of the Riccati equation to 1e-10; Newton's
+    method refuses a start whose gain does not stabilize (the doubling then)."""
+    from scipy.linalg import solve_discrete_are
+
+    rng = np.random.default_rng(5)
+    for A, p in ((A_PAPER, 2), (A_PAPER, 1), (np.diag([-0.5, -3.0, -8.0]) + 0.1 * rng.standard_normal((3, 3)), 2),
+                 (np.array([[0.1, 1.0], [-4.0, 0.05]]), 1)):  # the last one unstable
+        n = A.shape[0]
+        F = discretize(A, np.zeros((n, 1)), H)[0]
+        Qd, R = km.process_noise(A, q * np.eye(n), H), 1e-3 * np.eye(p)
+        ref = solve_discrete_are(F.T, np.eye(n)[:p].T, Qd, R)
+        P = km.steady_prediction_covariance(F, Qd, R)
+        assert np.abs(P - ref).max() <= 1e-10 * np.abs(ref).max()
+        near = km.steady_prediction_covariance(F, 1.5 * Qd, 0.7 * R)
+        newton = km._newton_riccati(F, Qd, R, near)
+        assert newton is not None and np.abs(newton - ref).max() <= 1e-10 * np.abs(ref).max()
+        assert np.abs(km.steady_prediction_covariance(F, Qd, R, start=near) - ref).max() <= 1e-10 * np.abs(ref).max()
+    F = discretize(np.array([[0.1, 1.0], [-4.0, 0.05]]), np.zeros((2, 1)), H)[0]
+    Qd, R = km.process_noise(A_PAPER, q * np.eye(2), H), 1e-3 * np.eye(1)
+    assert km._newton_riccati(F, Qd, R, np.zeros((2, 2))) is None  # no gain: F itself, unstable
+    assert np.allclose(km.steady_prediction_covariance(F, Qd, R, start=np.zeros((2, 2))), solve_discrete_are(F.T, np.eye(2)[:1].T, Qd, R), rtol=1e-10)
+
+
+def test_the_likelihood_is_the_steady_filters():
+    """-2 log L / N of the likelihood search: the steady-state filter (scipy's Riccati solution)
+    run sample by sample from the first predicted state."""
+    from scipy.linalg import solve_discrete_are
+
+    t, u, x, y = plant(N=1500, p=1)
+    Qc, R, x0 = np.diag([0.05, 0.2]), np.diag([0.03**2]), np.array([0.9, 5.2])
+    F, w, h = km._forcing(A_PAPER, B_PAPER, t, u, "linear")
+    Qd = km.process_noise(A_PAPER, Qc, h)
+    P = solve_discrete_are(F.T, np.eye(2)[:1].T, Qd, R)
+    S = P[:1, :1] + R
+    K = P[:, :1] @ np.linalg.inv(S)
+    xp, total = x0, 0.0
+    for k in range(len(t)):
+        nu = y[k] - xp[:1]
+        total += float(nu @ np.linalg.solve(S, nu))
+        if k < len(t) - 1:
+            xp = F @ (xp + K @ nu) + w[k]
+    want = np.log(np.linalg.det(S)) + total / len(t)
+    f = km.SteadyLikelihood(A_PAPER, B_PAPER, t, u, y, x0, "linear")
+    assert abs(f(Qd, R) - want) <= 1e-10 * abs(want)
+    assert abs(f(1.3 * Qd, R) - km.steady_neg2_loglik(A_PAPER, B_PAPER, 1.3 * Qc, R, t, u, y, x0, "linear")) <= 1e-12 * abs(want)  # from the last solution
+
+
+def test_the_states_come_in_two_parts(monkeypatch):
+    """filter_states (what the checks need) and complete_states give estimate_states, the bands'
+    runs (the process noise the test left out, here forced, and the parameters' term) included."""
+    import adaptid.identify.states as S
+    from adaptid.identify.states import complete_states, filter_states
+    from adaptid.model.structure import ModelStructure
+
+    monkeypatch.setattr(S, "PROCESS_P", 0.0)
+    t, u, x, y = plant(N=2000)
+    mdl = ModelStructure(n=2, m=1, p=2, A=np.zeros((2, 2)), B=np.zeros((2, 1)), unknown_A=np.ones((2, 2), bool), unknown_B=np.ones((2, 1), bool))
+    theta = mdl.theta_of(A_PAPER, B_PAPER)
+    params = (theta, np.diag((0.02 * np.abs(theta)) ** 2), mdl.matrices_of)
+    whole = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear", parameters=params)
+    first = filter_states(A_PAPER, B_PAPER, t, u, y, hold="linear", parameters=params)
+    assert first.checks() == whole.checks() and (first.whiteness, first.nis_mean, first.nis_band) == (whole.whiteness, whole.nis_mean, whole.nis_band)
+    assert np.array_equal(first.x_filtered, whole.x_filtered) and np.array_equal(first.process_noise, whole.process_noise)
+    both = complete_states(first)
+    for name in ("x_filtered", "sd_filtered", "x_smoothed", "sd_smoothed", "innovations", "nis"):
+        assert np.array_equal(getattr(both, name), getattr(whole, name)), name
+    assert both.parameters_included and first.bands is not None and both.as_dict() == whole.as_dict()
 
 
 def test_noise_found_by_maximum_likelihood_and_bands_that_hold():

@@ -257,20 +257,38 @@ def test_estimates_that_still_swing_over_the_averaging_window_are_questionable()
     assert "unsettled" not in rules(fit(parse_config(d), Recording(clean.t, clean.u, clean.y)))
 
 
-def test_state_estimates_whose_innovations_are_coloured_are_questionable():
-    """Sensors with a lag of their own (0.2 s) that the model does not have: the Kalman filter's
-    innovations are coloured, and the verdict says the state bands do not hold. The same plant
-    with white noise (test_a_good_fit_is_good) has no such reason."""
+def lagged_sensors() -> Recording:
+    """The paper's plant seen through sensors with a lag of their own (0.2 s), 1 % noise."""
     from scipy.signal import lfilter
 
     sim = paper_simulation(duration=100.0, noise=0.0)
     a = np.exp(-0.02 / 0.2)
     lagged = lfilter([1 - a], [1, -a], sim.y - sim.y[0], axis=0) + sim.y[0]
     y = lagged + 0.01 * sim.y.std(axis=0) * np.random.default_rng(4).standard_normal(sim.y.shape)
-    fr = fit(parse_config(DEFAULTS), Recording(sim.t, sim.u, y))
+    return Recording(sim.t, sim.u, y)
+
+
+def test_state_estimates_whose_innovations_are_coloured_are_questionable():
+    """Sensors with a lag that the model does not have: the Kalman filter's innovations are
+    coloured, and the verdict says the state bands do not hold. The same plant with white noise
+    (test_a_good_fit_is_good) has no such reason."""
+    fr = fit(parse_config(DEFAULTS), lagged_sensors())
     assert fr.states is not None and fr.states.checks()
     assert "states" in rules(fr) and fr.verdict.level != GOOD
     assert any("state estimates' checks fail" in r.message for r in fr.verdict.reasons)
+
+
+def test_the_verdict_checks_the_states_without_their_smoother_and_bands():
+    """The verdict looks at the noise covariances and the filter's innovations
+    (FitResult.state_filter), not at the smoother and the bands (FitResult.states, left
+    uncomputed): the same checks, and the same reason."""
+    fr = fit(parse_config(DEFAULTS), lagged_sensors())
+    reasons = fr.verdict.reasons
+    assert "states" not in fr.__dict__ and "state_filter" in fr.__dict__
+    st, sf = fr.states, fr.state_filter
+    assert st.checks() and st.checks() == sf.checks() and (st.whiteness, st.nis_mean, st.nis_band) == (sf.whiteness, sf.nis_mean, sf.nis_band)
+    assert np.array_equal(st.x_filtered, sf.x_filtered) and np.array_equal(st.process_noise, sf.process_noise)
+    assert [r.message for r in reasons if r.rule == "states"] == ["the state estimates' checks fail: " + "; ".join(st.checks())]
 
 
 def test_a_noise_free_record_does_not_question_the_states():

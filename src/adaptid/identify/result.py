@@ -199,22 +199,41 @@ class FitResult:
         samples the observer used, the noise covariances estimated by maximum likelihood
         (identify/states.py): a StateEstimate; None when the model gives none (not finite, or
         fewer than 3 samples) and for models of more than states.MAX_STATES states."""
+        from .states import complete_states
+
+        sf = self.state_filter
+        if sf is None:
+            return None
+        try:
+            with np.errstate(all="ignore"):
+                st = complete_states(sf)
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            return None
+        finite = all(np.all(np.isfinite(a)) for a in (st.x_filtered, st.x_smoothed, st.sd_filtered, st.sd_smoothed))
+        return st if finite else None
+
+    @cached_property
+    def state_filter(self):
+        """The part of ``states`` that its checks need: the noise covariances and the Kalman filter's
+        innovations, without the smoother and the bands (states.StateFilter, whose checks() are
+        states.checks()); what the verdict looks at, cached here for ``states`` to go on from.
+        None as ``states``, or when the filter's own estimates are not finite."""
         from .states import MAX_STATES
 
         if self.result.samples < 3 or self.config.model.n > MAX_STATES or not (np.all(np.isfinite(self.A_est)) and np.all(np.isfinite(self.B_est))):
             return None
         try:
             with np.errstate(all="ignore"):
-                st = self.estimate_states()
+                sf = self.estimate_states(filter_only=True)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             return None
-        finite = all(np.all(np.isfinite(a)) for a in (st.x_filtered, st.x_smoothed, st.sd_filtered, st.sd_smoothed))
-        return st if finite else None
+        return sf if np.all(np.isfinite(sf.x_filtered)) and np.all(np.isfinite(sf.sd_filtered)) else None
 
-    def estimate_states(self, process_noise=None, measurement_noise=None):
+    def estimate_states(self, process_noise=None, measurement_noise=None, filter_only: bool = False):
         """states, with the process noise Q_c (n, n) or its diagonal and the measurement noise R
-        (p, p) or its diagonal given where known (the other estimated)."""
-        from .states import estimate_states
+        (p, p) or its diagonal given where known (the other estimated). ``filter_only``: its first
+        part (states.filter_states, as state_filter)."""
+        from .states import estimate_states, filter_states
 
         rec, keep, k = self.recording, self.prefiltered.keep, self.result.samples
         ref = self.refinement
@@ -223,8 +242,9 @@ class FitResult:
         params = None
         if ref is not None and ref.accepted and ref.covariance is not None:
             params = (mdl.theta_of(self.A_est, self.B_est), ref.covariance, mdl.matrices_of)
-        return estimate_states(self.A_est, self.B_est, rec.t[keep][:k], rec.u[keep][:k], rec.y[keep][:k], hold=hold,
-                               process_noise=process_noise, measurement_noise=measurement_noise, parameters=params)
+        return (filter_states if filter_only else estimate_states)(
+            self.A_est, self.B_est, rec.t[keep][:k], rec.u[keep][:k], rec.y[keep][:k], hold=hold,
+            process_noise=process_noise, measurement_noise=measurement_noise, parameters=params)
 
     @cached_property
     def verdict(self):

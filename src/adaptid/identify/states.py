@@ -7,7 +7,7 @@ the Rauch-Tung-Striebel smoother (offline, x_(k|N)). This module estimates them 
 
 - the model: the fit's returned estimates (FitResult.A_est, B_est);
 - the noise covariances, unless given: R (p, p) and Q_c (n, n), both diagonal (above
-  SHARED_ABOVE states, one factor on each reference), by maximum likelihood of the innovations (the steady-state filter's -2 log L, kalman.steady_neg2_loglik,
+  SHARED_ABOVE states, one factor on each reference), by maximum likelihood of the innovations (the steady-state filter's -2 log L, kalman.SteadyLikelihood,
   minimized over log R_jj and log Q_c,ii by Nelder-Mead within NOISE_RANGE decades of a
   reference: the measurement noise from the outputs' fourth differences, auto.noise_estimate,
   and a process noise whose one-sample standard deviation is 1 % of each state's);
@@ -23,15 +23,20 @@ as far as it looks like process noise (B du is white process noise for white du)
 Checks without a truth (StateEstimate.checks): the standardized innovations are white (the
 Ljung-Box test over lags 1..LAGS, p-value above WHITE_P) and their normalized squared
 errors are consistent (the mean NIS within the chi-square band of its mean).
+
+estimate_states runs in two parts: filter_states (the noise covariances, the filter and the
+checks: all that the checks need, and the verdict stops there) and complete_states (the
+smoother, and the bands' filter runs: the one with the process noise the test left out, and one
+per estimated entry for the parameters' term).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .kalman import KalmanRun, kalman, steady_neg2_loglik
+from .kalman import KalmanRun, SteadyLikelihood, kalman, smoothed
 from ..simulation.lti import effective_hold, simulate_model, uniform_grid
 
 NOISE_RANGE = (-12.0, 6.0)  # decades around the reference noise that the likelihood search covers
@@ -49,8 +54,59 @@ SENSITIVITY_STEP = 1e-3  # the parameters' term: each entry moved by this many o
 NIS_Z = 3.0  # the consistency check's band of the mean NIS, in standard deviations of that mean
 
 
+class _Checks:
+    """The checks of the innovations (whiteness, nis_mean, nis_band of the dataclass)."""
+
+    @property
+    def white(self) -> bool:
+        return bool(self.whiteness >= WHITE_P)
+
+    @property
+    def consistent(self) -> bool:
+        lo, hi = self.nis_band
+        return bool(lo <= self.nis_mean <= hi)
+
+    def checks(self) -> list[str]:
+        """What the innovations say against the model and its noise, one sentence each (empty: both checks hold)."""
+        out = []
+        if not self.white:
+            out.append(f"the Kalman filter's innovations are not white (Ljung-Box over lags 1-{LAGS}: p = {self.whiteness:.2g} < {WHITE_P:g}): "
+                       "the model or the noise model misses dynamics, and the state bands are too narrow")
+        if not self.consistent:
+            lo, hi = self.nis_band
+            out.append(f"the normalized innovations squared average {self.nis_mean:.3g}, outside [{lo:.3g}, {hi:.3g}]: the noise covariances do not fit the record")
+        return out
+
+
 @dataclass(frozen=True, eq=False)
-class StateEstimate:
+class StateFilter(_Checks):
+    """The first part of a state estimate (filter_states): the noise covariances and the Kalman
+    filter's run over the record, with the checks of its innovations. The checks need no more,
+    so the verdict stops here (FitResult.state_filter); complete_states adds the smoother and
+    the bands."""
+
+    t: np.ndarray
+    run: KalmanRun  # the filter alone (kalman(..., smooth=False))
+    process_noise: np.ndarray  # (n, n) Q_c
+    measurement_noise: np.ndarray  # (p, p) R
+    noise_source: str  # "estimated" or "given"
+    bands: tuple | None  # (Q_c, R) of the bands when the likelihood-ratio test left the process noise out
+    whiteness: float
+    nis_mean: float
+    nis_band: tuple[float, float]
+    model: tuple = field(repr=False)  # (A, B, u, y, hold, x0, P0, parameters): what complete_states runs again
+
+    @property
+    def x_filtered(self) -> np.ndarray:
+        return self.run.x_filtered
+
+    @property
+    def sd_filtered(self) -> np.ndarray:
+        return np.sqrt(np.maximum(self.run.P_filtered, 0))
+
+
+@dataclass(frozen=True, eq=False)
+class StateEstimate(_Checks):
     """Filtered and smoothed states of a record with their standard deviations."""
 
     t: np.ndarray
@@ -71,15 +127,6 @@ class StateEstimate:
     parameters_included: bool = False  # the standard deviations include the estimated entries' uncertainty
     process_noise_bands: np.ndarray | None = None  # (n, n) the process noise of the bands when the test left it out of the estimate
 
-    @property
-    def white(self) -> bool:
-        return bool(self.whiteness >= WHITE_P)
-
-    @property
-    def consistent(self) -> bool:
-        lo, hi = self.nis_band
-        return bool(lo <= self.nis_mean <= hi)
-
     def as_dict(self) -> dict:
         """The summary that estimates.json holds (the trajectories go to trajectories.csv)."""
         return {
@@ -97,17 +144,6 @@ class StateEstimate:
             "checks": self.checks(),
         }
 
-    def checks(self) -> list[str]:
-        """What the innovations say against the model and its noise, one sentence each (empty: both checks hold)."""
-        out = []
-        if not self.white:
-            out.append(f"the Kalman filter's innovations are not white (Ljung-Box over lags 1-{LAGS}: p = {self.whiteness:.2g} < {WHITE_P:g}): "
-                       "the model or the noise model misses dynamics, and the state bands are too narrow")
-        if not self.consistent:
-            lo, hi = self.nis_band
-            out.append(f"the normalized innovations squared average {self.nis_mean:.3g}, outside [{lo:.3g}, {hi:.3g}]: the noise covariances do not fit the record")
-        return out
-
 
 def estimate_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measurement_noise=None,
                     parameters=None) -> StateEstimate:
@@ -117,6 +153,13 @@ def estimate_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measu
     ``parameters``: (theta, its covariance (q, q), theta -> (A, B)) of the estimated entries: their
     uncertainty is then added to the states' variances to first order (each state's sensitivity
     to each entry, by a forward difference of SENSITIVITY_STEP standard deviations)."""
+    return complete_states(filter_states(A, B, t, u, y, hold, process_noise, measurement_noise, parameters))
+
+
+def filter_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measurement_noise=None,
+                  parameters=None) -> StateFilter:
+    """The first part of estimate_states (same arguments): the noise covariances, the filter's
+    run and the checks of its innovations, without the smoother and the bands."""
     from .auto import noise_estimate
 
     A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
@@ -143,8 +186,24 @@ def estimate_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measu
         a = max(0, N - (ML_SAMPLES if uniform_grid(t) else ML_SAMPLES_VARYING))
         Qc, R, bands = _maximum_likelihood(A, B, t[a:], u[a:], y[a:], xs[a] if a else x0, P0, hold, Qc, R,
                                              None if given_Q else Q_ref, None if given_R else R_ref)
-    run = kalman(A, B, Qc, R, t, u, y, x0, P0, hold=hold)
-    est = _estimate(t, run, Qc, R, "given" if (given_Q and given_R) else "estimated")
+    run = kalman(A, B, Qc, R, t, u, y, x0, P0, hold=hold, smooth=False)
+    whiteness, nis_mean, nis_band = _innovation_checks(run)
+    return StateFilter(t, run, Qc, R, "given" if (given_Q and given_R) else "estimated", bands, whiteness, nis_mean, nis_band,
+                       (A, B, u, y, hold, x0, P0, parameters))
+
+
+def complete_states(sf: StateFilter) -> StateEstimate:
+    """The state estimate of a StateFilter: the smoother, and the bands' terms beyond the filter's
+    variances."""
+    A, B, u, y, hold, x0, P0, parameters = sf.model
+    t, Qc, R = sf.t, sf.process_noise, sf.measurement_noise
+    run = smoothed(sf.run)
+    est = StateEstimate(
+        t=t, x_filtered=run.x_filtered, sd_filtered=np.sqrt(np.maximum(run.P_filtered, 0)),
+        x_smoothed=run.x_smoothed, sd_smoothed=np.sqrt(np.maximum(run.P_smoothed, 0)),
+        innovations=run.innovations, nis=run.nis, process_noise=Qc, measurement_noise=R, noise_source=sf.noise_source,
+        neg2_loglik=run.neg2_loglik, whiteness=sf.whiteness, nis_mean=sf.nis_mean, nis_band=sf.nis_band, settled_at=run.settled_at,
+    )
     # The variances beyond the filter's own (run.P_*): the process noise the test did not keep
     # (with its R), which the record does not rule out (its filter's excess over this one), and the
     # estimated entries' uncertainty. Both explain the same error of the model, the first as a
@@ -152,15 +211,15 @@ def estimate_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measu
     # bands on records without process noise: docs/theory.md §17).
     extra_f = np.zeros_like(run.P_filtered)
     extra_s = np.zeros_like(run.P_smoothed)
-    if bands is not None:
-        rb = kalman(A, B, bands[0], bands[1], t, u, y, x0, P0, hold=hold)
+    if sf.bands is not None:
+        rb = kalman(A, B, sf.bands[0], sf.bands[1], t, u, y, x0, P0, hold=hold)
         extra_f, extra_s = np.maximum(rb.P_filtered - run.P_filtered, 0), np.maximum(rb.P_smoothed - run.P_smoothed, 0)
-        est = replace(est, process_noise_bands=bands[0])
+        est = replace(est, process_noise_bands=sf.bands[0])
     added = _parameters_term(A, B, t, u, y, x0, P0, hold, Qc, R, run, parameters)
     if added is not None:
         extra_f, extra_s = np.maximum(extra_f, added[0]), np.maximum(extra_s, added[1])
         est = replace(est, parameters_included=True)
-    if bands is None and added is None:
+    if sf.bands is None and added is None:
         return est
     return replace(est, sd_filtered=np.sqrt(np.maximum(run.P_filtered, 0) + extra_f),
                    sd_smoothed=np.sqrt(np.maximum(run.P_smoothed, 0) + extra_s))
@@ -187,7 +246,7 @@ def _parameters_term(A, B, t, u, y, x0, P0, hold, Qc, R, run: KalmanRun, paramet
         step = SENSITIVITY_STEP * sd[j]
         th[j] += step
         Aj, Bj = matrices_of(th)
-        rj = kalman(Aj, Bj, Qc, R, t, u, y, x0, P0, hold=hold)
+        rj = kalman(Aj, Bj, Qc, R, t, u, y, x0, P0, hold=hold, variances=False)  # the states alone
         Sf[:, :, j] = (rj.x_filtered - run.x_filtered) / step
         Ss[:, :, j] = (rj.x_smoothed - run.x_smoothed) / step
     return (np.maximum(np.einsum("kij,jl,kil->ki", Sf, cov, Sf), 0), np.maximum(np.einsum("kij,jl,kil->ki", Ss, cov, Ss), 0))
@@ -212,18 +271,27 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
     of the references, a simplex of one decade); and, when the likelihood-ratio test leaves the
     process noise found out of the estimate, that process noise and its R for the bands (else None)."""
     from scipy.optimize import OptimizeResult, minimize
-    from scipy.stats import chi2
+    from scipy.special import chdtrc  # chi2.sf without scipy.stats' 0.3 s of import
 
-    from .kalman import _forcing
+    from .kalman import _forcing, process_noise as discrete_noise
 
     n, p = A.shape[0], y.shape[1]
     forcing = _forcing(A, B, t, u, hold) if uniform_grid(t) else None
     nq, nr = (1, 1) if n > SHARED_ABOVE else (n, p)  # the searched factors of Q_c and of R (one each: broadcast)
+    if forcing is not None:  # Q_d is linear in Q_c: of a diagonal one, the sum of each state's own (n matrix exponentials, not one per evaluation)
+        Qd_fixed = discrete_noise(A, Qc, forcing[2]) if Q_ref is None else None
+        Qd_states = np.array([discrete_noise(A, np.diag(e), forcing[2]).ravel() for e in np.eye(n)]) if Q_ref is not None else None
+        steady = SteadyLikelihood(A, B, t, u, y, x0, hold, forcing)
+    known = {}  # the costs so far: the searches come back to points (a simplex clipped at NOISE_RANGE, the best one again)
 
     def cost_of(Q, Rm):
-        if forcing is not None:
-            return steady_neg2_loglik(A, B, Q, Rm, t, u, y, x0, hold, forcing=forcing)
-        return kalman(A, B, Q, Rm, t, u, y, x0, P0, hold=hold, smooth=False).neg2_loglik
+        key = (np.diagonal(Q).tobytes(), np.diagonal(Rm).tobytes())  # diagonal, or the one given
+        if key not in known:
+            if forcing is not None:
+                known[key] = steady(Qd_fixed if Q_ref is None else (np.diagonal(Q) @ Qd_states).reshape(n, n), Rm)
+            else:
+                known[key] = kalman(A, B, Q, Rm, t, u, y, x0, P0, hold=hold, smooth=False).neg2_loglik
+        return known[key]
 
     used = [0]  # evaluations so far, of ML_EVALUATIONS
 
@@ -275,17 +343,17 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
         r0 = search(lambda z: cost_of(Q0, np.diag(R_ref * 10.0 ** z)), z_r if nr == p else z_r[:1], capped=False)
         if r0.fun < c0:
             R0, c0 = np.diag(R_ref * 10.0 ** np.clip(r0.x, *NOISE_RANGE)), float(r0.fun)
-    if len(t) * (c0 - cost_of(Qc, R)) > chi2.isf(PROCESS_P, n):
+    if len(t) * (c0 - cost_of(Qc, R)) > chdtri(n, PROCESS_P):
         return Qc, R, None
     return Q0, R0, (Qc, R)
 
 
-def _estimate(t, run: KalmanRun, Qc, R, source: str) -> StateEstimate:
-    from scipy.stats import chi2
+def _innovation_checks(run: KalmanRun) -> tuple[float, float, tuple[float, float]]:
+    """(whiteness, nis_mean, nis_band) of the run's innovations (StateEstimate)."""
+    from scipy.special import chdtrc, chdtri  # chi2.sf, chi2.isf without scipy.stats' 0.3 s of import
 
     N, p = run.innovations.shape
-    L = np.linalg.cholesky(run.S)  # standardized innovations: L^-1 nu
-    e = np.linalg.solve(L, run.innovations[:, :, None])[:, :, 0]
+    e = run.standardized  # L^-1 nu (L L^T = S)
     lags = min(LAGS, max(1, N // 10))
     worst = 1.0  # the smallest p-value of the channels' Ljung-Box statistics
     for j in range(p):
@@ -294,16 +362,10 @@ def _estimate(t, run: KalmanRun, Qc, R, source: str) -> StateEstimate:
         if d > 0:
             r = np.array([float(x[:-k] @ x[k:]) / d for k in range(1, lags + 1)])
             q = N * (N + 2) * float(np.sum(r**2 / (N - np.arange(1, lags + 1))))
-            worst = min(worst, float(chi2.sf(q, lags)))
-    nis_mean = float(np.mean(run.nis))
+            worst = min(worst, float(chdtrc(lags, q)))
     half = NIS_Z * np.sqrt(2.0 * p / N)
-    return StateEstimate(
-        t=t, x_filtered=run.x_filtered, sd_filtered=np.sqrt(np.maximum(run.P_filtered, 0)),
-        x_smoothed=run.x_smoothed, sd_smoothed=np.sqrt(np.maximum(run.P_smoothed, 0)),
-        innovations=run.innovations, nis=run.nis, process_noise=Qc, measurement_noise=R, noise_source=source,
-        neg2_loglik=run.neg2_loglik, whiteness=min(1.0, worst * p), nis_mean=nis_mean, nis_band=(p - half, p + half),
-        settled_at=run.settled_at,
-    )
+    return min(1.0, worst * p), float(np.mean(run.nis)), (p - half, p + half)
 
 
-__all__ = ["LAGS", "MAX_STATES", "ML_EVALUATIONS", "ML_SAMPLES", "PROCESS_P", "SENSITIVITY_BYTES", "NIS_Z", "NOISE_RANGE", "StateEstimate", "WHITE_P", "estimate_states"]
+__all__ = ["LAGS", "MAX_STATES", "ML_EVALUATIONS", "ML_SAMPLES", "PROCESS_P", "SENSITIVITY_BYTES", "NIS_Z", "NOISE_RANGE", "StateEstimate", "StateFilter",
+           "WHITE_P", "complete_states", "estimate_states", "filter_states"]

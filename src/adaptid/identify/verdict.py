@@ -34,7 +34,9 @@ error bars do not hold, and says which.
   that are not white or a mean NIS outside its band (StateEstimate.checks):
   questionable, the model or its noise misses something and the state bands
   do not hold (not when every output fits above PERFECT_FIT, a noise-free
-  record, whose innovations are rounding);
+  record, whose innovations are rounding). The checks need only the noise
+  covariances and the filter (FitResult.state_filter): the verdict does not
+  pay for the smoother and the bands;
 - (the observer's estimate returned) an entry's spread over the averaging
   window is more than UNSETTLED of its size: questionable;
 - the record is shorter than SHORT_RECORD times the slowest time constant of
@@ -238,7 +240,7 @@ def judge(fr, validation: Validation | None = None) -> Verdict:
             if mdl.m - (1 if mdl.bias else 0) > 0 else 0.0
         if nu > NOISY_INPUT:
             reasons.append(Reason("noisy-input", QUESTIONABLE, f"the input looks noisy (noise/signal {nu:.2g}): the standard errors assume an exact input and are too small"))
-    st = fr.states
+    st = fr.state_filter  # the checks of fr.states, without its smoother and bands
     if st is not None and st.checks() and not np.all(worst_ls > PERFECT_FIT):  # (noise-free: the innovations are rounding)
         reasons.append(Reason("states", QUESTIONABLE, "the state estimates' checks fail: " + "; ".join(st.checks())))
     ref = fr.refinement
