@@ -271,7 +271,7 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
     of the references, a simplex of one decade); and, when the likelihood-ratio test leaves the
     process noise found out of the estimate, that process noise and its R for the bands (else None)."""
     from scipy.optimize import OptimizeResult, minimize
-    from scipy.special import chdtrc  # chi2.sf without scipy.stats' 0.3 s of import
+    from scipy.special import chdtri  # chi2.isf without scipy.stats' 0.3 s of import
 
     from .kalman import _forcing, process_noise as discrete_noise
 
@@ -350,7 +350,7 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
 
 def _innovation_checks(run: KalmanRun) -> tuple[float, float, tuple[float, float]]:
     """(whiteness, nis_mean, nis_band) of the run's innovations (StateEstimate)."""
-    from scipy.special import chdtrc, chdtri  # chi2.sf, chi2.isf without scipy.stats' 0.3 s of import
+    from scipy.special import chdtrc  # chi2.sf without scipy.stats' 0.3 s of import
 
     N, p = run.innovations.shape
     e = run.standardized  # L^-1 nu (L L^T = S)
