@@ -49,6 +49,16 @@ from adaptid.inputs.config import load, parse
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
+# what the fleet's own LocalCluster sets (apps/engine.py WORKER_CONFIG), for `dask worker`: a Dask
+# configuration file in the folder that DASK_CONFIG names (docs/fleet.md)
+WORKER_YAML = """distributed:
+  nanny:
+    pre-spawn-environ:
+      MALLOC_TRIM_THRESHOLD_: null
+  worker:
+    profile:
+      enabled: false
+"""
 
 
 def write_records(folder: Path, kind: str, count: int) -> tuple[Path, list[Path]]:
@@ -192,8 +202,11 @@ class Cluster:
                 raise RuntimeError("the scheduler did not start")
             time.sleep(0.05)
         self.address = json.loads(sf.read_text())["address"]
+        (folder / "dask-config").mkdir(exist_ok=True)
+        (folder / "dask-config" / "adaptid.yaml").write_text(WORKER_YAML)
+        env = {**os.environ, "DASK_CONFIG": str(folder / "dask-config")}
         self.procs += [subprocess.Popen([str(BIN / "dask"), "worker", "--scheduler-file", str(sf), "--nworkers", "1", "--nthreads", "1", "--no-dashboard"],
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True) for _ in range(workers)]
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, env=env) for _ in range(workers)]
         from distributed import Client
 
         with Client(self.address, timeout="30s") as c:
@@ -225,10 +238,12 @@ def task_overhead(address: str, tasks: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--write", default=None, help="write the tables into this Markdown file")
-    ap.add_argument("--count", type=int, default=1000, help="recordings of each kind (default 1000)")
+    ap.add_argument("--count", type=int, default=1000, help="recordings of 1,251 samples (default 1000)")
+    ap.add_argument("--long-count", type=int, default=1000, help="recordings of 10,001 samples (default 1000)")
     ap.add_argument("--quick", action="store_true", help="40 recordings of each kind, fewer repeats: a check that it runs")
     args = ap.parse_args()
     count = 40 if args.quick else args.count
+    long_count = 40 if args.quick else args.long_count
     repeats = 5 if args.quick else 20
     lines: list[str] = []
 
@@ -240,7 +255,7 @@ def main() -> None:
         tmp = Path(tmp)
         fcfg, fseg = flight_segment(tmp / "flight")
         bcfg, bias = write_records(tmp / "bias", "bias", count)
-        lcfg, long = write_records(tmp / "long", "long", count)
+        lcfg, long = write_records(tmp / "long", "long", long_count)
 
         say("## One fit, stage by stage (in-process, warm; median of %d)" % repeats)
         say()
@@ -264,13 +279,13 @@ def main() -> None:
             f"the first fit {1e3 * cold['first fit']:.0f} ms (scipy's and the pipeline's modules load on first use); a whole "
             f"`adaptid fit --no-plots` of the segment {cold['cli']:.2f} s of wall time.")
         say()
-        say(f"## Recordings per second ({count} recordings of each kind, Parquet)")
+        say(f"## Recordings per second (Parquet files)")
         say()
         say("| recordings | engine | 1 worker | 2 workers | efficiency |")
         say("|---|---|---:|---:|---:|")
         per_record = {}
         efficiency = []
-        for label, c, files in ((f"{count} x 1,251 samples with bias", bcfg, bias), (f"{count} x 10,001 samples", lcfg, long)):
+        for label, c, files in ((f"{count:,} x 1,251 samples with bias", bcfg, bias), (f"{long_count:,} x 10,001 samples", lcfg, long)):
             for engine, name in (("processes", "local processes"), ("dask", "Dask LocalCluster")):
                 r1, t1, counts = rate(c, files, tmp / "t.parquet", engine=engine, workers=1)
                 r2, t2, _ = rate(c, files, tmp / "t.parquet", engine=engine, workers=2)
@@ -292,7 +307,11 @@ def main() -> None:
             cl.close()
         say()
         say("Efficiency: the 2-worker rate over twice the 1-worker rate of the same engine (the scheduler row: over twice the "
-            "LocalCluster's 1-worker rate).")
+            "LocalCluster's 1-worker rate). One worker of local processes is the command's own process (no pool). The workers "
+            "of the `dask worker` rows are started with `DASK_CONFIG` naming a folder with a Dask configuration file that unsets "
+            "the nanny's MALLOC_TRIM_THRESHOLD_ and turns the worker's profiler off, what the fleet's own LocalCluster sets "
+            "(apps/engine.py): with the nanny's default MALLOC_TRIM_THRESHOLD_ of 64 KiB a fit of a 10,001-sample record took "
+            "twice as long.")
         say()
         say("## A cluster of 100 nodes")
         say()
@@ -304,7 +323,7 @@ def main() -> None:
             say(f"- {label}: {1e3 * cost:.0f} ms per recording on one worker; 100 nodes of 2 cores: "
                 f"{cores / cost:,.0f} recordings/s from the workers, capped by the scheduler at {1 / over:,.0f}/s, so about "
                 f"{min(cores / cost, 1 / over):,.0f} recordings/s" + (" (scheduler-bound: batch several recordings per task)" if cores / cost > 1 / over else "")
-                + f"; {count:,} recordings in {count / min(cores / cost, 1 / over):.1f} s.")
+                + f"; 100,000 recordings in {1e5 / min(cores / cost, 1 / over):.0f} s.")
     say()
     say("## Targets")
     say()

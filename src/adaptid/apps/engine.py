@@ -2,7 +2,12 @@
 
 ``dask_client`` gives a Client of an existing cluster (a scheduler's address) or of a new
 LocalCluster: one worker process per core, one thread each (the fits are single-threaded C
-and NumPy; the workers' nannies also set OPENBLAS_NUM_THREADS=1). Dask is the optional extra
+and NumPy; the workers' nannies also set OPENBLAS_NUM_THREADS=1). Its workers start without
+the nanny's MALLOC_TRIM_THRESHOLD_ = 65536 (WORKER_CONFIG): with it glibc maps and unmaps
+every array above 64 KiB afresh, and a fit of a 10,001-sample record took twice as long
+(1.05 s against 0.54 s, measured in a worker and beside it). Workers of an existing cluster
+get the same with DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__MALLOC_TRIM_THRESHOLD_=None in
+the environment of `dask worker` (docs/fleet.md). Dask is the optional extra
 ``adaptid[fleet]``; without it fleets run on local processes and studies on local threads.
 """
 
@@ -13,6 +18,10 @@ import os
 from ..errors import ConfigError
 
 INSTALL = "pip install 'adaptid[fleet]' (dask[distributed])"
+WORKER_CONFIG = {
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,  # glibc's own, dynamic thresholds (above)
+    "distributed.worker.profile.enabled": False,  # its sampling every 10 ms took 13 % of a fit
+}
 
 
 def have_dask() -> bool:
@@ -39,8 +48,11 @@ def dask_client(scheduler: str | None, workers: int | None):
             return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError) as e:
             raise ConfigError(f"--scheduler {scheduler}: cannot connect ({e})") from None
-    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+    import dask
+
+    with dask.config.set(WORKER_CONFIG):  # read by the nannies as they start their workers
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.ERROR)
     return Client(cluster), cluster
 
 
@@ -49,4 +61,4 @@ def worker_count(client) -> int:
     return max(len(client.scheduler_info().get("workers", {})), 1)
 
 
-__all__ = ["INSTALL", "dask_client", "have_dask", "worker_count"]
+__all__ = ["INSTALL", "WORKER_CONFIG", "dask_client", "have_dask", "worker_count"]

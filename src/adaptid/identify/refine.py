@@ -167,10 +167,12 @@ def _with_errors(r: Refinement, jr: tuple[np.ndarray, np.ndarray] | None) -> Ref
 
 
 def _search(mdl: ModelStructure, records: Sequence[Record], theta0: np.ndarray, spec: RefineSpec, alternative: np.ndarray | None,
-            began: float | None, tick: Callable[[float], None] | None) -> tuple[Refinement, tuple[np.ndarray, np.ndarray] | None]:
+            began: float | None, tick: Callable[[float], None] | None,
+            first: np.ndarray | None = None) -> tuple[Refinement, tuple[np.ndarray, np.ndarray] | None]:
     """refine without the covariance: (its Refinement, (J, weighted residuals (N, p)) at the
     estimate of an accepted complete search, else None), so that refine_starts forms the
-    covariance of the winning search only."""
+    covariance of the winning search only. ``first``: the residuals at theta0 (_residuals with
+    its default weights) when the caller has them already."""
     from scipy.optimize import least_squares
 
     here = time.perf_counter()
@@ -179,7 +181,7 @@ def _search(mdl: ModelStructure, records: Sequence[Record], theta0: np.ndarray, 
     hold = holds[0] if len(set(holds)) == 1 else "mixed: " + ", ".join(holds)
     theta0 = np.asarray(theta0, dtype=float)
     start_kind = "average"
-    r0 = _residuals(mdl, records, theta0, holds) if mdl.q else None
+    r0 = (first if first is not None else _residuals(mdl, records, theta0, holds)) if mdl.q else None
     if alternative is not None and mdl.q:
         alternative = np.asarray(alternative, dtype=float)
         r1 = _residuals(mdl, records, alternative, holds)
@@ -201,8 +203,12 @@ def _search(mdl: ModelStructure, records: Sequence[Record], theta0: np.ndarray, 
     def cost(r: np.ndarray) -> float:
         return float(np.mean(r**2))
 
-    one = (time.perf_counter() - here) / (2 if alternative is not None else 1)  # about one simulation
+    if first is None:
+        one = (time.perf_counter() - here) / (2 if alternative is not None else 1)  # about one simulation
+    here = time.perf_counter()
     r0 = _residuals(mdl, records, theta0, holds, 1.0 / sigma)  # the initial state in the criterion's weights
+    if first is not None:
+        one = time.perf_counter() - here
     start = cost(r0 / sigma) if r0 is not None else float("inf")
     # one Jacobian: q + 1 simulations by forward differences; the exact one's simulation of n (q + 1) states
     # costs about as much (measured: 1.7 to 5 simulations for n = 2, 11 to 16 at 64 states)
@@ -213,6 +219,8 @@ def _search(mdl: ModelStructure, records: Sequence[Record], theta0: np.ndarray, 
     evaluations = 0
     best = [start, theta0]  # the lowest output error seen: the result of a search stopped early
     y_scale = np.vstack([y for _, _, y in records]) / sigma
+    last: list = [None, None]  # (theta's bytes, residuals) of the last simulation and of the best: the search
+    lowest: list = [None, None]  # ends at one of them, whose residuals need no new simulation
 
     def count():
         nonlocal evaluations
@@ -225,13 +233,15 @@ def _search(mdl: ModelStructure, records: Sequence[Record], theta0: np.ndarray, 
 
     def fun(theta):
         count()
-        r = _residuals(mdl, records, theta, holds, 1.0 / sigma)
-        if r is None:  # an unstable model: a large residual, so that the search backs off
+        raw = _residuals(mdl, records, theta, holds, 1.0 / sigma)
+        if raw is None:  # an unstable model: a large residual, so that the search backs off
             return PENALTY * (1.0 + np.abs(y_scale)).ravel()
-        r = (r / sigma).ravel()
+        r = (raw / sigma).ravel()
         c = cost(r)
+        last[:] = [np.asarray(theta, dtype=float).tobytes(), raw]
         if c < best[0]:
             best[:] = [c, np.array(theta, dtype=float)]
+            lowest[:] = last
         return r
 
     def jac(theta):
@@ -253,7 +263,8 @@ def _search(mdl: ModelStructure, records: Sequence[Record], theta0: np.ndarray, 
         return Refinement(best[1], A, B, start, best[0], True, hold, evaluations, message, start=start_kind), None
     except (ValueError, np.linalg.LinAlgError) as e:
         return keep(f"the output-error search failed ({e})", start, evaluations)
-    r = _residuals(mdl, records, sol.x, holds, 1.0 / sigma)
+    key = np.asarray(sol.x, dtype=float).tobytes()
+    r = lowest[1] if key == lowest[0] else last[1] if key == last[0] else _residuals(mdl, records, sol.x, holds, 1.0 / sigma)
     if r is None:
         return keep("the output-error search ended at an unstable model", start, evaluations)
     end = cost(r / sigma)
@@ -280,7 +291,8 @@ def refine_starts(mdl: ModelStructure, records: Sequence[Record], starts: dict[s
     names = list(starts)
     records, shooting = _shooting(mdl, records, starts, spec)
     holds = [effective_hold(t, u, spec.hold) for t, u, _ in records]
-    liks = {k: _likelihood(_residuals(mdl, records, np.asarray(v, dtype=float), holds)) if mdl.q else float("inf") for k, v in starts.items()}
+    firsts = {k: _residuals(mdl, records, np.asarray(v, dtype=float), holds) for k, v in starts.items()} if mdl.q else {}
+    liks = {k: _likelihood(firsts[k]) if mdl.q else float("inf") for k in starts}
     ranked = sorted((k for k in names if np.isfinite(liks[k])), key=lambda k: liks[k])
     chosen: list[str] = []
     for k in ranked:
@@ -300,7 +312,7 @@ def refine_starts(mdl: ModelStructure, records: Sequence[Record], starts: dict[s
         if done and time.perf_counter() - began > spec.seconds:
             break
         share = None if tick is None else (lambda f, i=i: tick((i + f) / len(chosen)))  # of all the searches
-        r, jr = _search(mdl, records, starts[k], spec, None, began, share)
+        r, jr = _search(mdl, records, starts[k], spec, None, began, share, first=firsts.get(k))
         r = _replace(r, start=k)
         done[k] = (r, _likelihood(_residuals(mdl, records, r.theta, holds)) if r.accepted else liks[k], jr)
     summary = tuple((k, liks[k] if np.isfinite(liks[k]) else None, (done[k][1] if k in done else None)) for k in names)
