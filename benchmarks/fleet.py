@@ -235,6 +235,28 @@ def task_overhead(address: str, tasks: int) -> float:
         return (time.perf_counter() - t0) / tasks
 
 
+def update_performance(lines: list[str]) -> None:
+    """The breakdown of one fit (item 1 of the module docstring) into docs/performance.md as its
+    section "One default fit, stage by stage" (benchmarks/run.py writes the same section when
+    make bench rewrites that file), in place of that section or before the machine line."""
+    perf = ROOT / "docs" / "performance.md"
+    if not perf.exists():
+        return
+    start = next(i for i, line in enumerate(lines) if line.startswith("## One fit, stage by stage"))
+    end = next(i for i, line in enumerate(lines) if line.startswith("## Recordings per second"))
+    marker = "## One default fit, stage by stage (in-process)"
+    section = [marker, ""] + lines[start + 2 : end] + [
+        f"Measured by `python benchmarks/fleet.py --write docs/fleet.md`; recordings per second on 1 and 2 workers are in "
+        "[fleet.md](fleet.md).", "", ""]
+    text = perf.read_text(encoding="utf-8")
+    if marker in text:
+        a = text.index(marker)
+        b = text.index("\n## ", a + len(marker)) + 1
+    else:
+        a = b = text.index("Machine: ")
+    perf.write_text(text[:a] + "\n".join(section) + text[b:], encoding="utf-8")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--write", default=None, help="write the tables into this Markdown file")
@@ -334,7 +356,7 @@ def main() -> None:
     for what, e in efficiency:
         say(f"| scaling efficiency >= 0.8 from 1 to 2 workers: {what} | {e:.2f} | {'met' if e >= 0.8 else 'NOT MET'} |")
     if args.write:
-
+        update_performance(lines)
         head = (f"# Fleets\n\nMeasured by `python benchmarks/fleet.py --write docs/fleet.md` on {platform.platform()}, "
                 f"{os.cpu_count()} cores, Python {platform.python_version()}, adaptid {adaptid.__version__}, "
                 f"{time.strftime('%Y-%m-%d')}.\n\n")
