@@ -3,10 +3,10 @@
 A fit's linear algebra is on small matrices: the discretizations (n + 4 m square), the
 initial-state least squares, the Jacobian of the output-error search (N p x q). On them a
 BLAS thread pool costs more than it gives: its threads wake for each small product and
-compete with the fit's own thread. A default fit of a 1,250-sample, 2-state record took
-0.20 s with OpenBLAS's two threads on a 2-core machine and 0.09 s with one
-(benchmarks/fleet.py --breakdown measures it). The limit holds only inside the ``with``;
-``adaptid.fit``, ``adaptid fit`` and each recording of a fleet run inside it.
+compete with the fit's own thread (on a 2-core machine a default fit of a 1,250-sample
+record ran at about half the speed; compare OPENBLAS_NUM_THREADS=1 and 2 with the limit
+taken out). The limit holds only inside the ``with``; ``adaptid.fit``, every command of the
+command line and each recording of a fleet run inside it.
 """
 
 from __future__ import annotations

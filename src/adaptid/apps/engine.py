@@ -4,8 +4,9 @@
 LocalCluster: one worker process per core, one thread each (the fits are single-threaded C
 and NumPy; the workers' nannies also set OPENBLAS_NUM_THREADS=1). Its workers start without
 the nanny's MALLOC_TRIM_THRESHOLD_ = 65536 (WORKER_CONFIG): with it glibc maps and unmaps
-every array above 64 KiB afresh, and a fit of a 10,001-sample record took twice as long
-(1.05 s against 0.54 s, measured in a worker and beside it). Workers of an existing cluster
+every array above 64 KiB afresh, and a fit of a 10,001-sample record took about twice as
+long in a worker as beside it (time one with MALLOC_TRIM_THRESHOLD_=65536 in the
+environment and without). Workers of an existing cluster
 get the same with DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__MALLOC_TRIM_THRESHOLD_=None in
 the environment of `dask worker` (docs/fleet.md). Dask is the optional extra
 ``adaptid[fleet]``; without it fleets run on local processes and studies on local threads.

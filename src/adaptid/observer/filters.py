@@ -6,8 +6,8 @@ speed, the smoothing prefilter).
 
 Why not scipy.signal: importing it takes about 0.7 s (it loads scipy.stats and parses
 docstrings), a sixth of the time a million-sample `adaptid stream` takes with the choices left to
-the data, and a third of a one-recording `adaptid fit`'s wall time (each worker of a fleet pays
-it too). Each function here computes what scipy.signal's function of the same name computes
+the data, and a large part of a one-recording `adaptid fit`'s wall time (each worker of a fleet
+pays it too). Each function here computes what scipy.signal's function of the same name computes
 with the arguments used in adaptid (tests/test_filters.py checks them against scipy.signal).
 """
 
