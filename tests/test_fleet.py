@@ -288,3 +288,16 @@ def test_ctrl_c_and_resume_give_the_table_of_one_run(many, tmp_path):
     assert again.returncode == 0, stderr
     assert f"{kept} already done" in stdout
     pd.testing.assert_frame_equal(table(out), ref)
+
+
+def test_without_dask_the_fleet_runs_on_local_processes(fleet, monkeypatch, tmp_path):
+    import adaptid.apps.fleet as fleet_module
+    from adaptid.apps.fleet import run_fleet
+
+    d, good, _, out = fleet
+    monkeypatch.setattr(fleet_module, "have_dask", lambda: False)  # as when dask[distributed] is not installed
+    run = run_fleet(adaptid.load_config(CONFIG), [str(p) for p in good[:2]], out=tmp_path / "t.parquet", workers=2)
+    assert run.engine == "processes" and run.workers == 2
+    ref = table(out).set_index("file").loc[[str(p) for p in good[:2]]].reset_index()
+    # the same rows; the keys differ as the configuration is hashed from the Config here, from its file there
+    pd.testing.assert_frame_equal(table(tmp_path / "t.parquet").drop(columns="key"), ref.drop(columns="key"))
