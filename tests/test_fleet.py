@@ -301,3 +301,18 @@ def test_without_dask_the_fleet_runs_on_local_processes(fleet, monkeypatch, tmp_
     ref = table(out).set_index("file").loc[[str(p) for p in good[:2]]].reset_index()
     # the same rows; the keys differ as the configuration is hashed from the Config here, from its file there
     pd.testing.assert_frame_equal(table(tmp_path / "t.parquet").drop(columns="key"), ref.drop(columns="key"))
+
+
+def test_each_segment_is_a_row_and_a_file_without_segments_is_one(fleet, tmp_path):
+    d, good, _, out = fleet
+    seg_cfg = tmp_path / "seg.toml"
+    seg_cfg.write_text(CONFIG.read_text().replace('outputs = ["x1", "x2"]', 'outputs = ["x1", "x2"]\nsegments = [[0.0, 12.0], [12.0, 25.0]]'))
+    o = tmp_path / "segs.csv"
+    assert main(["fleet", str(seg_cfg), "--data", str(good[0]), "--out", str(o), "--engine", "serial", "--each-segment"]) == 0
+    rows = read_rows(o)
+    assert [r["segment"] for r in rows] == ["1: [0, 12) s", "2: [12, 25) s"] and all(r["status"] == "ok" for r in rows)
+    assert rows[0]["samples"] == 600 and rows[0]["key"] != rows[1]["key"]
+    o2 = tmp_path / "whole.csv"
+    assert main(["fleet", str(CONFIG), "--data", str(good[0]), "--out", str(o2), "--engine", "serial", "--each-segment"]) == 0
+    (row,) = read_rows(o2)
+    assert row["segment"] == "" and row["status"] == "ok" and row["samples"] == 1251

@@ -70,14 +70,6 @@ def read_for_fit(cfg: Config, paths: Sequence[str], validate: str | None = None,
     return out
 
 
-def segment_count(cfg: Config, path: str) -> int:
-    """How many estimation segments ``adaptid fit CONFIG --data path`` fits: data.segments of the
-    file, else 1 (a validation range inside the record leaves two parts, fitted as one)."""
-    if cfg.data is None:
-        return 1
-    return max(len(cfg.data.segments_of(str(path))), 1)
-
-
 def fit_prepared(cfg: Config, data: Prepared, method: str = "adaptive", progress: Callable[[str, float], None] | None = None):
     """The fit of the prepared data (identify.pipeline.fit_segments), validated on its held-out
     part when there is one. RunStopped (divergence, Ctrl-C) as fit_segments raises it."""
@@ -140,4 +132,4 @@ def write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), ex
         write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data, **(extra or {})}))
 
 
-__all__ = ["Prepared", "fit_prepared", "fit_warnings", "read_for_fit", "segment_count", "write_fit"]
+__all__ = ["Prepared", "fit_prepared", "fit_warnings", "read_for_fit", "write_fit"]

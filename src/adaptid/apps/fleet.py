@@ -297,7 +297,13 @@ def read_rows(path: Path) -> list[dict]:
         raise DataError(f"{path}: cannot read the fleet table ({e})") from None
     if "key" not in table.column_names:
         raise DataError(f"{path}: not a fleet table (no key column); give another --out")
-    return table.to_pylist()
+    import pyarrow as pa
+
+    empty = [f.name for f in table.schema if pa.types.is_null(f.type)]  # a CSV column with no text at all: ""
+    rows = table.to_pylist()
+    for r in rows:
+        r.update({k: "" for k in empty})
+    return rows
 
 
 def read_journal(path: Path) -> list[dict]:
@@ -382,8 +388,6 @@ def plan_tasks(config: Config, files: Sequence[str], config_hash: str, *, each_s
                per_record_out: str | None = None, plots: bool = False, config_name: str = "<config>") -> tuple[list[Task], list[dict]]:
     """The tasks of the files, and the rows of the files that cannot be read (no task: the row
     says why). A file's content is hashed here, by the process that submits the work."""
-    from .fitfiles import segment_count
-
     tasks: list[Task] = []
     unreadable: list[dict] = []
     stems: dict[str, int] = {}
@@ -400,7 +404,8 @@ def plan_tasks(config: Config, files: Sequence[str], config_hash: str, *, each_s
             row.update(status="error", error=f"{f}: cannot read ({e.strerror})")
             unreadable.append(row)
             continue
-        segments = range(segment_count(config, f)) if each_segment else [None]
+        ranges = len(config.data.segments_of(f)) if config.data is not None else 0
+        segments = range(ranges) if each_segment and ranges else [None]  # a file without data.segments: whole
         for s in segments:
             key = task_key(config_hash, f, content, s, method)
             out = None
