@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 import adaptid
-from adaptid.apps.fleet import fit_record, run_fleet, Task
+from adaptid.apps.fleet import Task, empty_row, fill_row, run_fleet
 from adaptid.inputs.config import load, parse
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -132,8 +132,8 @@ def breakdown(cfg_path: Path, path: Path, repeats: int) -> dict:
             t2 = time.perf_counter()
             fr.verdict
             t3 = time.perf_counter()
-            row = fit_record.__globals__["empty_row"](cfg, Task(0, str(path), None, "k"))
-            fit_record.__globals__["_fill"](row, cfg, fr, data)
+            row = empty_row(cfg, Task(0, str(path), None, "k"))
+            fill_row(row, cfg, fr, data)
             fit_warnings(fr)
             t4 = time.perf_counter()
             write_fit(str(out), fr, str(path), False, [], {})

@@ -431,22 +431,18 @@ def _montecarlo(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     from ..errors import DivergenceError, RunStopped
 
-    client = closing = None
+    import contextlib
+
     with OutputDir(args.out) as tmp:  # an --out that cannot be written is found before the study runs
         try:
-            if engine == "dask":  # one cluster for every point of a sweep
-                from .engine import dask_client
+            from .engine import dask_session
 
-                client, closing = dask_client(args.scheduler, args.workers)
-            studies = [montecarlo(c, args.runs, seed0=args.seed, workers=args.workers, engine=engine, client=client) for c in cfgs]
+            # one cluster for every point of a sweep
+            with dask_session(None, args.scheduler, args.workers) if engine == "dask" else contextlib.nullcontext() as client:
+                studies = [montecarlo(c, args.runs, seed0=args.seed, workers=args.workers, engine=engine, client=client) for c in cfgs]
         except RunStopped as e:
             print(f"adaptid: error: {e}; nothing was written", file=sys.stderr)
             raise _Stop(3 if isinstance(e, DivergenceError) else 130) from None
-        finally:
-            if client is not None:
-                client.close()
-            if closing is not None:
-                closing.close()
         elapsed = time.perf_counter() - t0
         names = cfg.model.column_names()  # mc.names as CSV columns
         header = [k for k in keys] + ["seed"] + [f"{n}_final" for n in names] + [f"{n}_avg" for n in names] + ["max_abs_error_final", "max_abs_error_avg"]

@@ -14,6 +14,7 @@ the environment of `dask worker` (docs/fleet.md). Dask is the optional extra
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 from ..errors import ConfigError
@@ -21,7 +22,7 @@ from ..errors import ConfigError
 INSTALL = "pip install 'adaptid[fleet]' (dask[distributed])"
 WORKER_CONFIG = {
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,  # glibc's own, dynamic thresholds (above)
-    "distributed.worker.profile.enabled": False,  # its sampling every 10 ms took 13 % of a fit
+    "distributed.worker.profile.enabled": False,  # its stack sampling every 10 ms takes the fit's thread's GIL
 }
 
 
@@ -57,9 +58,25 @@ def dask_client(scheduler: str | None, workers: int | None):
     return Client(cluster), cluster
 
 
+@contextlib.contextmanager
+def dask_session(client=None, scheduler: str | None = None, workers: int | None = None):
+    """The ``client`` given (left open), or one of dask_client(scheduler, workers), closed with
+    its cluster when the body ends."""
+    if client is not None:
+        yield client
+        return
+    client, cluster = dask_client(scheduler, workers)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
 def worker_count(client) -> int:
     """Workers the client's scheduler has now (at least 1)."""
     return max(len(client.scheduler_info().get("workers", {})), 1)
 
 
-__all__ = ["INSTALL", "WORKER_CONFIG", "dask_client", "have_dask", "worker_count"]
+__all__ = ["INSTALL", "WORKER_CONFIG", "dask_client", "dask_session", "have_dask", "worker_count"]

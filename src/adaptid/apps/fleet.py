@@ -35,7 +35,7 @@ import os
 import pickle
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
@@ -43,7 +43,7 @@ from .. import __version__
 from ..errors import AdaptidError, ConfigError, DataError, DivergenceError, RunStopped
 from ..inputs.config import Config
 from ..threads import one_blas_thread
-from .engine import INSTALL, dask_client, have_dask, worker_count
+from .engine import INSTALL, dask_session, have_dask, worker_count
 
 ENGINES = ("auto", "dask", "processes", "serial")
 DONE = ("ok", "error")  # rows a later run keeps; "lost" ones it fits again
@@ -171,7 +171,7 @@ def fit_record(config: Config, task: Task) -> dict:
             data = read_for_fit(config, [task.file], None, task.config_name, only_segment=task.segment)
             fr = fit_prepared(config, data, method=task.method)
             warnings = data.notes + data.read_warnings + fit_warnings(fr)
-            _fill(row, config, fr, data)
+            fill_row(row, config, fr, data)
             row["warnings"] = " | ".join(warnings)
             if task.out is not None:
                 from .fitfiles import write_fit
@@ -196,7 +196,8 @@ def fit_record(config: Config, task: Task) -> dict:
     return row
 
 
-def _fill(row: dict, config: Config, fr, data) -> None:
+def fill_row(row: dict, config: Config, fr, data) -> None:
+    """The row's verdict, estimates, standard errors and fit % from a fit ``fr`` of ``data``."""
     import numpy as np
 
     from ..identify.plan import with_bias_input
@@ -358,7 +359,7 @@ def _cell(v, kind):
 
 
 def _jsonable(row: dict) -> dict:
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) and math.isnan(v) else v) for k, v in row.items()}
+    return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
 
 
 # -- the fleet --------------------------------------------------------------------------------------------
@@ -381,7 +382,14 @@ class FleetRun:
     engine: str = "serial"
     workers: int = 1
     seconds: float = 0.0
-    counts: dict = field(default_factory=dict)  # status -> rows
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """status -> rows."""
+        out: dict[str, int] = {}
+        for r in self.rows:
+            out[r["status"]] = out.get(r["status"], 0) + 1
+        return out
 
 
 def plan_tasks(config: Config, files: Sequence[str], config_hash: str, *, each_segment: bool = False, method: str = "adaptive",
@@ -483,22 +491,11 @@ def run_fleet(config: Config, files: Sequence[str], *, out: str | Path | None = 
             n_workers = min(workers or os.cpu_count() or 1, len(todo))
             _run_processes(config, todo, done, n_workers)
         else:
-            own = None
-            if client is None:
-                if not have_dask():
-                    raise ConfigError(f"engine dask needs Dask: {INSTALL}")
-                client, own = dask_client(scheduler, workers)
-                closing = client
-            else:
-                closing = None
-            try:
-                n_workers = worker_count(client)
-                _run_dask(config, todo, done, client)
-            finally:
-                if closing is not None:
-                    closing.close()
-                if own is not None:
-                    own.close()
+            if client is None and not have_dask():
+                raise ConfigError(f"engine dask needs Dask: {INSTALL}")
+            with dask_session(client, scheduler, workers) as c:
+                n_workers = worker_count(c)
+                _run_dask(config, todo, done, c)
     except KeyboardInterrupt:
         if jf is not None:
             jf.close()
@@ -509,11 +506,8 @@ def run_fleet(config: Config, files: Sequence[str], *, out: str | Path | None = 
     if out is not None:
         write_table(out, config, rows)
         journal.unlink(missing_ok=True)
-    counts: dict[str, int] = {}
-    for r in rows:
-        counts[r["status"]] = counts.get(r["status"], 0) + 1
     return FleetRun(rows, fitted=len(new), skipped=total - len(todo), engine=kind, workers=n_workers,
-                    seconds=time.perf_counter() - began, counts=counts)
+                    seconds=time.perf_counter() - began)
 
 
 def _in_order(tasks: Sequence[Task], unreadable: Sequence[dict], known: dict, new: dict) -> list[dict]:

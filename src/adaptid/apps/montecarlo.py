@@ -146,13 +146,9 @@ def study_chunk(config: Config, seeds: np.ndarray, backend: str = "c", workers: 
 def _on_dask(config, seeds, size, backend, client, scheduler, workers):
     """study_chunk over the seeds on Dask: chunks of at most ``size`` seeds, about four per
     worker so that the workers finish together; the estimates in the seeds' order."""
-    from .engine import dask_client, worker_count
+    from .engine import dask_session, worker_count
 
-    own = closing = None
-    if client is None:
-        client, own = dask_client(scheduler, workers)
-        closing = client
-    try:
+    with dask_session(client, scheduler, workers) as client:
         per = max(1, min(size, -(-len(seeds) // (4 * worker_count(client)))))
         chunks = np.array_split(seeds, -(-len(seeds) // per))
         cfg = client.scatter(config, broadcast=True)
@@ -161,9 +157,4 @@ def _on_dask(config, seeds, size, backend, client, scheduler, workers):
             done = client.gather(futures)
         finally:
             client.cancel(futures)
-    finally:
-        if closing is not None:
-            closing.close()
-        if own is not None:
-            own.close()
     return [f for f, _ in done], [a for _, a in done]

@@ -94,6 +94,7 @@ def render_fleet(rows: Sequence[dict], folder: Path, *, by: str | None = None, s
     good = {i for i in fitted if rows[i].get("verdict") == "good"}
     found = outliers(rows, names)
     flagged = {i for i, *_ in found}
+    outlying = {(i, n) for i, n, *_ in found}  # (row, parameter)
     if by is None:
         starts = [_float(rows[i].get("t_start")) for i in fitted]
         by = "t_start" if len(set(starts)) > 1 and all(np.isfinite(starts)) else None
@@ -109,7 +110,7 @@ def render_fleet(rows: Sequence[dict], folder: Path, *, by: str | None = None, s
             fin = x[np.isfinite(x)]
             if fin.size:
                 ax.hist(fin, bins=min(30, max(5, int(np.sqrt(fin.size)) + 1)), color="#4a7ab5", alpha=0.85)
-                bad = [_float(rows[i].get(name)) for i in fitted if i in flagged and any(j == i and n == name for j, n, *_ in found)]
+                bad = [_float(rows[i].get(name)) for i in fitted if (i, name) in outlying]
                 for b in bad:
                     ax.axvline(b, color="#b00020", lw=1.2)
                 ax.axvline(np.median(fin), color="k", ls="--", lw=1)
@@ -131,7 +132,7 @@ def render_fleet(rows: Sequence[dict], folder: Path, *, by: str | None = None, s
             se = np.array([_float(rows[i].get(f"{name}_se")) for i in fitted])
             err = np.where(np.isfinite(se), 2 * se, 0.0)
             isgood = np.array([i in good for i in fitted])
-            isout = np.array([any(j == i and n == name for j, n, *_ in found) for i in fitted])
+            isout = np.array([(i, name) in outlying for i in fitted])
             if isgood.any():
                 ax.errorbar(xs[isgood], y[isgood], yerr=err[isgood], fmt="o", ms=3, color="#4a7ab5", ecolor="#9bb7d8", lw=0.8, label="good")
             if (~isgood).any():
