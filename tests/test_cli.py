@@ -729,8 +729,8 @@ def test_defaults_example_fits_with_every_choice_from_the_data(tmp_path, capsys)
 
 
 def test_the_progress_bar_on_a_narrow_terminal_ticks_through_every_stage(tmp_path):
-    """On a 50-column terminal: reading, each pass, the refinement by its simulations and
-    writing are shown, every line fits the width, and the bar is gone at the end."""
+    """On a 50-column terminal: reading, each pass by its samples, the refinement by its
+    simulations and writing are shown, every line fits the width, and the bar is gone at the end."""
     import fcntl
     import pty
     import re
@@ -772,4 +772,6 @@ def test_the_progress_bar_on_a_narrow_terminal_ticks_through_every_stage(tmp_pat
         assert stage in text, stage
     ticks = {s.split("%")[0][-3:].strip() for s in shown if "output-error refinement" in s}
     assert len(ticks) > 2  # it moves inside the refinement
+    ticks = {s.split("%")[0][-3:].strip() for s in shown if "pass 1 of" in s}
+    assert len(ticks) > 2  # and inside a pass, by samples
     assert shown[-1].strip() == ""  # the bar is removed at the end

@@ -89,14 +89,14 @@ def _next_start(plan: Plan, prev: FitResult, sim: ModelSimulation | None) -> tup
     return theta0, np.concatenate([plan.prefiltered.y_f[0], np.zeros(mdl.n - mdl.p)])
 
 
-def one_pass(plan: Plan, backend: str, k: int = 1, start: tuple | None = None) -> FitResult:
+def one_pass(plan: Plan, backend: str, k: int = 1, start: tuple | None = None, progress=None) -> FitResult:
     """Pass k over the record; a later pass starts at ``start`` = (theta, x^) (_next_start)
-    and averages over the whole pass."""
+    and averages over the whole pass. ``progress``: told the share of the record done."""
     pre = plan.prefiltered
     obs = Observer(pass_spec(plan, k), backend=backend)
     theta0, x0 = start if start is not None else (None, None)
     try:
-        res = obs.run(pre.t, pre.y, pre.u, y_f=pre.y_f, theta_start=theta0, x_start=x0)
+        res = obs.run(pre.t, pre.y, pre.u, y_f=pre.y_f, theta_start=theta0, x_start=x0, progress=progress)
     except RunStopped as e:
         raise _stopped(plan, e) from None
     return finish(plan, res, averaging=None if start is None else AveragingSpec(fraction=1.0))
@@ -149,13 +149,16 @@ def run_passes(plan: Plan, backend: str = "c", tell=None) -> FitResult:
     passes = Passes(plan)
     count = plan.config.passes.count
     tell = tell or (lambda what, done: None)
+    def within(k: int):  # the share of the passes done, by samples within pass k
+        return lambda done: tell(f"pass {k} of {count}", (k - 1 + done) / count)
+
     try:
         tell(f"pass 1 of {count}", 0.0)
-        passes.add(one_pass(plan, backend))
+        passes.add(one_pass(plan, backend, progress=within(1)))
         while not passes.done:
             k = len(passes.fits) + 1
             tell(f"pass {k} of {count}", (k - 1) / count)
-            passes.add(one_pass(plan, backend, k, start=passes.start()))
+            passes.add(one_pass(plan, backend, k, start=passes.start(), progress=within(k)))
     except (RunStopped, KeyboardInterrupt) as e:
         if not passes.fits:
             raise

@@ -144,9 +144,10 @@ class CCore:
         self._sa = (y if self.spec.adaptation == "measured" else y_f).copy()
         return bool(rc & FLAG_PROJECTION), bool(rc & FLAG_CLIPPED)
 
-    def run(self, t, y, y_f, u):
+    def run(self, t, y, y_f, u, progress=None):
         """The whole record in chunks of the C batch run (GIL released); between
-        chunks Ctrl-C is honoured with the samples done so far."""
+        chunks Ctrl-C is honoured with the samples done so far, and ``progress`` (share done)
+        is told (with it, at least 20 chunks: the same numbers, the state carries over)."""
         mdl = self.spec.model
         N = len(t)
         xs, ths, errs = result_arrays(mdl, N)
@@ -154,6 +155,8 @@ class CCore:
         c = np.ascontiguousarray
         t, y, y_f, u = (c(a, dtype=np.float64) for a in (t, y, y_f, u))
         chunk = max(256, min(65536, 4_000_000 // (mdl.n * mdl.n + mdl.q)))
+        if progress is not None:
+            chunk = min(chunk, max(256, -(-N // 20)))
         done_total = 0
 
         def partial(k):
@@ -171,6 +174,8 @@ class CCore:
                         err.arrays = partial(k)
                     raise err
                 done_total = b
+                if progress is not None and b < N:
+                    progress(b / N)
         except KeyboardInterrupt:
             self._sync()
             k = done_total

@@ -396,13 +396,14 @@ class Observer:
 
     # -- whole record ----------------------------------------------------------
     @_changes
-    def run(self, t, y, u, y_f=None, truth: Truth | None = None, theta_start=None, x_start=None) -> ObserverResult:
+    def run(self, t, y, u, y_f=None, truth: Truth | None = None, theta_start=None, x_start=None, progress=None) -> ObserverResult:
         """Reset, then feed a whole record sample by sample (the same step).
 
         t (N,), y (N, p), u (N, m), optional y_f (N, p). With ``truth`` the
         Lyapunov function V(t) is evaluated. ``theta_start`` (deviation from the
         initial values, q) and ``x_start`` (n) replace the reset values, for a
         run that continues from an earlier one (another pass over the record).
+        ``progress`` (the share of the record done) is told on the way.
         """
         mdl = self.spec.model
         t = np.asarray(t, dtype=float)
@@ -429,7 +430,7 @@ class Observer:
         if y_f is None:
             y_f, u = self._prefilter_record(t, y, u)
         try:
-            xs, ths, errs, act, clip = self._core.run(t, y, y_f, u)
+            xs, ths, errs, act, clip = self._core.run(t, y, y_f, u, progress=progress)
         except RunStopped as e:
             k = e.index
             if e.arrays is not None and k >= 1:

@@ -208,14 +208,18 @@ class NumpyCore:
         self.last = sample
         return active, clipped
 
-    def run(self, t, y, y_f, u):
+    def run(self, t, y, y_f, u, progress=None):
+        """The record sample by sample; ``progress`` (share done) is told 20 times on the way."""
         N = len(t)
         xs, ths, errs = result_arrays(self.spec.model, N)
         act = np.zeros(N, dtype=bool)
         clip = np.zeros(N, dtype=bool)
         k = 0
+        tick = max(1, -(-N // 20))
         try:
             for k in range(N):
+                if progress is not None and k and k % tick == 0:
+                    progress(k / N)
                 act[k], clip[k] = self.advance(float(t[k]), y[k], y_f[k], u[k])
                 xs[k] = self.x
                 ths[k] = self.theta

@@ -364,8 +364,9 @@ class Core(Protocol):
     def advance(self, t: float, y: np.ndarray, y_f: np.ndarray, u: np.ndarray) -> tuple[bool, bool]:
         """Integrate to the sample at t; (projection active, theta clipped). On an error the state is unchanged."""
 
-    def run(self, t, y, y_f, u):
-        """A block of samples: (x^ (N, n), theta (N, q), e (N, p), active (N,), clipped (N,))."""
+    def run(self, t, y, y_f, u, progress=None):
+        """A block of samples: (x^ (N, n), theta (N, q), e (N, p), active (N,), clipped (N,));
+        ``progress`` (the share done), when given, is told on the way."""
 
     def get_state(self) -> np.ndarray:
         """[started, t, x^ (n), theta (q), y^_f (p), s (p), u (m)]."""
