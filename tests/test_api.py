@@ -126,9 +126,9 @@ def test_the_reports_choices_are_a_table_of_rounded_numbers(tmp_path):
                              "regressor_gain": "whiten"}))
     assert rows == {"prefilter": "causal-butterworth", "prefilter cut-off (Hz)": "20", "Q": "[[1., 0.], [0., 2.]]", "regressor gain": "whiten"}
     fr = adaptid.fit(SIM.t, SIM.u, SIM.y)  # every choice left to the data
-    page = render(fr, "<arrays>", tmp_path)
+    page = render(fr, "<arrays>")
     section = page.split("<h2>Choices made from the data</h2>")[1].split("<h2>")[0]
-    assert section.startswith("<table") and "observer speed a (rad/s)" in section and "memory of the estimates (s)" in section
+    assert section.startswith('<div class="tw"><table') and "observer speed a (rad/s)" in section and "memory of the estimates (s)" in section
     assert "<pre>" not in section and not re.search(r"\d\.\d{6,}", section)  # no float noise
 
 

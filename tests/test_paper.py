@@ -51,7 +51,7 @@ def test_reproduce_writes_results_and_the_papers_values(tmp_path):
     for name in ("trajectories.csv", "fig1_states.png", "fig1_states_noise_free.png", "parameters_noisy.png"):
         assert (tmp_path / name).stat().st_size > 1000
     header = (tmp_path / "trajectories.csv").read_text().splitlines()[0].split(",")
-    assert header[:3] == ["t", "x1", "x2"] and "A1_1" in header and "V" in header
+    assert header[:3] == ["t", "x1_true", "x2_true"] and "A1_1" in header and "V" in header
     text = summary("full-state", runs)
     assert "paper's reported (noisy)" in text and "-1.4290" in text
     assert "adaptid noisy, default pipeline, refined" in text

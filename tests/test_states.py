@@ -351,7 +351,7 @@ def test_a_fit_gives_its_states_beside_the_observers(tmp_path, capsys):
     code, out, err_ = run_main(["fit", str(path), "--data", str(data), "--out", str(tmp_path / "o"), "--no-plots"], capsys)
     assert code == 0, err_
     head = (tmp_path / "o" / "trajectories.csv").read_text().splitlines()[0].split(",")
-    for c in ("x_filtered1", "x_filtered_sd2", "x_smoothed2", "x_smoothed_sd1", "innovation2"):
+    for c in ("x1_filtered", "x2_filtered_sd", "x2_smoothed", "x1_smoothed_sd", "innovation_x2"):
         assert c in head
     doc = json.loads((tmp_path / "o" / "estimates.json").read_text())["states"]
     assert doc["noise_source"] == "estimated" and len(doc["process_noise_diagonal"]) == 2 and doc["checks"] == []
@@ -375,7 +375,7 @@ def test_validate_gives_the_states_of_another_record(tmp_path, capsys):
     assert code == 0, err
     assert "states: Kalman filter and RTS smoother of these estimates, the noise of the fit" in out
     rows = (tmp_path / "v" / "states.csv").read_text().splitlines()
-    assert rows[0].split(",")[:2] == ["t", "x_filtered1"] and len(rows) - 1 == len(sim.t)
+    assert rows[0].split(",")[:2] == ["t", "x1_filtered"] and len(rows) - 1 == len(sim.t)
     doc = json.loads((tmp_path / "v" / "validation.json").read_text())["states"]
     fitted = json.loads((tmp_path / "f" / "estimates.json").read_text())["states"]
     assert doc["noise_source"] == "given" and doc["process_noise_diagonal"] == fitted["process_noise_diagonal"]

@@ -127,14 +127,15 @@ def _say_ignored(cfg, what: str) -> None:
         print(f"adaptid: note: {what} does not use data.{', data.'.join(keys)} (they apply to recorded files in fit and validate)", file=sys.stderr)
 
 
-def _write_fit_held(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None, every: int = 1) -> bool:
+def _write_fit_held(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None, every: int = 1,
+                    **formats) -> bool:
     """write_fit; False when a Ctrl-C came while the result was swapped in (it is whole). A
     Ctrl-C before that leaves the folder as it was (KeyboardInterrupt)."""
     from ..outputs.files import InterruptedAfterWrite
     from .fitfiles import write_fit
 
     try:
-        write_fit(out, fr, data, plots, warnings, extra, every)
+        write_fit(out, fr, data, plots, warnings, extra, every, **formats)
     except InterruptedAfterWrite:
         return False
     return True
@@ -215,7 +216,8 @@ def _fit(args: argparse.Namespace, progress: _Progress | None) -> int:
         if e.partial is not None and interrupted and holds_result(args.out):  # Ctrl-C: an older result is not replaced
             message += f"; nothing was written, the older result in {args.out}/ is as it was"
         elif e.partial is not None:
-            _write_fit_held(args.out, e.partial, data_name, not args.no_plots, notes + read_warnings, {"dropped_rows": dropped}, args.trajectories_every)
+            _write_fit_held(args.out, e.partial, data_name, not args.no_plots, notes + read_warnings, {"dropped_rows": dropped}, args.trajectories_every,
+                            **_formats(args))
             message += f"; the results up to t = {e.partial.result.t[-1]:.12g} s are in {args.out}/, marked incomplete"
         else:
             message += "; nothing was written (it stopped before two samples were processed)"
@@ -223,9 +225,9 @@ def _fit(args: argparse.Namespace, progress: _Progress | None) -> int:
         return 3 if isinstance(e, DivergenceError) else 130
     warnings = fit_warnings(fr)
     if progress:
-        progress(f"writing {args.out}/", 0.0)
+        progress(f"writing {args.out}/", 0.0)  # then each file (write_fit)
     written = _write_fit_held(args.out, fr, data_name, not args.no_plots, notes + read_warnings + warnings, {"dropped_rows": dropped},
-                              args.trajectories_every)
+                              args.trajectories_every, progress=progress, **_formats(args))
     if progress:
         progress.done()
     if not written:
@@ -312,62 +314,96 @@ def cmd_validate(args: argparse.Namespace) -> int:
     cfg = load(args.config)
     if cfg.data is None:
         raise ConfigError(f"{args.config}: no [data] table (time, inputs, outputs columns)")
-    est = Path(args.estimates)
-    if est.is_dir():
-        est = est / "estimates.json"
     if args.out is not None and (Path(args.out) / "estimates.json").exists():
         raise ConfigError(f"--out {args.out}: holds a fit (estimates.json), which a validation result would replace; give another folder")
-    doc, est = read_estimates(est)
     which = "final" if args.final else "average" if args.average else "estimate"
     mdl = cfg.model
-    A, B, which = estimate_matrices(doc, mdl, which, est)
+    models = []  # (estimates.json, its doc, A, B, which)
+    for given in args.estimates:
+        doc, est = read_estimates(given)
+        models.append((est, doc, *estimate_matrices(doc, mdl, which, est)))
     rec = read_recording(args.data, cfg.data)
     segments, val = split(rec, cfg.data, str(args.data))
     # the validation range; else the record (one segment: as fitted, detrended like it)
     part = val if val is not None else (segments[0] if len(segments) == 1 else detrend(rec, cfg.data.detrend))
     part = with_bias_input(cfg, part)
-    v = validate(A, B, part.t, part.u, part.y, source=part.source)
-    label = {"final": "final", "average": "averaged", "estimate": f"returned ({doc.get('estimate', 'average')})"}[which]
-    print(f"validate {est} ({label} estimates) on {args.data}")
-    _print_validation(v, cfg.output_labels(rec.names, rec.units))
+    labels = cfg.output_labels(rec.names, rec.units)
+    results = []
+    for est, doc, A, B, used in models:
+        v = validate(A, B, part.t, part.u, part.y, source=part.source)
+        label = {"final": "final", "average": "averaged", "estimate": f"returned ({doc.get('estimate', 'average')})"}[used]
+        print(f"validate {est} ({label} estimates) on {args.data}")
+        _print_validation(v, labels)
+        results.append(v)
     if rec.dropped:
         print(f"adaptid: note: {args.data}: {rec.dropped} data rows with missing values left out (data.missing = \"drop\")", file=sys.stderr)
     for w in rec.warnings:
         print(f"adaptid: warning: {w}", file=sys.stderr)
+    est, doc, A, B, used = models[0]  # the states: of the first model
     st = _validation_states(A, B, part, doc)
     if st is not None:
-        print(f"  states: Kalman filter and RTS smoother of these estimates, the noise {'of the fit' if st.noise_source == 'given' else 'estimated on this record'};"
+        print(f"  states{' (of the first estimates)' if len(models) > 1 else ''}: Kalman filter and RTS smoother of these estimates, the noise "
+              f"{'of the fit' if st.noise_source == 'given' else 'estimated on this record'};"
               f" innovations white: {'yes' if st.white else 'no'}, mean NIS {st.nis_mean:.3g} (band {st.nis_band[0]:.3g}-{st.nis_band[1]:.3g})")
         for c in st.checks():
             print(f"adaptid: warning: {c}", file=sys.stderr)
     if args.out is not None:
         from ..inputs.recording import write_csv
+        from ..outputs.plots import FigureSet
 
-        figure = not args.no_plots and v.simulation.stable
-        written = ["validation.json"]
         with OutputDir(args.out) as tmp:
-            labels = cfg.output_labels(rec.names, rec.units)
-            if figure:
-                from ..outputs.plots import plot_validation
-
-                plot_validation(tmp / "validation.png", part.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {part.source}", names=labels)
-                written.append("validation.png")
-            doc_out = {"adaptid_version": __version__, "estimates": str(est), "which": which, **v.as_dict()}
+            figures = FigureSet(tmp, args.figure_format, args.dpi)
+            if not args.no_plots:
+                _validation_figures(figures, part, models, results, labels)
+            docs = [{"estimates": str(e), "which": w, **v.as_dict()} for (e, _, _, _, w), v in zip(models, results)]
+            doc_out = {"adaptid_version": __version__, **docs[0]}
+            if len(docs) > 1:
+                doc_out["models"] = docs
+            written = ["validation.json"]
             if st is not None:
-                n = mdl.n
-                header = ["t"] + [f"{k}{i + 1}" for k in ("x_filtered", "x_filtered_sd", "x_smoothed", "x_smoothed_sd") for i in range(n)] + [f"innovation{i + 1}" for i in range(mdl.p)]
-                write_csv(tmp / "states.csv", header, [st.t[:, None], st.x_filtered, st.sd_filtered, st.x_smoothed, st.sd_smoothed, st.innovations])
+                from ..identify.result import signal_names
+                from ..outputs.files import state_columns
+
+                _, outputs, states = signal_names(mdl, rec.names)
+                header, cols = state_columns(st, states, outputs)
+                time = rec.names[0] if rec.names and rec.names[0] not in header else "t"
+                write_csv(tmp / "states.csv", [time] + header, [st.t[:, None]] + cols)
                 written.append("states.csv")
                 doc_out["states"] = st.as_dict()
                 if not args.no_plots:
-                    from ..outputs.plots import plot_kalman_states
+                    from ..outputs.plots import kalman_states_figure
 
-                    plot_kalman_states(tmp / "kalman_states.png", st.t, st.x_smoothed, st.sd_smoothed, st.x_filtered, part.y,
-                                       cfg.state_labels(rec.names, rec.units), title=f"states on {part.source}: Kalman filter and RTS smoother")
-                    written.append("kalman_states.png")
+                    figures.save(kalman_states_figure(st.t, st.x_smoothed, st.sd_smoothed, st.x_filtered, part.y, cfg.state_labels(rec.names, rec.units),
+                                                      title=f"states on {part.source}: Kalman filter and RTS smoother"), "kalman_states")
             write_json(tmp / "validation.json", to_jsonable(doc_out))
-        print(f"  written to {args.out}/ ({', '.join(written)})")
+        print(f"  written to {args.out}/ ({', '.join(written + figures.written)})")
     return 0
+
+
+def _validation_figures(figures, part, models, results, labels) -> None:
+    """validation.<fmt>: every model's simulation against the record in one compare plot;
+    autocorrelation.<fmt>: the residuals of each stable model (the first when several)."""
+    from ..outputs.modelplots import autocorrelation_figure, compare_figure
+
+    names = [_model_name(est, i) for i, (est, *_rest) in enumerate(models)]
+    if len(set(names)) < len(names):
+        names = [f"{i + 1}: {n}" for i, n in enumerate(names)]
+    stable = [(n, v) for n, v in zip(names, results) if v.simulation.stable]
+    if not stable:
+        return
+    figures.save(compare_figure(part.t, part.y, [(n, v.simulation.y, v.fit_percent) for n, v in stable], labels=labels,
+                                title=f"validation on {part.source}"), "validation")
+    n, v = stable[0]
+    figures.save(autocorrelation_figure(v.y - v.simulation.y, labels=labels, title=f"autocorrelation of the residuals of {n} on {part.source}"),
+                 "autocorrelation")
+
+
+def _model_name(est, i: int) -> str:
+    """A model's name in a compare plot: its fit folder ("fit1"), or the file."""
+    from pathlib import Path
+
+    est = Path(est)
+    return est.parent.name if est.name == "estimates.json" and est.parent.name else est.name
 
 
 def _validation_states(A, B, part, doc):
@@ -695,7 +731,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     out = Path(args.out)
     for name in names:
         dest = out / name if len(names) > 1 else out
-        runs = run_example(name, dest, plots=not args.no_plots)
+        runs = run_example(name, dest, plots=not args.no_plots, figure_format=args.figure_format, dpi=args.dpi)
         print(summary(name, runs))
         print(f"  written to {dest}/ (estimates.json, trajectories.csv{', figures' if not args.no_plots else ''})")
         print()
@@ -731,6 +767,16 @@ def _whole(text: str) -> int:
 _whole.__name__ = "whole number >= 0"  # argparse names the type so: "invalid positive number value: '-1'"
 
 
+def _figure_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--figure-format", choices=["png", "svg", "pdf"], default="png", help="format of the figures (default png)")
+    p.add_argument("--dpi", type=_positive_float, default=110, help="resolution of the figures in dots per inch (default 110)")
+
+
+def _formats(args: argparse.Namespace) -> dict:
+    """The output formats of a fit's folder from its options."""
+    return {"figure_format": args.figure_format, "dpi": args.dpi, "trajectories_format": args.trajectories_format}
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(
         prog="adaptid",
@@ -760,7 +806,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--validate", default=None, metavar="FILE", help="a second recording to validate the identified model on (fit %%, residuals)")
     p.add_argument("--no-plots", action="store_true", help="do not write figures or the report")
     p.add_argument("--trajectories-every", type=_whole, default=1, metavar="K",
-                   help="write every K-th sample to trajectories.csv (default 1: all; 0: no trajectories.csv)")
+                   help="write every K-th sample to the trajectories (default 1: all; 0: no trajectories file)")
+    p.add_argument("--trajectories-format", choices=["csv", "parquet"], default="csv",
+                   help="trajectories.csv (default) or trajectories.parquet (smaller; columns typed)")
+    _figure_options(p)
     p.add_argument(
         "--method",
         choices=["adaptive", "ls", "rls", "ukf"],
@@ -772,13 +821,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("validate", help="simulate identified estimates on a recording: fit %% per output and residual statistics")
     p.add_argument("config", help="configuration file (TOML) with [data] columns (data.validation selects the range)")
-    p.add_argument("--estimates", required=True, help="estimates.json of a fit, or its folder")
+    p.add_argument("--estimates", required=True, nargs="+", metavar="DIR",
+                   help="estimates.json of a fit, or its folder; several: every model in one compare plot")
     p.add_argument("--data", required=True, help="the recording to validate on (CSV, Parquet or .mat)")
     which = p.add_mutually_exclusive_group()
     which.add_argument("--final", action="store_true", help="use the observer's final estimates (default: the estimates the fit returned)")
     which.add_argument("--average", action="store_true", help="use the observer's time-averaged estimates")
-    p.add_argument("--out", default=None, help="output folder (validation.json, validation.png)")
-    p.add_argument("--no-plots", action="store_true", help="do not write the figure")
+    p.add_argument("--out", default=None, help="output folder (validation.json, states.csv, figures)")
+    p.add_argument("--no-plots", action="store_true", help="do not write the figures")
+    _figure_options(p)
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("montecarlo", help="simulate and fit the [truth] system over many noise seeds, on all cores")
@@ -815,8 +866,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (fleet.html and its figures)")
     p.add_argument("--by", default=None, metavar="COLUMN", help="plot the parameters against this column (a date, a tail number; default t_start)")
     p.add_argument("--meta", default=None, metavar="CSV", help="join these columns on the recording (a 'file' column, then tail, date ...)")
-    p.add_argument("--figure-format", choices=["png", "svg", "pdf"], default="png", help="format of the figures (default png)")
-    p.add_argument("--dpi", type=_positive_float, default=110, help="resolution of png figures (default 110)")
+    _figure_options(p)
     p.set_defaults(func=cmd_fleet_report)
 
     p = sub.add_parser("stream", help="estimate from CSV samples on standard input, line by line")
@@ -848,6 +898,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("example", choices=["full-state", "partial-state", "all"])
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-plots", action="store_true", help="do not write figures")
+    _figure_options(p)
     p.set_defaults(func=cmd_reproduce)
     return ap
 

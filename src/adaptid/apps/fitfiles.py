@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
+import numpy as np
+
 from ..errors import ConfigError, brief
 from ..inputs.config import Config
 from ..inputs.recording import Recording
@@ -98,38 +100,98 @@ def fit_warnings(fr) -> list[str]:
     return warnings
 
 
-def write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None, every: int = 1) -> None:
-    """estimates.json, trajectories.csv (every ``every``-th sample; none for 0), model.mat and
-    model.json, figures and report.html of a fit, all or nothing."""
-    from ..inputs.recording import write_csv
-    from ..outputs.files import OutputDir, estimates_dict, trajectory_table, write_json, write_model
+def write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), extra: dict | None = None, every: int = 1,
+              figure_format: str = "png", dpi: float = 110, trajectories_format: str = "csv",
+              progress: Callable[[str, float], None] | None = None) -> None:
+    """estimates.json, the trajectories (every ``every``-th sample; none for 0; csv or parquet),
+    model.mat and model.json, figures (``figure_format`` at ``dpi``) and report.html of a fit,
+    all or nothing. ``progress`` hears of each file as it is written, with the share done."""
+    from ..outputs.files import OutputDir, estimates_dict, write_json, write_model, write_trajectories
 
-    cfg = fr.config
+    def tell(name: str, done: float) -> None:
+        if progress is not None:
+            progress(f"writing {out}/{name}", done)
+
     with OutputDir(out) as tmp:
         if every > 0:
-            header, cols = trajectory_table(fr)
-            write_csv(tmp / "trajectories.csv", header, [c[::every] for c in cols])  # strided views: nothing copied
+            tell(f"trajectories.{trajectories_format}", 0.0)
+            write_trajectories(tmp, fr, every, trajectories_format)
+        tell("model.mat", 0.4)
         write_model(tmp, fr)  # the model for MATLAB and other tools
         if plots:
-            from ..outputs.plots import plot_diagnostics, plot_kalman_states, plot_parameters, plot_states, plot_validation
+            from ..outputs.plots import FigureSet
             from ..outputs.report import render
 
-            res = fr.result
-            y = fr.prefiltered.y[: res.samples]
-            plot_states(tmp / "states.png", res.t, res.x_hat, y, reference_label="measured", title="measured (solid) and estimated (dotted) states")
-            truth = cfg.model.theta_of(cfg.truth_A, cfg.truth_B) if cfg.has_truth else None
-            plot_parameters(tmp / "parameters.png", res.t, res.theta, cfg.model.parameter_names(), truth=truth, average_from=fr.average_from)
-            if res.samples >= 2:
-                plot_diagnostics(tmp / "diagnostics.png", res.t, res.error, res.V, fr.excitation())
-            st = fr.states
-            if st is not None:
-                plot_kalman_states(tmp / "kalman_states.png", st.t, st.x_smoothed, st.sd_smoothed, st.x_filtered, fr.recording.y[fr.prefiltered.keep][: len(st.t)],
-                                   cfg.state_labels(fr.recording.names, fr.recording.units), title="states from the returned model: Kalman filter and RTS smoother")
-            v = fr.validation
-            if v is not None and v.simulation.stable:
-                plot_validation(tmp / "validation.png", v.simulation.t, v.y, v.simulation.y, v.fit_percent, title=f"validation: {v.source}", names=cfg.output_labels(fr.recording.names, fr.recording.units))
-            (tmp / "report.html").write_text(render(fr, data, tmp, list(warnings)), encoding="utf-8")
+            figures = FigureSet(tmp, figure_format, dpi, tick=lambda name: tell(name, min(0.45 + 0.06 * len(figures.written), 0.95)))
+            fit_figures(fr, figures)
+            tell("report.html", 0.95)
+            (tmp / "report.html").write_text(render(fr, data, figures, list(warnings)), encoding="utf-8")
+        tell("estimates.json", 0.98)
         write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data, **(extra or {})}))
 
 
-__all__ = ["Prepared", "fit_prepared", "fit_warnings", "read_for_fit", "write_fit"]
+def fit_figures(fr, figures) -> None:
+    """The figures of a fit into ``figures`` (plots.FigureSet): states, parameters, diagnostics,
+    the Kalman states, and with validation data the compare plot, the residuals'
+    autocorrelation; with the refinement's covariance, Bode and step responses with bands."""
+    from ..outputs import modelplots as mp
+    from ..outputs import plots as pl
+
+    cfg = fr.config
+    rec = fr.recording
+    res = fr.result
+    mdl = cfg.model
+    outputs = cfg.output_labels(rec.names, rec.units)
+    states = cfg.state_labels(rec.names, rec.units)
+    inputs = cfg.input_labels(rec.names, rec.units)
+    y = fr.prefiltered.y[: res.samples]
+    figures.save(pl.states_figure(res.t, res.x_hat, y, outputs, reference_label="measured",
+                                  title="measured states and the observer's estimate x̂"), "states")
+    truth = mdl.theta_of(cfg.truth_A, cfg.truth_B) if cfg.has_truth else None
+    kind = fr.estimate_kind
+    figures.save(pl.parameters_figure(res.t, res.theta, fr.parameter_labels(), truth=truth, average_from=fr.average_from,
+                                      estimate=mdl.theta_of(fr.A_est, fr.B_est), std_errors=fr.std_errors, estimate_kind=kind,
+                                      title=f"the observer's estimates over time and the {kind} estimate the fit returns"), "parameters")
+    if res.samples >= 2:
+        figures.save(pl.diagnostics_figure(res.t, res.error, res.V, fr.excitation(), outputs), "diagnostics")
+    st = fr.states
+    if st is not None:
+        figures.save(pl.kalman_states_figure(st.t, st.x_smoothed, st.sd_smoothed, st.x_filtered, rec.y[fr.prefiltered.keep][: len(st.t)], states), "kalman_states")
+    v = fr.validation
+    if v is not None and v.simulation.stable:
+        figures.save(pl.validation_figure(v.simulation.t, v.y, v.simulation.y, v.fit_percent, outputs, title=f"validation on {v.source}",
+                                          model=f"{kind} model"), "validation")
+        figures.save(mp.autocorrelation_figure(v.y - v.simulation.y, labels=outputs, title=f"autocorrelation of the residuals on {v.source}"), "autocorrelation")
+    model_figures(fr, figures, inputs, outputs)
+
+
+def model_figures(fr, figures, inputs: list[str], outputs: list[str]) -> None:
+    """Bode and step responses of the returned model, with 95 % bands from the refinement's
+    covariance of the unknown entries when there is one."""
+    from ..outputs import modelplots as mp
+
+    mdl = fr.config.model
+    cov = fr.refinement.covariance if fr.estimate_kind == "refined" and fr.refinement is not None else None
+    if cov is not None and not np.all(np.isfinite(cov)):
+        cov = None
+    m = mdl.m - int(mdl.bias)  # the constant input of a bias model has no frequency response
+    if m == 0:
+        return
+    A, B = fr.A_est, fr.B_est
+    bias = B[:, m:]
+    kw = dict(p=mdl.p, covariance=cov, theta_of=lambda A_, B_: mdl.theta_of(A_, np.hstack([B_, bias])), matrices_of=_measured_inputs(mdl, m),
+              input_labels=inputs[:m], output_labels=outputs)
+    figures.save(mp.bode_figure(A, B[:, :m], title=f"frequency response of the {fr.estimate_kind} model", **kw), "bode")
+    figures.save(mp.step_figure(A, B[:, :m], title=f"step responses of the {fr.estimate_kind} model", **kw), "step")
+
+
+def _measured_inputs(mdl, m: int):
+    """theta -> (A, B of the measured inputs): the bias column dropped."""
+    def matrices(theta):
+        A, B = mdl.matrices_of(theta)
+        return A, B[..., :m]
+
+    return matrices
+
+
+__all__ = ["Prepared", "fit_figures", "fit_prepared", "fit_warnings", "model_figures", "read_for_fit", "write_fit"]

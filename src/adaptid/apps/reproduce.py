@@ -104,8 +104,9 @@ def run_variant(name: str, cfg: Config) -> Variant:
     return Variant(name, cfg, sim, fit(cfg, rec, x_true=sim.x))
 
 
-def run_example(name: str, out: Path, plots: bool = True) -> list[Variant]:
-    """Run every variant of one example and write its results into ``out``."""
+def run_example(name: str, out: Path, plots: bool = True, figure_format: str = "png", dpi: float = 110) -> list[Variant]:
+    """Run every variant of one example and write its results into ``out`` (the figures in
+    ``figure_format`` at ``dpi``)."""
     runs = [run_variant(v, c) for v, c in variants(name)]
     paper = PAPER_REPORTED[name]
     with OutputDir(out) as tmp:
@@ -126,37 +127,28 @@ def run_example(name: str, out: Path, plots: bool = True) -> list[Variant]:
         header, cols = trajectory_table(main.fit, x_true=main.simulation.x)
         write_csv(tmp / "trajectories.csv", header, cols)
         if plots:
-            _figures(name, runs, tmp)
+            _figures(name, runs, tmp, figure_format, dpi)
     return runs
 
 
-def _figures(name: str, runs: list[Variant], tmp: Path) -> None:
-    from ..outputs.plots import plot_parameters, plot_states
+def _figures(name: str, runs: list[Variant], tmp: Path, figure_format: str = "png", dpi: float = 110) -> None:
+    from ..outputs.plots import FigureSet, parameters_figure, states_figure
 
+    figures = FigureSet(tmp, figure_format, dpi)
     fig = "fig1" if name == "full-state" else "fig2"
     for r in runs[:2]:
         suffix = "" if r.name == "noisy" else "_noise_free"
         res = r.fit.result
-        plot_states(
-            tmp / f"{fig}_states{suffix}.png",
-            res.t,
-            res.x_hat,
-            r.simulation.x[r.fit.prefiltered.keep],
-            title=f"{name}, {r.name}: true (solid) and estimated (dotted) states",
-        )
+        states = r.fit.signal_names()[2]
+        figures.save(states_figure(res.t, res.x_hat, r.simulation.x[r.fit.prefiltered.keep], states, reference_label="true",
+                                   title=f"{name}, {r.name}: true states and the observer's estimate x̂"), f"{fig}_states{suffix}")
     mdl = runs[0].config.model
     truth = mdl.theta_of(runs[0].config.truth_A, runs[0].config.truth_B)
     for r in runs:
         tag = r.name.replace(", ", "_").replace(" ", "_").replace("-", "_")
-        plot_parameters(
-            tmp / f"parameters_{tag}.png",
-            r.fit.result.t,
-            r.fit.result.theta,
-            mdl.parameter_names(),
-            truth=truth,
-            average_from=r.fit.average_from,
-            title=f"{name}, {r.name}: estimated parameters (true dashed; averaging window shaded)",
-        )
+        figures.save(parameters_figure(r.fit.result.t, r.fit.result.theta, r.fit.parameter_labels(), truth=truth, average_from=r.fit.average_from,
+                                       estimate=mdl.theta_of(r.fit.A_est, r.fit.B_est), std_errors=r.fit.std_errors,
+                                       estimate_kind=r.fit.estimate_kind, title=f"{name}, {r.name}: estimated entries"), f"parameters_{tag}")
 
 
 def summary(name: str, runs: list[Variant]) -> str:

@@ -18,6 +18,23 @@ from .segments import Combined
 from .validation import Validation
 
 
+def signal_names(mdl, names: tuple[str, ...] | None) -> tuple[list[str], list[str], list[str]]:
+    """The names of the inputs, outputs and states of model ``mdl`` from a recording's columns
+    (``names``: time, inputs, outputs): a measured state is named after its output, an
+    unmeasured one "x{i}"; without them "u1".., "y1".. and the states "x1"..; the constant input
+    of a bias model is "1"."""
+    m = mdl.m - int(mdl.bias)
+    if names is not None and len(names) == 1 + m + mdl.p and len(set(names)) == len(names):
+        inputs, outputs = list(names[1 : 1 + m]), list(names[1 + m :])
+        states = outputs + [f"x{i + 1}" for i in range(mdl.p, mdl.n)]
+    else:
+        inputs, outputs = [f"u{i + 1}" for i in range(m)], [f"y{i + 1}" for i in range(mdl.p)]
+        states = [f"x{i + 1}" for i in range(mdl.n)]
+    if len(set(states)) < len(states):
+        states = [f"x{i + 1}" for i in range(mdl.n)]
+    return inputs + (["1"] if mdl.bias else []), outputs, states
+
+
 @dataclass(frozen=True, eq=False)
 class FitResult:
     """Everything a fit produced. ``A_est``, ``B_est`` are the estimates it returns
@@ -133,20 +150,15 @@ class FitResult:
                           name=f"adaptid {self.method} {which}")
 
     def signal_names(self) -> tuple[list[str], list[str], list[str]]:
-        """The names of the inputs, outputs and states, from the recording's columns ("u1".., "y1"..
-        without them): a measured state is named after its output, an unmeasured one "x{i}"; the
-        constant input of a bias model is "1"."""
-        mdl = self.config.model
-        names = self.recording.names
-        m = mdl.m - int(mdl.bias)
-        if names is not None and len(names) == 1 + m + mdl.p and len(set(names)) == len(names):
-            inputs, outputs = list(names[1 : 1 + m]), list(names[1 + m :])
-        else:
-            inputs, outputs = [f"u{i + 1}" for i in range(m)], [f"y{i + 1}" for i in range(mdl.p)]
-        states = outputs + [f"x{i + 1}" for i in range(mdl.p, mdl.n)]
-        if len(set(states)) < len(states):
-            states = [f"x{i + 1}" for i in range(mdl.n)]
-        return inputs + (["1"] if mdl.bias else []), outputs, states
+        """The names of the inputs, outputs and states, from the recording's columns
+        (signal_names)."""
+        return signal_names(self.config.model, self.recording.names)
+
+    def parameter_labels(self) -> list[str]:
+        """The unknown entries named with the recording's columns, as figures and the report
+        show them: ``A[1,2] (q → alpha')`` (ModelStructure.parameter_labels)."""
+        inputs, _, states = self.signal_names()
+        return self.config.model.parameter_labels(states, inputs)
 
     def __repr__(self) -> str:
         """A short summary: the model's size, the record, the estimate returned and the verdict

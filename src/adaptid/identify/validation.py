@@ -39,18 +39,30 @@ class Residuals:
         return self.ljung_box_p > 0.05
 
 
+def autocorrelation(e: np.ndarray, lags: int = WHITENESS_LAGS) -> np.ndarray | None:
+    """The sample autocorrelation r_k = sum(d[:-k] d[k:]) / sum(d d), d = e - mean(e), of a
+    residual sequence e (N,) at lags k = 1..L, L = min(lags, N // 4) (at least 1); None for a
+    constant e. The 95 % band of white noise is ±1.96/√N."""
+    e = np.asarray(e, dtype=float)
+    L = max(1, min(lags, len(e) // 4))
+    d = e - e.mean()
+    c0 = float(d @ d)
+    if c0 <= 0.0:
+        return None
+    return np.array([float(d[:-k] @ d[k:]) / c0 for k in range(1, L + 1)])
+
+
 def residual_statistics(e: np.ndarray, lags: int = WHITENESS_LAGS) -> Residuals:
     """Bias, spread and whiteness of a residual sequence e (N,)."""
     from scipy.special import chdtrc  # chi2.sf without scipy.stats' 0.3 s of import
 
     e = np.asarray(e, dtype=float)
     N = len(e)
-    L = max(1, min(lags, N // 4))
-    d = e - e.mean()
-    c0 = float(d @ d)
-    if c0 <= 0.0:
+    r = autocorrelation(e, lags)
+    if r is None:
         return Residuals(float(e.mean()), 0.0, 0.0, 1.0)
-    r = np.array([float(d[:-k] @ d[k:]) / c0 for k in range(1, L + 1)])
+    L = len(r)
+    d = e - e.mean()
     Q = N * (N + 2) * float(np.sum(r**2 / (N - np.arange(1, L + 1))))
     return Residuals(float(e.mean()), float(d.std()), float(np.mean(np.abs(r) > 1.96 / np.sqrt(N))), float(chdtrc(L, Q)))
 

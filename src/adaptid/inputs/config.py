@@ -241,11 +241,19 @@ class Config:
         [rad]") and is marked otherwise ("pos x 0.001"), as its values are no longer in the file's unit."""
         if self.data is None:
             return [f"y{i + 1}" for i in range(self.model.p)]
-        first = 1 + len(self.data.inputs)
+        return self._labels(self.data.outputs, 1 + len(self.data.inputs), names, units)
+
+    def input_labels(self, names: tuple[str, ...] | None = None, units: tuple[str, ...] | None = None) -> list[str]:
+        """The measured inputs labelled as output_labels labels the outputs ("u1".. without [data])."""
+        if self.data is None:
+            return [f"u{i + 1}" for i in range(self.model.m - int(self.model.bias))]
+        return self._labels(self.data.inputs, 1, names, units)
+
+    def _labels(self, columns, first: int, names, units) -> list[str]:
         file_names = list(names[first:]) if names is not None else None
         file_units = list(units[first:]) if units is not None else None
         out = []
-        for k, c in enumerate(self.data.outputs):
+        for k, c in enumerate(columns):
             label = c if isinstance(c, str) else (file_names[k] if file_names else f"column #{c}")
             unit = file_units[k] if file_units else ""
             f = self.data.factor(c)

@@ -195,6 +195,24 @@ class ModelStructure:
 
         return [name(i, c) for i, c in zip(self.rows, self.cols)]
 
+    def parameter_labels(self, states: list[str] | None = None, inputs: list[str] | None = None) -> list[str]:
+        """parameter_names with what each entry couples, for figures and reports: ``A[1,2] (q →
+        alpha')`` is how q drives the derivative of alpha, ``B[1,1] (elevator → alpha')``,
+        ``bias[1] (alpha')``. ``states`` (n) and ``inputs`` (the m measured inputs, not the bias
+        column) name them; "x1".. and "u1".. when not given."""
+        n, m = self.n, self.m - int(self.bias)
+        states = list(states) if states is not None and len(states) == n else [f"x{i + 1}" for i in range(n)]
+        inputs = list(inputs) if inputs is not None and len(inputs) >= m else [f"u{i + 1}" for i in range(m)]
+
+        def what(i: int, c: int) -> str:
+            if c < n:
+                return f"{states[c]} → {states[i]}'"
+            if self.bias and c == n + self.m - 1:
+                return f"{states[i]}'"
+            return f"{inputs[c - n]} → {states[i]}'"
+
+        return [f"{name} ({what(i, c)})" for name, i, c in zip(self.parameter_names(), self.rows, self.cols)]
+
     def column_names(self) -> list[str]:
         """The names of the entries of theta as columns of a CSV file and keys of estimates.json,
         the same in a stream's output, trajectories.csv and estimates.json: ``A1_1``, ``B2_1``,

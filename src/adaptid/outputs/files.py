@@ -42,7 +42,7 @@ from ..identify.result import FitResult
 
 MARKS = ("estimates.json", "montecarlo.json", "validation.json")  # their presence marks a complete result
 MANIFEST = ".adaptid-manifest.json"  # the files of the result in a folder: what the next result may remove
-WRITES = (*MARKS, "trajectories.csv", "runs.csv", "states.csv", "report.html", "model.json", "model.mat")  # what a result may write (and .png figures)
+WRITES = (*MARKS, "trajectories.csv", "trajectories.parquet", "runs.csv", "states.csv", "report.html", "model.json", "model.mat")  # what a result may write (and its figures: .png, .svg or .pdf)
 STALE_AGE = 600.0  # s: a temporary folder of an older version (no process id in its name) this old is left over
 
 
@@ -120,7 +120,7 @@ def check_inputs_kept(out: str | Path, inputs: Iterable[str | Path]) -> None:
             rel = Path(f).resolve().relative_to(base)
         except (OSError, ValueError):
             continue
-        if rel in owned or (len(rel.parts) == 1 and (rel.name in WRITES or rel.suffix == ".png")):
+        if rel in owned or (len(rel.parts) == 1 and (rel.name in WRITES or rel.suffix in (".png", ".svg", ".pdf"))):
             raise AdaptidError(f"{f}: an input inside the output folder {out}/, which the result would replace; give another --out")
 
 
@@ -529,26 +529,40 @@ def write_json(path: Path, data: dict) -> None:
         f.write("\n")
 
 
-def trajectory_table(fr: FitResult, x_true: np.ndarray | None = None) -> tuple[list[str], list[np.ndarray]]:
-    """Header and column blocks (2-D, side by side; not joined) of trajectories.csv."""
+def trajectory_table(fr: FitResult, x_true: np.ndarray | None = None, generic: bool = False) -> tuple[list[str], list[np.ndarray]]:
+    """Header and column blocks (2-D, side by side; not joined) of the trajectories, named after
+    the recording's columns (FitResult.signal_names): the time column, the inputs, the measured
+    outputs and their prefiltered copies (``alpha_prefiltered``), the observer's states
+    (``alpha_hat``, an unmeasured one ``x3_hat``), the unknowns (``A1_2``, as estimates.json),
+    the error signal (``error_alpha``), the projection flags, V, and the Kalman states
+    (``alpha_filtered``, ``alpha_filtered_sd``, ``alpha_smoothed``, ``alpha_smoothed_sd``,
+    ``innovation_alpha``). ``x_true``: the true states too (``alpha_true``). When the
+    recording's names collide with these (a column named ``x1_hat``), or ``generic``, the
+    signals are named u1.., y1.., x1.. instead."""
     mdl = fr.config.model
     r = fr.result
+    inputs, outputs, states = fr.signal_names()
+    if generic:
+        inputs, outputs, states = ([f"{c}{i + 1}" for i in range(k)] for c, k in (("u", len(inputs)), ("y", mdl.p), ("x", mdl.n)))
+    inputs = inputs[: mdl.m - int(mdl.bias)] + (["bias_input"] if mdl.bias else [])
+    names = fr.recording.names
+    time = names[0] if names and names[0] not in inputs + outputs + states else "t"
     cols = [r.t[:, None]]
-    header = ["t"]
+    header = [time]
     pre = fr.prefiltered
     k = r.samples  # all of the used record, or up to where the run stopped
     if x_true is not None:
-        header += [f"x{i + 1}" for i in range(mdl.n)]
+        header += [f"{s}_true" for s in states]
         cols.append(np.asarray(x_true)[pre.keep][:k])
-    header += [f"u{i + 1}" for i in range(mdl.m)]
+    header += inputs
     cols.append(pre.u[:k])
-    header += [f"y{i + 1}" for i in range(mdl.p)] + [f"y_f{i + 1}" for i in range(mdl.p)]
+    header += outputs + [f"{o}_prefiltered" for o in outputs]
     cols += [pre.y[:k], pre.y_f[:k]]
-    header += [f"x_hat{i + 1}" for i in range(mdl.n)]
+    header += [f"{s}_hat" for s in states]
     cols.append(r.x_hat)
     header += mdl.column_names()
     cols.append(r.theta)
-    header += [f"error{i + 1}" for i in range(mdl.p)]
+    header += [f"error_{o}" for o in outputs]
     cols.append(r.error)
     header += ["projection_active", "projection_clipped"]
     cols += [r.projection_active[:, None], r.projection_clipped[:, None]]
@@ -557,12 +571,52 @@ def trajectory_table(fr: FitResult, x_true: np.ndarray | None = None) -> tuple[l
         cols.append(r.V[:, None])
     st = fr.states
     if st is not None and len(st.t) == k:  # the Kalman filter and RTS smoother of the returned model (identify/states.py)
-        for name, a in (("x_filtered", st.x_filtered), ("x_filtered_sd", st.sd_filtered), ("x_smoothed", st.x_smoothed), ("x_smoothed_sd", st.sd_smoothed)):
-            header += [f"{name}{i + 1}" for i in range(mdl.n)]
-            cols.append(a)
-        header += [f"innovation{i + 1}" for i in range(mdl.p)]
-        cols.append(st.innovations)
+        h, c = state_columns(st, states, outputs)
+        header += h
+        cols += c
+    if len(set(header)) < len(header) and not generic:  # a recording whose columns collide with these names
+        return trajectory_table(fr, x_true, generic=True)
     return header, cols
 
 
-__all__ = ["OutputDir", "design_dict", "estimates_dict", "trajectory_table", "write_json", "to_jsonable"]
+def state_columns(st, states: list[str], outputs: list[str]) -> tuple[list[str], list[np.ndarray]]:
+    """The Kalman filter's and RTS smoother's columns (identify/states.py) as the trajectories
+    and a validation's states.csv name them: ``alpha_filtered``, ``alpha_filtered_sd``,
+    ``alpha_smoothed``, ``alpha_smoothed_sd``, ``innovation_alpha``."""
+    header, cols = [], []
+    for name, a in (("filtered", st.x_filtered), ("filtered_sd", st.sd_filtered), ("smoothed", st.x_smoothed), ("smoothed_sd", st.sd_smoothed)):
+        header += [f"{s}_{name}" for s in states]
+        cols.append(a)
+    return header + [f"innovation_{o}" for o in outputs], cols + [st.innovations]
+
+
+TRAJECTORY_FORMATS = ("csv", "parquet")
+
+
+def write_trajectories(folder: Path, fr: FitResult, every: int = 1, fmt: str = "csv") -> Path:
+    """trajectories.csv or trajectories.parquet (every ``every``-th sample: strided views,
+    nothing copied before the writer's own blocks)."""
+    from ..inputs.recording import write_csv
+
+    if fmt not in TRAJECTORY_FORMATS:
+        raise ValueError(f"trajectories format must be csv or parquet, got {fmt!r}")
+    header, cols = trajectory_table(fr)
+    cols = [c[::every] for c in cols]
+    path = Path(folder) / f"trajectories.{fmt}"
+    if fmt == "csv":
+        write_csv(path, header, cols)
+    else:
+        write_parquet(path, header, cols)
+    return path
+
+
+def write_parquet(path: Path, header: list[str], blocks: list[np.ndarray]) -> None:
+    """Columns (2-D blocks side by side) as one Parquet file, float64 columns named by header."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    arrays = [np.ascontiguousarray(b[:, j], dtype=float) for b in blocks for j in range(b.shape[1])]
+    pq.write_table(pa.table(dict(zip(header, arrays))), path, compression="zstd")
+
+
+__all__ = ["OutputDir", "TRAJECTORY_FORMATS", "design_dict", "estimates_dict", "state_columns", "trajectory_table", "write_json", "write_parquet", "write_trajectories", "to_jsonable"]

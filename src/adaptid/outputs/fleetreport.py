@@ -86,7 +86,7 @@ def _axis_values(rows: Sequence[dict], by: str) -> tuple[np.ndarray, list[str] |
 def render_fleet(rows: Sequence[dict], folder: Path, *, by: str | None = None, source: str = "", figure_format: str = "png",
                  dpi: float = 110) -> str:
     """Write fleet.html and its figures into ``folder``; return a one-line summary."""
-    from .plots import _plt
+    from .drawing import pyplot
 
     folder = Path(folder)
     names = parameters(rows)
@@ -98,7 +98,7 @@ def render_fleet(rows: Sequence[dict], folder: Path, *, by: str | None = None, s
     if by is None:
         starts = [_float(rows[i].get("t_start")) for i in fitted]
         by = "t_start" if len(set(starts)) > 1 and all(np.isfinite(starts)) else None
-    plt = _plt()
+    plt = pyplot()
     figs = []
     if fitted and names:
         k = len(names)

@@ -1,219 +1,247 @@
-"""Figures (matplotlib imported lazily, non-interactive backend).
+"""Figures of a fit (matplotlib imported lazily, non-interactive backend). Each ``*_figure``
+function returns a matplotlib Figure; :class:`FigureSet` saves them in the format and at the
+resolution asked for (``--figure-format png|svg|pdf``, ``--dpi``) and keeps what the report
+embeds.
 
-* :func:`plot_states`: in the manner of the paper's Fig. 1 and Fig. 2: one
-  subplot per state with the true (or measured) state solid and the estimate
-  dotted, and a last subplot with the estimation errors.
-* :func:`plot_parameters`: the estimated unknown entries over time, with the
-  true values drawn when known and the averaging window shaded.
+* :func:`states_figure`: in the manner of the paper's Fig. 1 and Fig. 2: per state, the
+  measured (or true) state and the observer's estimate x̂ over the first seconds, and beside
+  it their difference over the whole record.
+* :func:`parameters_figure`: the observer's estimates of the unknown entries over time, the
+  averaging window shaded, the estimate the fit returns with its ±2σ band, the truth when known.
+* :func:`diagnostics_figure`: the error signal, V(t) and the excitation level.
+* :func:`kalman_states_figure`: the Kalman-filtered and RTS-smoothed states with 95 % bands.
+* :func:`validation_figure`: measured outputs against the model's simulation
+  (modelplots.compare_figure with one model).
+
+Labels come from the recording's column names and units (Config.state_labels,
+FitResult.parameter_labels); legends sit outside the axes so that no trace is hidden.
 """
 
 from __future__ import annotations
 
+import base64
+import io
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
+from .drawing import MAX_POINTS, pyplot, thin
 
-MAX_POINTS = 20000  # a line with more samples is drawn through the min and max of each bucket
-
-
-def _thin(t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(t, v) reduced to the minimum and maximum of each of MAX_POINTS / 2 buckets, in time
-    order: the envelope and the spikes stay, the figure is drawn in a fraction of the time."""
-    N = len(t)
-    if N <= MAX_POINTS:
-        return t, v
-    b = -(-N // (MAX_POINTS // 2))
-    nb = N // b
-    body = v[: nb * b].reshape(nb, b)
-    base = np.arange(nb) * b
-    idx = np.concatenate([base + np.argmin(body, axis=1), base + np.argmax(body, axis=1), np.arange(nb * b, N)])
-    idx = np.unique(np.concatenate([[0, N - 1], idx]))
-    return t[idx], v[idx]
+FORMATS = ("png", "svg", "pdf")
+REPORT_DPI = 110  # the PNG a report embeds when the figures are PDF
 
 
-def _line(ax, t: np.ndarray, v: np.ndarray, *args, semilog: bool = False, **kw) -> None:
-    tt, vv = _thin(np.asarray(t), np.asarray(v))
-    (ax.semilogy if semilog else ax.plot)(tt, vv, *args, **kw)
+def _line(ax, t: np.ndarray, v: np.ndarray, *args, semilog: bool = False, **kw):
+    tt, vv = thin(np.asarray(t), np.asarray(v))
+    return (ax.semilogy if semilog else ax.plot)(tt, vv, *args, **kw)
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    return plt
+def _legend_below(fig, handles, labels, ncol: int | None = None) -> None:
+    """One legend for the whole figure, under the axes (constrained layout makes room for it)."""
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", ncol=ncol or min(len(handles), 4), fontsize=8, frameon=False)
 
 
-def plot_states(
-    path: Path,
-    t: np.ndarray,
-    x_hat: np.ndarray,
-    reference: np.ndarray,
-    *,
-    reference_label: str = "true",
-    title: str = "",
-    zoom: float = 30.0,
-) -> None:
-    """States (reference solid, estimate dotted) and their errors, like Fig. 1 / Fig. 2.
+@dataclass
+class FigureSet:
+    """Where the figures of one result go: ``folder``/<stem>.<fmt> at ``dpi``. ``embedded``
+    keeps, per stem, the image the report shows (the file itself for png and svg; a PNG drawn
+    at REPORT_DPI for pdf, which a page cannot show inline)."""
 
-    reference (N, k) are the true states (k = n) or the measured ones (k = p).
-    The state subplots show the first ``zoom`` seconds (where the transient is);
-    the error subplot the whole record.
-    """
-    plt = _plt()
+    folder: Path
+    fmt: str = "png"
+    dpi: float = 110
+    tick: Callable[[str], None] | None = None  # told the name of each figure before it is drawn to its file
+    embedded: dict[str, tuple[str, bytes]] = field(default_factory=dict)
+    written: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.fmt not in FORMATS:
+            raise ValueError(f"figure format must be one of {', '.join(FORMATS)}, got {self.fmt!r}")
+        self.folder = Path(self.folder)
+
+    def save(self, fig, stem: str) -> Path:
+        """Write ``fig`` as <stem>.<fmt> and close it."""
+        plt = pyplot()
+        path = self.folder / f"{stem}.{self.fmt}"
+        if self.tick is not None:
+            self.tick(path.name)
+        try:
+            fig.savefig(path, dpi=self.dpi)
+            if self.fmt == "pdf":
+                buf = io.BytesIO()
+                fig.savefig(buf, format="png", dpi=REPORT_DPI)
+                self.embedded[stem] = ("image/png", buf.getvalue())
+            else:
+                self.embedded[stem] = ("image/svg+xml" if self.fmt == "svg" else "image/png", path.read_bytes())
+        finally:
+            plt.close(fig)
+        self.written.append(path.name)
+        return path
+
+    def html(self, stem: str, alt: str) -> str:
+        """An <img> of the figure, inlined as a data URI; "" when it was not drawn."""
+        if stem not in self.embedded:
+            return ""
+        import html
+
+        mime, data = self.embedded[stem]
+        return f'<figure><img alt="{html.escape(alt)}" src="data:{mime};base64,{base64.b64encode(data).decode("ascii")}"></figure>'
+
+
+def states_figure(t: np.ndarray, x_hat: np.ndarray, reference: np.ndarray, labels: list[str], *,
+                  reference_label: str = "measured", title: str = "", zoom: float = 30.0):
+    """Per state (a row each): the reference (measured or true, grey) and the observer's
+    estimate x̂ (dashed) over the first ``zoom`` seconds, where the transient is; beside it
+    reference − x̂ over the whole record. reference (N, k): the true states (k = n) or the
+    measured ones (k = p); labels: one per state."""
+    plt = pyplot()
     k = reference.shape[1]
-    fig, axes = plt.subplots(k + 1, 1, figsize=(8, 2.2 * (k + 1)))
+    fig, axes = plt.subplots(k, 2, figsize=(9, 1.9 * k + 1.2), squeeze=False, layout="constrained",
+                             gridspec_kw={"width_ratios": [3, 2]})
     first = t <= t[0] + zoom
     for i in range(k):
-        ax = axes[i]
-        _line(ax, t[first], reference[first, i], "-", lw=1.0, label=f"{reference_label} $x_{i + 1}$")
-        _line(ax, t[first], x_hat[first, i], ":", lw=1.4, label=f"estimate $\\hat x_{i + 1}$")
-        ax.set_ylabel(f"$x_{i + 1}$")
-        ax.legend(loc="upper right", fontsize=8)
-        ax.grid(alpha=0.3)
-    axes[k - 1].set_xlabel(f"t [s] (first {zoom:g} s)")
-    ax = axes[-1]
-    for i in range(k):
-        _line(ax, t, reference[:, i] - x_hat[:, i], lw=0.8, label=f"$x_{i + 1} - \\hat x_{i + 1}$")
-    ax.set_ylabel("error")
-    ax.set_xlabel("t [s]")
-    ax.legend(loc="upper right", fontsize=8)
-    ax.grid(alpha=0.3)
-    if title:
-        axes[0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+        ax, er = axes[i]
+        _line(ax, t[first], reference[first, i], "-", color="0.55", lw=2.0, label=reference_label)
+        _line(ax, t[first], x_hat[first, i], "--", color="C0", lw=1.1, label="observer estimate x̂")
+        ax.set_ylabel(labels[i] if i < len(labels) else f"x{i + 1}", fontsize=9)
+        _line(er, t, reference[:, i] - x_hat[:, i], color="C3", lw=0.6, label=f"{reference_label} − x̂")
+        er.set_ylabel("difference", fontsize=9)
+        for a in (ax, er):
+            a.grid(alpha=0.3)
+            a.tick_params(labelsize=8)
+    axes[0, 0].set_title(f"first {zoom:g} s", fontsize=9)
+    axes[0, 1].set_title("whole record", fontsize=9)
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    h1, l1 = axes[0, 0].get_legend_handles_labels()
+    h2, l2 = axes[0, 1].get_legend_handles_labels()
+    _legend_below(fig, h1 + h2, l1 + l2)
+    fig.suptitle(title or f"{reference_label} states and the observer's estimate x̂")
+    return fig
 
 
-def plot_kalman_states(path: Path, t: np.ndarray, x_smoothed: np.ndarray, sd_smoothed: np.ndarray, x_filtered: np.ndarray,
-                       y: np.ndarray, names: list[str], *, title: str = "", zoom: float = 30.0) -> None:
-    """Each state: the measurement (the first p), the Kalman-filtered estimate and the RTS-smoothed
-    one with its 95 % band (1.96 standard deviations), over the first ``zoom`` seconds (as
-    plot_states). ``names``: one label per state (the recording's column for a measured one)."""
-    plt = _plt()
-    first = t <= t[0] + zoom
-    t, x_smoothed, sd_smoothed, x_filtered, y = t[first], x_smoothed[first], sd_smoothed[first], x_filtered[first], y[first]
-    n, p = x_smoothed.shape[1], y.shape[1]
-    fig, axes = plt.subplots(n, 1, figsize=(8, 2.2 * n), squeeze=False)
-    for i in range(n):
-        ax = axes[i, 0]
-        if i < p:
-            _line(ax, t, y[:, i], "-", color="0.7", lw=0.6, label="measured")
-        tt, lo = _thin(t, x_smoothed[:, i] - 1.96 * sd_smoothed[:, i])
-        _, hi = _thin(t, x_smoothed[:, i] + 1.96 * sd_smoothed[:, i])
-        if len(tt) == len(t):
-            ax.fill_between(t, x_smoothed[:, i] - 1.96 * sd_smoothed[:, i], x_smoothed[:, i] + 1.96 * sd_smoothed[:, i],
-                            color="C0", alpha=0.25, lw=0, label="95 % band (smoothed)")
-        else:  # a long record: the band's edges through their thinned envelopes
-            _line(ax, tt, lo, "-", color="C0", lw=0.4, alpha=0.6, label="95 % band (smoothed)")
-            _line(ax, tt, hi, "-", color="C0", lw=0.4, alpha=0.6)
-        _line(ax, t, x_filtered[:, i], "--", color="C1", lw=0.8, label="filtered")
-        _line(ax, t, x_smoothed[:, i], "-", color="C0", lw=1.0, label="smoothed")
-        ax.set_ylabel(names[i] if i < len(names) else f"$x_{i + 1}$")
-        ax.grid(alpha=0.3)
-        if i == 0:
-            ax.legend(loc="upper right", fontsize=8)
-    axes[-1, 0].set_xlabel(f"t [s] (first {zoom:g} s)")
-    if title:
-        axes[0, 0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_parameters(
-    path: Path,
-    t: np.ndarray,
-    theta: np.ndarray,
-    names: list[str],
-    *,
-    truth: np.ndarray | None = None,
-    average_from: float | None = None,
-    title: str = "",
-) -> None:
-    """Estimated parameters over time; dashed lines at the true values."""
-    plt = _plt()
+def parameters_figure(t: np.ndarray, theta: np.ndarray, labels: list[str], *, truth: np.ndarray | None = None,
+                      average_from: float | None = None, estimate: np.ndarray | None = None,
+                      std_errors: np.ndarray | None = None, estimate_kind: str = "", title: str = ""):
+    """The observer's estimates θ̂(t) of each unknown entry (a subplot each, titled with its
+    label). Shaded: the averaging window, over which θ̂ is averaged into the averaged estimate.
+    ``estimate``: the value the fit returns (``estimate_kind``: refined, average, segments),
+    drawn as a line, with its ±2σ band when ``std_errors`` are given; ``truth`` dashed."""
+    plt = pyplot()
     q = theta.shape[1]
     cols = 2 if q > 1 else 1
     rows = int(np.ceil(q / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(8, 2.0 * rows + 0.6), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(9, 1.7 * rows + 1.4), sharex=True, squeeze=False, layout="constrained")
+    handles: dict[str, object] = {}
+    kind = estimate_kind or "returned"
     for k in range(rows * cols):
         ax = axes[k // cols][k % cols]
         if k >= q:
             ax.axis("off")
             continue
-        _line(ax, t, theta[:, k], lw=1.0, label="estimate")
-        if truth is not None:
-            ax.axhline(truth[k], color="k", ls="--", lw=1.0, label="true")
         if average_from is not None:
-            ax.axvspan(average_from, t[-1], color="0.9", zorder=0)
-        ax.set_ylabel(names[k])
+            handles[f"averaging window (t ≥ {average_from:.4g} s): θ̂ is averaged here"] = ax.axvspan(average_from, t[-1], color="0.92", lw=0, zorder=0)
+        (h,) = _line(ax, t, theta[:, k], color="C0", lw=1.0)
+        handles["observer estimate θ̂(t)"] = h
+        if estimate is not None:
+            e = float(estimate[k])
+            if std_errors is not None and np.isfinite(std_errors[k]):
+                s = 2.0 * float(std_errors[k])
+                ax.axhspan(e - s, e + s, facecolor="C1", alpha=0.12, lw=0)
+                for edge in (e - s, e + s):
+                    ax.axhline(edge, color="C1", lw=0.7, ls=(0, (2, 2)))
+            handles[f"{kind} estimate" if std_errors is None else f"{kind} estimate ± 2σ"] = ax.axhline(e, color="C1", lw=1.4)
+        if truth is not None:
+            handles["true value"] = ax.axhline(truth[k], color="k", ls=(0, (4, 3)), lw=1.0)
+        ax.set_title(labels[k], fontsize=9)
         ax.grid(alpha=0.3)
-        if k == 0:
-            ax.legend(loc="upper right", fontsize=8)
+        ax.tick_params(labelsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _legend_below(fig, list(handles.values()), list(handles))
+    fig.suptitle(title or "estimated entries")
+    return fig
 
 
-def plot_diagnostics(path: Path, t: np.ndarray, error: np.ndarray, V: np.ndarray | None, exc) -> None:
-    """The error signal e(t), V(t) of Eq. (8) / (23) when known, and the excitation level
-    (smallest eigenvalue and condition number of the windowed Gram matrix, excitation.py)."""
-    plt = _plt()
+def diagnostics_figure(t: np.ndarray, error: np.ndarray, V: np.ndarray | None, exc, labels: list[str]):
+    """The error signal e(t) per measured output (Eq. 6 / 19), V(t) of Eq. (8) / (23) when
+    known, and the excitation level: the smallest eigenvalue and the condition number of the
+    windowed Gram matrix (excitation.py)."""
+    plt = pyplot()
     rows = 3 if V is not None else 2
-    fig, axes = plt.subplots(rows, 1, figsize=(8, 2.3 * rows))
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.2 * rows + 0.8), layout="constrained")
     ax = axes[0]
     for i in range(error.shape[1]):
-        _line(ax, t, error[:, i], lw=0.7, label=f"$e_{i + 1}$")
-    ax.set_ylabel("error signal")
-    ax.legend(loc="upper right", fontsize=8)
+        _line(ax, t, error[:, i], lw=0.7, color=f"C{i}", label=f"e of {labels[i] if i < len(labels) else f'y{i + 1}'}")
+    ax.set_ylabel("error signal e")
+    ax.set_title("error signal of the observer", fontsize=9)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     ax.grid(alpha=0.3)
     if V is not None:
         ax = axes[1]
         _line(ax, t, np.maximum(V, 1e-300), lw=1.0, semilog=True)
         ax.set_ylabel("V(t)")
+        ax.set_title("Lyapunov function V", fontsize=9)
         ax.grid(alpha=0.3)
+    for a in axes[:-1]:
+        a.set_xlabel("t [s]")
     ax = axes[-1]
-    ax.semilogy(exc.t, np.maximum(exc.alpha, 1e-300), "o-", ms=3, lw=1.0, label=r"$\lambda_{min}$ of the window Gram matrix")
+    ax.semilogy(exc.t, np.maximum(exc.alpha, 1e-300), "o-", ms=3, lw=1.0, label=r"$\lambda_{min}$ of the window's Gram matrix")
     ax.set_ylabel(r"$\lambda_{min}$")
     ax.set_xlabel(f"t [s] (windows of {exc.window:.3g} s)")
+    ax.set_title("excitation", fontsize=9)
     ax.grid(alpha=0.3)
     ax2 = ax.twinx()
     ax2.semilogy(exc.t, exc.kappa, "s--", ms=3, lw=0.8, color="tab:red", label=r"condition number $\kappa$")
     ax2.set_ylabel(r"$\kappa$", color="tab:red")
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
-    ax.legend(h1 + h2, l1 + l2, loc="upper right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _legend_below(fig, h1 + h2, l1 + l2)
+    return fig
 
 
-def plot_validation(
-    path: Path, t: np.ndarray, y: np.ndarray, y_sim: np.ndarray, fit: np.ndarray, title: str = "", names: list[str] | None = None
-) -> None:
-    """Measured outputs and the identified model's simulated outputs, with the fit % of each."""
-    plt = _plt()
-    p = y.shape[1]
-    names = names or [f"$y_{i + 1}$" for i in range(p)]
-    fig, axes = plt.subplots(p, 1, figsize=(8, 2.2 * p), sharex=True, squeeze=False)
-    for i in range(p):
-        ax = axes[i][0]
-        _line(ax, t, y[:, i], "-", lw=0.8, color="0.4", label=f"measured {names[i]}")
-        _line(ax, t, y_sim[:, i], "-", lw=1.2, label=f"model (fit {fit[i]:.1f} %)")
-        ax.set_ylabel(names[i])
-        ax.legend(loc="upper right", fontsize=8)
+def kalman_states_figure(t: np.ndarray, x_smoothed: np.ndarray, sd_smoothed: np.ndarray, x_filtered: np.ndarray,
+                         y: np.ndarray, names: list[str], *, title: str = "", zoom: float = 30.0):
+    """Each state: the measurement (the first p), the Kalman-filtered estimate and the RTS-smoothed
+    one with its 95 % band (1.96 standard deviations), over the first ``zoom`` seconds (as
+    states_figure). ``names``: one label per state (the recording's column for a measured one)."""
+    plt = pyplot()
+    first = t <= t[0] + zoom
+    t, x_smoothed, sd_smoothed, x_filtered, y = t[first], x_smoothed[first], sd_smoothed[first], x_filtered[first], y[first]
+    n, p = x_smoothed.shape[1], y.shape[1]
+    fig, axes = plt.subplots(n, 1, figsize=(9, 1.9 * n + 1.2), squeeze=False, sharex=True, layout="constrained")
+    handles: dict[str, object] = {}
+    for i in range(n):
+        ax = axes[i, 0]
+        if i < p:
+            (handles["measured"],) = _line(ax, t, y[:, i], "-", color="0.7", lw=0.6)
+        lo, hi = x_smoothed[:, i] - 1.96 * sd_smoothed[:, i], x_smoothed[:, i] + 1.96 * sd_smoothed[:, i]
+        if len(t) <= MAX_POINTS:
+            handles["95 % band of the smoothed state"] = ax.fill_between(t, lo, hi, color="C0", alpha=0.25, lw=0)
+        else:  # a long record: the band's edges through their thinned envelopes
+            (handles["95 % band of the smoothed state"],) = _line(ax, t, lo, "-", color="C0", lw=0.4, alpha=0.6)
+            _line(ax, t, hi, "-", color="C0", lw=0.4, alpha=0.6)
+        (handles["Kalman-filtered"],) = _line(ax, t, x_filtered[:, i], "--", color="C1", lw=0.8)
+        (handles["RTS-smoothed"],) = _line(ax, t, x_smoothed[:, i], "-", color="C0", lw=1.0)
+        ax.set_ylabel(names[i] if i < len(names) else f"x{i + 1}", fontsize=9)
         ax.grid(alpha=0.3)
-    axes[-1][0].set_xlabel("t [s]")
-    if title:
-        axes[0][0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+        ax.tick_params(labelsize=8)
+    axes[-1, 0].set_xlabel(f"t [s] (first {zoom:g} s)")
+    _legend_below(fig, list(handles.values()), list(handles))
+    fig.suptitle(title or "states from the returned model: Kalman filter and RTS smoother")
+    return fig
+
+
+def validation_figure(t: np.ndarray, y: np.ndarray, y_sim: np.ndarray, fit: np.ndarray, names: list[str], *, title: str = "",
+                      model: str = "model"):
+    """Measured outputs and the identified model's simulated outputs, with the fit % of each
+    (modelplots.compare_figure with one model)."""
+    from .modelplots import compare_figure
+
+    return compare_figure(t, y, [(model, y_sim, fit)], labels=names, title=title)
+
+
+__all__ = ["FORMATS", "FigureSet", "diagnostics_figure", "kalman_states_figure", "parameters_figure", "states_figure", "validation_figure"]
