@@ -224,3 +224,30 @@ def test_writing_tells_each_file(flight, tmp_path):
     assert {"states.png", "parameters.png", "bode.png", "validation.png"} <= set(names)
     shares = [d for _, d in heard]
     assert shares == sorted(shares) and shares[-1] < 1.0
+
+
+def test_figures_and_folder_from_python(tmp_path):
+    """Notebook use: adaptid.figures gives the Figures by name, labelled with a DataFrame's
+    column names; adaptid.save_fit writes the folder adaptid fit writes; bad options are errors."""
+    import matplotlib.pyplot as plt
+    import pandas as pd
+    from conftest import paper_simulation
+
+    import adaptid
+
+    sim = paper_simulation(duration=40.0, noise=0.01, seed=4)
+    df = pd.DataFrame({"force": sim.u[:, 0], "pos": sim.y[:, 0], "vel": sim.y[:, 1]}, index=pd.Index(sim.t, name="time"))
+    fr = adaptid.fit(df.index, df[["force"]], df[["pos", "vel"]])
+    figs = adaptid.figures(fr)
+    assert {"parameters", "bode", "step", "states", "diagnostics", "kalman_states"} <= set(figs)
+    assert figs["states"].axes[0].get_ylabel() == "pos"
+    assert any("force → pos" in ax.get_title() for ax in figs["bode"].axes)
+    assert any(ax.get_title() == "B[2,1] (force → vel')" for ax in figs["parameters"].axes)
+    for f in figs.values():
+        plt.close(f)
+    adaptid.save_fit(fr, tmp_path / "o", figure_format="svg", trajectories_format="parquet")
+    names = {p.name for p in (tmp_path / "o").iterdir()}
+    assert {"estimates.json", "report.html", "trajectories.parquet", "bode.svg", "model.mat"} <= names
+    with pytest.raises(adaptid.ConfigError, match="figure_format must be one of png, svg, pdf, got 'gif'"):
+        adaptid.save_fit(fr, tmp_path / "x", figure_format="gif")
+    assert not (tmp_path / "x").exists()

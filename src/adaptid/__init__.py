@@ -29,6 +29,7 @@ _WHERE = {
     "AdaptidError": "errors", "ConfigError": "errors", "DataError": "errors", "DesignError": "errors", "DivergenceError": "errors",
     "FitResult": "identify.result",
     "fit": "identify.api", "fit_many": "identify.pipeline", "fit_segments": "identify.pipeline", "fit_fleet": "apps.fleet",
+    "save_fit": "apps.fitfiles", "figures": "apps.fitfiles",
     "make_observer": "identify.configure", "OnlineStates": "identify.online", "choose_observer": "identify.startup:choose",
     "ChangeAlarm": "identify.alarms", "Alarm": "identify.alarms",
     "choose_tracker": "identify.trackers", "RLSTracker": "identify.trackers", "UKFTracker": "identify.trackers",
@@ -61,6 +62,6 @@ __all__ = [
     "AdaptidError", "Condition", "Config", "ConfigError", "DataError", "Design", "DesignError", "DivergenceError",
     "Alarm", "ChangeAlarm", "EngineSpec", "FitResult", "ModelStructure", "Observer", "ObserverResult", "OnlineStates", "ObserverState", "PrefilterSpec",
     "Recording", "RLSTracker", "Run", "SimulationResult", "StepOutput", "Truth", "UKFTracker", "choose_observer", "choose_tracker", "design", "fit", "fit_many", "fit_segments",
-    "fit_fleet", "from_table", "gain_matrix", "gram_matrix", "load_config", "make_observer", "parse_config", "read_csv", "read_recording",
-    "run_many", "simulate", "split", "validate", "Validation",
+    "figures", "fit_fleet", "from_table", "gain_matrix", "gram_matrix", "load_config", "make_observer", "parse_config", "read_csv", "read_recording",
+    "run_many", "save_fit", "simulate", "split", "validate", "Validation",
 ]

@@ -130,6 +130,38 @@ def write_fit(out: str, fr, data: str, plots: bool, warnings: list[str] = (), ex
         write_json(tmp / "estimates.json", estimates_dict(fr, {"data": data, **(extra or {})}))
 
 
+def save_fit(fr, out: str, *, plots: bool = True, figure_format: str = "png", dpi: float = 110, trajectories_every: int = 1,
+             trajectories_format: str = "csv") -> None:
+    """Write a fit's folder from Python as ``adaptid fit`` writes it: estimates.json, the
+    trajectories, model.mat and model.json, and with ``plots`` the figures
+    (``figure_format`` png, svg or pdf at ``dpi``) and report.html, all or nothing."""
+    from ..outputs.plots import FORMATS
+    from ..outputs.files import TRAJECTORY_FORMATS
+
+    if figure_format not in FORMATS:
+        raise ConfigError(f"figure_format must be one of {', '.join(FORMATS)}, got {figure_format!r}")
+    if trajectories_format not in TRAJECTORY_FORMATS:
+        raise ConfigError(f"trajectories_format must be one of {', '.join(TRAJECTORY_FORMATS)}, got {trajectories_format!r}")
+    if not isinstance(trajectories_every, int) or trajectories_every < 0:
+        raise ConfigError(f"trajectories_every must be a whole number >= 0, got {trajectories_every!r}")
+    write_fit(str(out), fr, fr.recording.source, plots, fit_warnings(fr), every=trajectories_every, figure_format=figure_format,
+              dpi=dpi, trajectories_format=trajectories_format)
+
+
+def figures(fr) -> dict:
+    """The figures of a fit as matplotlib Figures, by name ("parameters", "bode", "step",
+    "states", "diagnostics", "kalman_states", and "validation", "autocorrelation" with
+    validation data): shown in a notebook, saved with ``fig.savefig``, closed by the caller."""
+    drawn: dict = {}
+
+    class Keep:
+        def save(self, fig, stem: str) -> None:
+            drawn[stem] = fig
+
+    fit_figures(fr, Keep())
+    return drawn
+
+
 def fit_figures(fr, figures) -> None:
     """The figures of a fit into ``figures`` (plots.FigureSet): states, parameters, diagnostics,
     the Kalman states, and with validation data the compare plot, the residuals'
@@ -194,4 +226,4 @@ def _measured_inputs(mdl, m: int):
     return matrices
 
 
-__all__ = ["Prepared", "fit_figures", "fit_prepared", "fit_warnings", "model_figures", "read_for_fit", "write_fit"]
+__all__ = ["Prepared", "figures", "fit_figures", "save_fit", "fit_prepared", "fit_warnings", "model_figures", "read_for_fit", "write_fit"]
