@@ -251,3 +251,23 @@ def test_figures_and_folder_from_python(tmp_path):
     with pytest.raises(adaptid.ConfigError, match="figure_format must be one of png, svg, pdf, got 'gif'"):
         adaptid.save_fit(fr, tmp_path / "x", figure_format="gif")
     assert not (tmp_path / "x").exists()
+
+
+def test_large_models_get_figures_of_a_bounded_size():
+    """A 30-state model: the parameters figure draws MAX_PANELS entries and the state figures
+    half as many, each title saying what was left out; one subplot per output's error signal."""
+    import matplotlib.pyplot as plt
+
+    from adaptid.outputs.plots import MAX_PANELS, diagnostics_figure, parameters_figure, states_figure
+
+    t = np.linspace(0, 10, 201)
+    fig = parameters_figure(t, np.ones((201, 900)), [f"e{k}" for k in range(900)])
+    assert sum(ax.has_data() for ax in fig.axes) == MAX_PANELS and "the first 24 of 900 entries" in fig._suptitle.get_text()
+    plt.close(fig)
+    fig = states_figure(t, np.zeros((201, 30)), np.ones((201, 30)), [f"s{k}" for k in range(30)])
+    assert len(fig.axes) == 2 * (MAX_PANELS // 2) and "the first 12 of 30 states" in fig._suptitle.get_text()
+    plt.close(fig)
+    exc = type("Exc", (), {"t": t[::20], "alpha": np.ones(11), "kappa": np.ones(11), "window": 1.0})
+    fig = diagnostics_figure(t, np.column_stack([np.sin(t), 1e-6 * np.cos(t)]), None, exc, ["a", "b"])
+    assert [ax.get_ylabel() for ax in fig.axes[:2]] == ["e of a", "e of b"]
+    plt.close(fig)

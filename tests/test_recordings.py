@@ -205,8 +205,12 @@ def test_progress_stages_and_quiet_off_a_terminal(tmp_path, capsys):
     seen: list[tuple[str, float]] = []
     fit_segments(cfg, segs, progress=lambda what, done: seen.append((what, done)))
     passes = [s for s in seen if "pass" in s[0]]
-    assert passes == [("segment 1 of 2, pass 1 of 2", 0.0), ("segment 1 of 2, pass 2 of 2", 0.25),
+    starts = [s for i, s in enumerate(passes) if i == 0 or s[0] != passes[i - 1][0]]
+    assert starts == [("segment 1 of 2, pass 1 of 2", 0.0), ("segment 1 of 2, pass 2 of 2", 0.25),
                       ("segment 2 of 2, pass 1 of 2", 0.5), ("segment 2 of 2, pass 2 of 2", 0.75)]
+    assert len(passes) == 8  # a tick inside each pass of 450 samples (chunks of at least 256)
+    shares = [d for _, d in passes]
+    assert shares == sorted(shares) and shares[-1] < 1.0
     refinement = seen[len(passes):]  # then the refinement, from 0 by its simulations
     assert refinement[0] == ("output-error refinement", 0.0) and len(refinement) > 2
     assert all(w == "output-error refinement" for w, _ in refinement)
@@ -315,7 +319,7 @@ def test_clock_times_baselines_and_time_ranges(tmp_path, capsys):
 
 
 def test_plot_thinning_keeps_the_envelope():
-    from adaptid.outputs.plots import MAX_POINTS, _thin
+    from adaptid.outputs.drawing import MAX_POINTS, thin as _thin
 
     t = np.linspace(0, 100, 1_000_001)
     v = np.sin(t) + (np.arange(len(t)) == 123_457) * 5.0  # one spike

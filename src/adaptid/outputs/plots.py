@@ -31,6 +31,13 @@ from .drawing import MAX_POINTS, pyplot, thin
 
 FORMATS = ("png", "svg", "pdf")
 REPORT_DPI = 110  # the PNG a report embeds when the figures are PDF
+MAX_PANELS = 24  # at most this many entries in the parameters figure, and half as many states or outputs
+# in the others (a model of 50 states would draw thousands of axes); the title says what was left out
+
+
+def _shown(k: int, cap: int, what: str) -> tuple[int, str]:
+    """How many of k panels are drawn, and the note for the title when not all are."""
+    return (k, "") if k <= cap else (cap, f" (the first {cap} of {k} {what}; all are in the trajectories)")
 
 
 def _line(ax, t: np.ndarray, v: np.ndarray, *args, semilog: bool = False, **kw):
@@ -98,7 +105,7 @@ def states_figure(t: np.ndarray, x_hat: np.ndarray, reference: np.ndarray, label
     reference − x̂ over the whole record. reference (N, k): the true states (k = n) or the
     measured ones (k = p); labels: one per state."""
     plt = pyplot()
-    k = reference.shape[1]
+    k, note = _shown(reference.shape[1], MAX_PANELS // 2, "states")
     fig, axes = plt.subplots(k, 2, figsize=(9, 1.9 * k + 1.2), squeeze=False, layout="constrained",
                              gridspec_kw={"width_ratios": [3, 2]})
     first = t <= t[0] + zoom
@@ -119,7 +126,7 @@ def states_figure(t: np.ndarray, x_hat: np.ndarray, reference: np.ndarray, label
     h1, l1 = axes[0, 0].get_legend_handles_labels()
     h2, l2 = axes[0, 1].get_legend_handles_labels()
     _legend_below(fig, h1 + h2, l1 + l2)
-    fig.suptitle(title or f"{reference_label} states and the observer's estimate x̂")
+    fig.suptitle((title or f"{reference_label} states and the observer's estimate x̂") + note)
     return fig
 
 
@@ -131,7 +138,7 @@ def parameters_figure(t: np.ndarray, theta: np.ndarray, labels: list[str], *, tr
     ``estimate``: the value the fit returns (``estimate_kind``: refined, average, segments),
     drawn as a line, with its ±2σ band when ``std_errors`` are given; ``truth`` dashed."""
     plt = pyplot()
-    q = theta.shape[1]
+    q, note = _shown(theta.shape[1], MAX_PANELS, "entries")
     cols = 2 if q > 1 else 1
     rows = int(np.ceil(q / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(9, 1.7 * rows + 1.4), sharex=True, squeeze=False, layout="constrained")
@@ -162,32 +169,35 @@ def parameters_figure(t: np.ndarray, theta: np.ndarray, labels: list[str], *, tr
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     _legend_below(fig, list(handles.values()), list(handles))
-    fig.suptitle(title or "estimated entries")
+    fig.suptitle((title or "estimated entries") + note)
     return fig
 
 
 def diagnostics_figure(t: np.ndarray, error: np.ndarray, V: np.ndarray | None, exc, labels: list[str]):
-    """The error signal e(t) per measured output (Eq. 6 / 19), V(t) of Eq. (8) / (23) when
-    known, and the excitation level: the smallest eigenvalue and the condition number of the
-    windowed Gram matrix (excitation.py)."""
+    """The error signal e(t) of each measured output (Eq. 6 / 19; a subplot each, so that
+    outputs of different scales do not hide each other), V(t) of Eq. (8) / (23) when known,
+    and the excitation level: the smallest eigenvalue and the condition number of the windowed
+    Gram matrix (excitation.py)."""
     plt = pyplot()
-    rows = 3 if V is not None else 2
-    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.2 * rows + 0.8), layout="constrained")
-    ax = axes[0]
-    for i in range(error.shape[1]):
-        _line(ax, t, error[:, i], lw=0.7, color=f"C{i}", label=f"e of {labels[i] if i < len(labels) else f'y{i + 1}'}")
-    ax.set_ylabel("error signal e")
-    ax.set_title("error signal of the observer", fontsize=9)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
-    ax.grid(alpha=0.3)
+    p, note = _shown(error.shape[1], MAX_PANELS // 2, "outputs")
+    rows = p + (2 if V is not None else 1)
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 1.7 * p + 2.4 * (rows - p) + 0.8), layout="constrained",
+                             gridspec_kw={"height_ratios": [1.0] * p + [1.4] * (rows - p)})
+    for i in range(p):
+        ax = axes[i]
+        _line(ax, t, error[:, i], lw=0.7, color=f"C{i % 10}")
+        ax.set_ylabel(f"e of {labels[i] if i < len(labels) else f'y{i + 1}'}", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=8)
+    axes[0].set_title("error signal of the observer (measurement − estimate)" + note, fontsize=9)
+    axes[p - 1].set_xlabel("t [s]")
     if V is not None:
-        ax = axes[1]
+        ax = axes[p]
         _line(ax, t, np.maximum(V, 1e-300), lw=1.0, semilog=True)
         ax.set_ylabel("V(t)")
         ax.set_title("Lyapunov function V", fontsize=9)
+        ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3)
-    for a in axes[:-1]:
-        a.set_xlabel("t [s]")
     ax = axes[-1]
     ax.semilogy(exc.t, np.maximum(exc.alpha, 1e-300), "o-", ms=3, lw=1.0, label=r"$\lambda_{min}$ of the window's Gram matrix")
     ax.set_ylabel(r"$\lambda_{min}$")
@@ -211,7 +221,7 @@ def kalman_states_figure(t: np.ndarray, x_smoothed: np.ndarray, sd_smoothed: np.
     plt = pyplot()
     first = t <= t[0] + zoom
     t, x_smoothed, sd_smoothed, x_filtered, y = t[first], x_smoothed[first], sd_smoothed[first], x_filtered[first], y[first]
-    n, p = x_smoothed.shape[1], y.shape[1]
+    (n, note), p = _shown(x_smoothed.shape[1], MAX_PANELS // 2, "states"), y.shape[1]
     fig, axes = plt.subplots(n, 1, figsize=(9, 1.9 * n + 1.2), squeeze=False, sharex=True, layout="constrained")
     handles: dict[str, object] = {}
     for i in range(n):
@@ -231,7 +241,7 @@ def kalman_states_figure(t: np.ndarray, x_smoothed: np.ndarray, sd_smoothed: np.
         ax.tick_params(labelsize=8)
     axes[-1, 0].set_xlabel(f"t [s] (first {zoom:g} s)")
     _legend_below(fig, list(handles.values()), list(handles))
-    fig.suptitle(title or "states from the returned model: Kalman filter and RTS smoother")
+    fig.suptitle((title or "states from the returned model: Kalman filter and RTS smoother") + note)
     return fig
 
 
