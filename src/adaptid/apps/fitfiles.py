@@ -207,9 +207,9 @@ def model_figures(fr, figures, inputs: list[str], outputs: list[str]) -> None:
     if cov is not None and not np.all(np.isfinite(cov)):
         cov = None
     m = mdl.m - int(mdl.bias)  # the constant input of a bias model has no frequency response
-    if m == 0:
-        return
     A, B = fr.A_est, fr.B_est
+    if m == 0 or not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):  # no input, or a run stopped by divergence
+        return
     bias = B[:, m:]
     kw = dict(p=mdl.p, covariance=cov, theta_of=lambda A_, B_: mdl.theta_of(A_, np.hstack([B_, bias])), matrices_of=_measured_inputs(mdl, m),
               input_labels=inputs[:m], output_labels=outputs)
