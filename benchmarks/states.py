@@ -9,8 +9,9 @@ default fit (a configuration with only [model] and [data]) and the UKF baseline,
 relative state RMSE over the second half of the record (the RMSE of each state divided by its
 standard deviation, the largest over the states), separately for the measured and the
 unmeasured states; and the share of samples whose 95 % band (1.96 standard deviations) holds
-the true state. ``--process F``: process noise too, of intensity F^2 var(x_i) / (1 s) on each
-state (the bands are then tested where the model's noise matters). Medians over the seeds; the bands' share is the mean over them.
+the true state. ``--process F``: process noise too: on each state a white sequence w_i held over each
+sample interval with standard deviation F sd(x_i) (simulation/truth.py), whose intensity is
+F^2 var(x_i) h for the sample interval h (the bands are then tested where the model's noise matters). Medians over the seeds; the bands' share is the mean over them.
 ``--write``: the table goes into that file's section for it (from STATES_MARK on; one section
 per --process value), the rest of the file kept.
 """

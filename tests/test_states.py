@@ -238,11 +238,12 @@ def test_no_process_noise_is_kept_without_evidence_and_the_bands_still_hold_it(m
     assert np.all(np.diag(st.process_noise) < 1e-10) and st.checks() == []
     t, u, x, y = plant(N=4000)
     kept = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear")
-    assert kept.process_noise_bands is None and np.all(np.diag(kept.process_noise) > 1e-3)
+    assert np.all(np.diag(kept.process_noise) > 1e-3)
+    assert np.all(np.diag(kept.process_noise_bands) >= np.diag(kept.process_noise))  # each state's bound: at least the estimate
     monkeypatch.setattr(S, "PROCESS_P", 0.0)  # the test keeps no process noise
     left = estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear")
     assert np.all(np.diag(left.process_noise) < 1e-10)
-    np.testing.assert_allclose(left.process_noise_bands, kept.process_noise, rtol=1e-6)
+    assert np.all(np.diag(left.process_noise_bands) >= np.diag(kept.process_noise) * (1 - 1e-6))  # at least the noise found
     # the bands: the larger of the two filters' variances (without a parameters' term)
     assert np.all(left.sd_smoothed >= kept.sd_smoothed * (1 - 1e-9))
     assert np.median(left.sd_smoothed / kept.sd_smoothed) < 1 + 1e-6
@@ -410,3 +411,35 @@ def test_a_model_of_twenty_states_gets_its_states_with_shared_noise_factors():
     late = slice(N // 2, None)
     assert np.sqrt(np.mean((st.x_smoothed[late] - x[late]) ** 2)) < 0.5 * np.sqrt(np.mean((y[late] - x[late]) ** 2))
     assert st.checks() == []
+
+
+def test_the_bands_process_noise_is_each_states_profile_bound():
+    """Each state's process noise in the bands is raised from the likelihood's maximum until
+    -2 log L of the search's samples rises by min(BANDS_CRIT, LR): just there, not beyond."""
+    import adaptid.identify.states as S
+    from adaptid.identify.kalman import kalman
+
+    t, u, x, y = plant(N=3000)
+    sf = S.filter_states(A_PAPER, B_PAPER, t, u, y, hold="linear")
+    b = sf.bands
+    assert b is not None and b.start == 0 and b.ratio > 0
+    crit = min(b.ratio, S.BANDS_CRIT)
+    A, B, u_, y_, hold, x0, P0, _ = sf.model
+    bound = S._profile_bounds(A, B, t, u_, y_, b.x0, P0, hold, b, crit)
+    q_ml = np.diag(b.Q)
+    assert np.all(bound >= q_ml)
+
+    def excess(q):
+        return len(t) * (kalman(A, B, np.diag(q), b.R, t, u_, y_, b.x0, P0, hold=hold, smooth=False).neg2_loglik
+                         - kalman(A, B, np.diag(q_ml), b.R, t, u_, y_, b.x0, P0, hold=hold, smooth=False).neg2_loglik)
+
+    for i in range(2):
+        at, past = q_ml.copy(), q_ml.copy()
+        at[i], past[i] = bound[i], bound[i] * 1.05
+        assert excess(at) <= crit + 0.3 and excess(past) > crit - 0.3  # the steady filter's criterion against the full one
+    st = S.complete_states(sf)
+    np.testing.assert_allclose(np.diag(st.process_noise_bands), bound)
+    own = S.estimate_states(A_PAPER, B_PAPER, t, u, y, hold="linear", process_noise=sf.process_noise, measurement_noise=sf.measurement_noise)
+    assert np.all(st.sd_smoothed >= own.sd_smoothed * (1 - 1e-9)) and np.median(st.sd_smoothed / own.sd_smoothed) > 1.001  # the bands widen
+    np.testing.assert_array_equal(st.x_smoothed, own.x_smoothed)  # the estimates are the same
+    assert np.all(S._profile_bounds(A, B, t, u_, y_, b.x0, P0, hold, b, 0.0) == q_ml)  # no evidence: the maximum itself

@@ -46,6 +46,8 @@ ML_SAMPLES = 20_000  # the noise covariances are estimated over the last this ma
 ML_SAMPLES_VARYING = 600  # ... on a non-uniform grid, where each evaluation is a loop over the samples
 ML_EVALUATIONS = 1500  # the likelihood searches together evaluate -2 log L at most this many times (then the best noise so far)
 PROCESS_P = 1e-3  # the process noise found is kept when the likelihood-ratio test against none rejects at this level
+BANDS_CRIT = 1.0  # the bands' process noise of each state: up to where -2 log L rises by min(BANDS_CRIT, LR) above its
+# maximum, LR the ratio of the process noise found against none (a chi-square(1) 68 % bound, capped by the evidence: docs/theory.md §17)
 MAX_STATES = 64  # models with more states get no state estimate (the filter keeps n x n covariances per sample until its gain settles)
 SHARED_ABOVE = 16  # above this many states the likelihood searches one factor for all of Q_c and one for all of R
 SENSITIVITY_BYTES = 512 * 2**20  # the parameters' term of the bands is left out when its arrays would take more
@@ -79,6 +81,20 @@ class _Checks:
 
 
 @dataclass(frozen=True, eq=False)
+class BandNoise:
+    """The process noise the likelihood found, kept in the estimate or not, and where it was
+    searched: the bands' process noise is searched from here (_profile_bounds)."""
+
+    Q: np.ndarray  # (n, n) Q_c at the maximum of the likelihood
+    R: np.ndarray  # (p, p) R there
+    ratio: float  # LR: -2 log L of the search's samples with no process noise minus with Q (R searched again)
+    kept: bool  # the likelihood-ratio test kept Q in the estimate
+    start: int  # the first sample of the search
+    x0: np.ndarray  # (n,) the state there
+    Q_ref: np.ndarray  # (n,) the reference process noise of the search
+
+
+@dataclass(frozen=True, eq=False)
 class StateFilter(_Checks):
     """The first part of a state estimate (filter_states): the noise covariances and the Kalman
     filter's run over the record, with the checks of its innovations. The checks need no more,
@@ -90,7 +106,7 @@ class StateFilter(_Checks):
     process_noise: np.ndarray  # (n, n) Q_c
     measurement_noise: np.ndarray  # (p, p) R
     noise_source: str  # "estimated" or "given"
-    bands: tuple | None  # (Q_c, R) of the bands when the likelihood-ratio test left the process noise out
+    bands: "BandNoise | None"  # what the bands' process noise is searched from (complete_states); None when Q_c is given
     whiteness: float
     nis_mean: float
     nis_band: tuple[float, float]
@@ -125,7 +141,7 @@ class StateEstimate(_Checks):
     nis_band: tuple[float, float]  # the band of the mean NIS (NIS_Z standard deviations of the mean)
     settled_at: int  # the sample from which the filter's gain was steady (len(t): never)
     parameters_included: bool = False  # the standard deviations include the estimated entries' uncertainty
-    process_noise_bands: np.ndarray | None = None  # (n, n) the process noise of the bands when the test left it out of the estimate
+    process_noise_bands: np.ndarray | None = None  # (n, n) each state's process noise in the bands (its profile bound); None when Q_c was given
 
     def as_dict(self) -> dict:
         """The summary that estimates.json holds (the trajectories go to trajectories.csv)."""
@@ -184,8 +200,10 @@ def filter_states(A, B, t, u, y, hold: str = "auto", process_noise=None, measure
     bands = None
     if not (given_Q and given_R):  # over the last ML_SAMPLES samples at most (the noise is the same throughout)
         a = max(0, N - (ML_SAMPLES if uniform_grid(t) else ML_SAMPLES_VARYING))
-        Qc, R, bands = _maximum_likelihood(A, B, t[a:], u[a:], y[a:], xs[a] if a else x0, P0, hold, Qc, R,
+        Qc, R, found = _maximum_likelihood(A, B, t[a:], u[a:], y[a:], xs[a] if a else x0, P0, hold, Qc, R,
                                              None if given_Q else Q_ref, None if given_R else R_ref)
+        if found is not None:
+            bands = BandNoise(*found, start=a, x0=xs[a] if a else x0, Q_ref=Q_ref)
     run = kalman(A, B, Qc, R, t, u, y, x0, P0, hold=hold, smooth=False)
     whiteness, nis_mean, nis_band = _innovation_checks(run)
     return StateFilter(t, run, Qc, R, "given" if (given_Q and given_R) else "estimated", bands, whiteness, nis_mean, nis_band,
@@ -204,17 +222,26 @@ def complete_states(sf: StateFilter) -> StateEstimate:
         innovations=run.innovations, nis=run.nis, process_noise=Qc, measurement_noise=R, noise_source=sf.noise_source,
         neg2_loglik=run.neg2_loglik, whiteness=sf.whiteness, nis_mean=sf.nis_mean, nis_band=sf.nis_band, settled_at=run.settled_at,
     )
-    # The variances beyond the filter's own (run.P_*): the process noise the test did not keep
-    # (with its R), which the record does not rule out (its filter's excess over this one), and the
-    # estimated entries' uncertainty. Both explain the same error of the model, the first as a
-    # noise, the second as a parameter error, so the larger counts, not their sum (too wide
+    # The variances beyond the filter's own (run.P_*): the process noise the record does not rule
+    # out (each state's profile bound, _profile_bounds: the excess of its filter over this one),
+    # and the estimated entries' uncertainty. Both explain the same error of the model, the first
+    # as a noise, the second as a parameter error, so the larger counts, not their sum (too wide
     # bands on records without process noise: docs/theory.md §17).
     extra_f = np.zeros_like(run.P_filtered)
     extra_s = np.zeros_like(run.P_smoothed)
     if sf.bands is not None:
-        rb = kalman(A, B, sf.bands[0], sf.bands[1], t, u, y, x0, P0, hold=hold)
-        extra_f, extra_s = np.maximum(rb.P_filtered - run.P_filtered, 0), np.maximum(rb.P_smoothed - run.P_smoothed, 0)
-        est = replace(est, process_noise_bands=sf.bands[0])
+        b = sf.bands
+        bound = _profile_bounds(A, B, t[b.start :], u[b.start :], y[b.start :], b.x0, P0, hold, b, min(max(b.ratio, 0.0), BANDS_CRIT))
+        q_ml = np.diag(b.Q).copy()
+        noises = [] if b.kept else [q_ml]  # the process noise found, when the test left it out of the estimate
+        if len(bound) == 1:  # one factor for all states (SHARED_ABOVE)
+            noises += [q_ml * bound[0]] if bound[0] > 1.0 else []
+        else:
+            noises += [np.where(np.arange(len(q_ml)) == i, bound[i], q_ml) for i in range(len(q_ml)) if bound[i] > q_ml[i]]
+        for q in noises:
+            rb = kalman(A, B, np.diag(q), b.R, t, u, y, x0, P0, hold=hold)
+            extra_f, extra_s = np.maximum(extra_f, rb.P_filtered - run.P_filtered), np.maximum(extra_s, rb.P_smoothed - run.P_smoothed)
+        est = replace(est, process_noise_bands=np.diag(q_ml * bound[0] if len(bound) == 1 else bound))
     added = _parameters_term(A, B, t, u, y, x0, P0, hold, Qc, R, run, parameters)
     if added is not None:
         extra_f, extra_s = np.maximum(extra_f, added[0]), np.maximum(extra_s, added[1])
@@ -223,6 +250,61 @@ def complete_states(sf: StateFilter) -> StateEstimate:
         return est
     return replace(est, sd_filtered=np.sqrt(np.maximum(run.P_filtered, 0) + extra_f),
                    sd_smoothed=np.sqrt(np.maximum(run.P_smoothed, 0) + extra_s))
+
+
+def _profile_bounds(A, B, t, u, y, x0, P0, hold, b: BandNoise, crit: float) -> np.ndarray:
+    """Each state's process noise as large as the record allows: Q_c,ii raised from the maximum
+    of the likelihood (the other entries and R held there) until -2 log L of the search's samples
+    rises by ``crit`` (upward in steps of a quarter decade, doubling, then 8 bisections of the
+    log). (n,) the bounds; above SHARED_ABOVE states (1,), one factor on all of Q_c. With
+    crit = 0, the maximum itself."""
+    from .kalman import _forcing, process_noise as discrete_noise
+
+    n, N = A.shape[0], len(t)
+    q_ml = np.diag(b.Q).copy()
+    if crit <= 0.0:
+        return np.ones(1) if n > SHARED_ABOVE else q_ml
+    if uniform_grid(t):
+        forcing = _forcing(A, B, t, u, hold)
+        Qd_states = np.array([discrete_noise(A, np.diag(e), forcing[2]) for e in np.eye(n)])
+        steady = SteadyLikelihood(A, B, t, u, y, x0, hold, forcing)
+
+        def cost(q):
+            return steady(np.tensordot(q, Qd_states, axes=1), b.R)
+    else:
+        def cost(q):
+            return kalman(A, B, np.diag(q), b.R, t, u, y, x0, P0, hold=hold, smooth=False).neg2_loglik
+
+    c0 = cost(q_ml)
+    top = NOISE_RANGE[1]
+
+    def raise_until(excess, z0: float) -> float:
+        """The largest z >= z0 (log10 of a factor, up to NOISE_RANGE's top) with excess(z) <= crit."""
+        lo, hi, step = z0, None, 0.25
+        while hi is None and lo < top:
+            z = min(lo + step, top)
+            if excess(z) > crit:
+                hi = z
+            else:
+                lo, step = z, 2 * step
+        for _ in range(8 if hi is not None else 0):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if excess(mid) > crit else (mid, hi)
+        return lo
+
+    if n > SHARED_ABOVE:  # one factor 10^z on the maximum's shape (its floor where it is zero)
+        shape = np.maximum(q_ml, b.Q_ref * 10.0 ** NOISE_RANGE[0])
+        return np.array([10.0 ** raise_until(lambda z: N * (cost(shape * 10.0 ** z) - c0), 0.0)])
+    bounds = q_ml.copy()
+    for i in range(n):
+        def excess(z, i=i):
+            q = q_ml.copy()
+            q[i] = max(q_ml[i], b.Q_ref[i] * 10.0 ** z)
+            return N * (cost(q) - c0)
+
+        z0 = float(np.clip(np.log10(max(q_ml[i], 1e-300) / b.Q_ref[i]), *NOISE_RANGE))
+        bounds[i] = max(q_ml[i], b.Q_ref[i] * 10.0 ** raise_until(excess, z0))
+    return bounds
 
 
 def _parameters_term(A, B, t, u, y, x0, P0, hold, Qc, R, run: KalmanRun, parameters):
@@ -268,8 +350,9 @@ class _Budget(Exception):
 def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
     """Q_c and R (the ones with a reference) minimizing -2 log L of the innovations: first the
     process noise with R at its reference, then both together (Nelder-Mead over log10 factors
-    of the references, a simplex of one decade); and, when the likelihood-ratio test leaves the
-    process noise found out of the estimate, that process noise and its R for the bands (else None)."""
+    of the references, a simplex of one decade); and, when the process noise was searched, the
+    noise found (Q_c, R), its likelihood ratio against none and whether the test kept it in the
+    estimate (else None), from which the bands' process noise is searched (BandNoise)."""
     from scipy.optimize import OptimizeResult, minimize
     from scipy.special import chdtri  # chi2.isf without scipy.stats' 0.3 s of import
 
@@ -343,9 +426,10 @@ def _maximum_likelihood(A, B, t, u, y, x0, P0, hold, Qc, R, Q_ref, R_ref):
         r0 = search(lambda z: cost_of(Q0, np.diag(R_ref * 10.0 ** z)), z_r if nr == p else z_r[:1], capped=False)
         if r0.fun < c0:
             R0, c0 = np.diag(R_ref * 10.0 ** np.clip(r0.x, *NOISE_RANGE)), float(r0.fun)
-    if len(t) * (c0 - cost_of(Qc, R)) > chdtri(n, PROCESS_P):
-        return Qc, R, None
-    return Q0, R0, (Qc, R)
+    ratio = len(t) * (c0 - cost_of(Qc, R))
+    if ratio > chdtri(n, PROCESS_P):
+        return Qc, R, (Qc, R, ratio, True)
+    return Q0, R0, (Qc, R, ratio, False)
 
 
 def _innovation_checks(run: KalmanRun) -> tuple[float, float, tuple[float, float]]:
@@ -367,5 +451,5 @@ def _innovation_checks(run: KalmanRun) -> tuple[float, float, tuple[float, float
     return min(1.0, worst * p), float(np.mean(run.nis)), (p - half, p + half)
 
 
-__all__ = ["LAGS", "MAX_STATES", "ML_EVALUATIONS", "ML_SAMPLES", "PROCESS_P", "SENSITIVITY_BYTES", "NIS_Z", "NOISE_RANGE", "StateEstimate", "StateFilter",
+__all__ = ["LAGS", "MAX_STATES", "ML_EVALUATIONS", "ML_SAMPLES", "PROCESS_P", "BANDS_CRIT", "BandNoise", "SENSITIVITY_BYTES", "NIS_Z", "NOISE_RANGE", "StateEstimate", "StateFilter",
            "WHITE_P", "complete_states", "estimate_states", "filter_states"]
