@@ -109,9 +109,11 @@ def main() -> int:
         rows = list(ex.map(one_case, jobs))
     med = lambda cell, k: float(np.nanmedian([r[k] for r in cell]))  # noqa: E731
     mean = lambda cell, k: float(np.mean([r[k] for r in cell]))  # noqa: E731
+    se = lambda cell, k: float(np.std([r[k] for r in cell], ddof=1) / np.sqrt(len(cell))) if len(cell) > 1 else float("nan")  # noqa: E731
     lines = [f"relative state RMSE over the second half of the record, median over {seeds} seeds; measured / unmeasured states; "
              "the bands' coverage is the mean over the seeds and samples (without process noise a record's state error is set by its "
-             "parameters' error, so one record's bands hold nearly always or seldom, and only the mean over records is 95 %)"
+             "parameters' error, so one record's bands hold nearly always or seldom, and only the mean over records is 95 %; ± its "
+             "standard error over the records)"
              + (f"; process noise {args.process:g}" if args.process else "; no process noise") + ".", "",
              "| system | noise | observer x^ | Kalman filter | RTS smoother | UKF | filtered / UKF | smoothed / UKF | 95 % band holds, mean (filtered, smoothed) | checks failed |",
              "|---|---|---|---|---|---|---|---|---|---|"]
@@ -122,7 +124,7 @@ def main() -> int:
             ratio = lambda k: max(med(cell, k + "_m") / med(cell, "ukf_m"),  # noqa: E731
                                   med(cell, k + "_u") / med(cell, "ukf_u") if s.p < np.array(s.A).shape[0] else 0.0)
             lines.append(f"| {s.name} | {nz:.0%} | {pair('observer')} | {pair('filtered')} | {pair('smoothed')} | {pair('ukf')} | "
-                         f"{ratio('filtered'):.2f} | {ratio('smoothed'):.2f} | {mean(cell, 'cover_filtered'):.1%}, {mean(cell, 'cover_smoothed'):.1%} | "
+                         f"{ratio('filtered'):.2f} | {ratio('smoothed'):.2f} | {mean(cell, 'cover_filtered'):.1%}, {mean(cell, 'cover_smoothed'):.1%} ± {se(cell, 'cover_smoothed'):.1%} | "
                          f"{sum(r['checks'] > 0 for r in cell)}/{len(cell)} |")
     print("\n".join(lines))
     if args.write:
