@@ -91,7 +91,6 @@ import datetime
 import json
 import math
 import os
-import platform
 import resource
 import subprocess
 import sys
@@ -102,6 +101,9 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402  after the thread limit
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from run import machine  # noqa: E402  the machine line of docs/performance.md
 
 M_INPUTS, RATE, NOISE = 2, 50.0, 0.02
 NATURAL = (0.5, 10.0)  # rad/s: the modes' natural frequencies, log-spaced
@@ -453,21 +455,6 @@ def child(n: int, method: str, args) -> dict:
 
 
 # -- the run and its tables --------------------------------------------------------------------------
-
-def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import adaptid
-
-    return (f"{cpu}, {os.cpu_count()} cores; {platform.system()} {platform.release()}; Python {platform.python_version()}, "
-            f"NumPy {np.__version__}; adaptid {adaptid.__version__}")
-
 
 def sec(x) -> str:
     if x is None:

@@ -9,6 +9,7 @@ the segments; the figures; the configuration used.
 from __future__ import annotations
 
 import html
+import re
 from pathlib import Path
 
 import numpy as np
@@ -69,8 +70,6 @@ NARROW_PX = 640  # the text width of a 700 px window (body padding, margins)
 def _width(header: list[str], rows: list[list[str]]) -> float:
     """A table's width in px, estimated from its text (7.5 px a character of the .92em font,
     17 px of padding and border a cell; a header wraps at its words)."""
-    import re
-
     def text(c: str) -> str:
         return html.unescape(re.sub(r"<[^>]*>", "", c))
 
@@ -93,7 +92,6 @@ _MATH = (  # the plain-text notation of messages (model/design.py) as the paper 
 
 def _math(text) -> str:
     """Escaped text with its math in HTML: ``lambda_min(Q) > 2 sigma~*`` as λ<sub>min</sub>(Q) > 2 σ̃*."""
-    import re
 
     out = _e(text)
     for pattern, repl in _MATH:
